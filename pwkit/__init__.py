@@ -1,0 +1,10 @@
+"""pwkit: PointWorld-style 3D world models for robot manipulation.
+
+Conventions (see DESIGN.md): metres, radians, seconds; poses `[x, y, z, qx, qy, qz, qw]`
+(scalar-last) or 4x4; extrinsics world-to-camera in the OpenCV convention; world = robot base.
+`import pwkit` stays light: heavy subpackages (torch, mujoco) load on first use.
+"""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"

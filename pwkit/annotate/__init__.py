@@ -1,0 +1,1 @@
+"""pwkit.annotate (see DESIGN.md)."""

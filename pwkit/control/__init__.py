@@ -1,0 +1,1 @@
+"""pwkit.control (see DESIGN.md)."""

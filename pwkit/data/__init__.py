@@ -1,0 +1,1 @@
+"""pwkit.data (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""pwkit.model (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""pwkit.plan (see DESIGN.md)."""

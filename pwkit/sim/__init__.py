@@ -1,0 +1,1 @@
+"""pwkit.sim (see DESIGN.md)."""

@@ -1,0 +1,1 @@
+"""pwkit.train (see DESIGN.md)."""

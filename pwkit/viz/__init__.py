@@ -1,0 +1,1 @@
+"""pwkit.viz (see DESIGN.md)."""
