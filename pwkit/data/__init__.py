@@ -1,1 +1,74 @@
-"""pwkit.data (see DESIGN.md)."""
+"""pwkit.data: released clip formats (H5, WebDataset), preprocessing, features, collate, loaders.
+
+Conventions: a "raw sample" is the flat dict of one clip exactly as stored in a released shard
+(``__key__``, ``camera_{i}_scene_flows`` (T, N, 3) float16, ..., ``gripper_pose`` (T, 7) wrist
+pose), key names in `pwkit.data._keys`. World = robot base, metres; extrinsics world-to-camera.
+Heavy parts (torch) load on first use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from . import _keys as keys
+from ._integrity import IntegrityReport as IntegrityReport
+from ._integrity import check_integrity as check_integrity
+from ._io_h5 import clip_keys_h5 as clip_keys_h5
+from ._io_h5 import iter_h5_clips as iter_h5_clips
+from ._io_h5 import read_clip_h5 as read_clip_h5
+from ._io_h5 import write_clip_h5 as write_clip_h5
+from ._io_h5 import write_h5_clips as write_h5_clips
+from ._io_wds import iter_wds_samples as iter_wds_samples
+from ._io_wds import list_shards as list_shards
+from ._io_wds import read_metadata as read_metadata
+from ._io_wds import write_wds_shards as write_wds_shards
+from ._schema import depth_to_mm as depth_to_mm
+from ._schema import quantize_normals as quantize_normals
+from ._schema import validate_sample as validate_sample
+
+_LAZY = {
+    "Clip": "._clip",
+    "CameraView": "._clip",
+    "decode_sample": "._pipeline",
+    "prepare_sample": "._pipeline",
+    "PipelineConfig": "._pipeline",
+    "collate": "._collate",
+    "NormStats": "._norm_stats",
+    "compute_norm_stats": "._norm_stats",
+    "load_norm_stats": "._norm_stats",
+    "save_norm_stats": "._norm_stats",
+    "WdsClipDataset": "._loader",
+    "make_dataloader": "._loader",
+    "synthetic_clip": "._synthetic",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'pwkit.data' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = [
+    "IntegrityReport",
+    "check_integrity",
+    "clip_keys_h5",
+    "depth_to_mm",
+    "iter_h5_clips",
+    "iter_wds_samples",
+    "keys",
+    "list_shards",
+    "quantize_normals",
+    "read_clip_h5",
+    "read_metadata",
+    "validate_sample",
+    "write_clip_h5",
+    "write_h5_clips",
+    "write_wds_shards",
+    *_LAZY,
+]
