@@ -1,0 +1,152 @@
+"""Submanifold sparse 3x3x3 convolution in plain PyTorch (spconv ``SubMConv3d`` compatible).
+
+Conventions: voxels are given as ``indices`` ``(N, 4)`` int ``[batch, x, y, z]``; features are
+``(N, C_in)``; the weight is stored ``(C_out, 3, 3, 3, C_in)`` ("KRSC", as spconv stores it).
+The operation is a correlation:
+
+    out[i] = bias + sum_{a,b,c in 0..2} W[:, a, b, c, :] @ feat[j(i, a, b, c)]
+
+where ``j(i, a, b, c)`` is the point of the same sample at ``(x + a - 1, y + b - 1, z + c - 1)``.
+
+Duplicate voxels (two points of a sample in one voxel) follow the measured spconv 2.3.8 CPU rule:
+a voxel maps to its lowest point index; every point gets its own centre term; for each of the 13
+upper-half offsets ``k`` (flat index ``a*9 + b*3 + c > 13``) a point ``j`` that finds ``i`` at
+``voxel(j) + offset_k`` receives ``W_k feat[i]`` and gives ``W_{26-k} feat[j]`` to ``i``.
+With unique voxels this equals the formula above; that case takes a faster gather path.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+_OFFSETS = torch.tensor([[a - 1, b - 1, c - 1] for a in range(3) for b in range(3) for c in range(3)])
+_CENTRE = 13
+
+
+class Rulebook:
+    """Neighbour lookup for one voxel set, reusable by every conv on that set.
+
+    Attributes:
+        num_points: N.
+        unique: whether no two points of a sample share a voxel.
+        neighbours: (N, 27) int64 point index per offset, ``N`` where there is none (unique case).
+        pairs: per upper-half offset ``k``, ``(j, i)`` index pairs (duplicate case).
+    """
+
+    def __init__(self, indices: torch.Tensor):
+        idx = indices.long()
+        n = idx.shape[0]
+        self.num_points = n
+        device = idx.device
+        coords = idx[:, 1:]
+        lo = coords.min(0).values if n else torch.zeros(3, dtype=torch.long, device=device)
+        span = (coords.max(0).values - lo + 3) if n else torch.ones(3, dtype=torch.long, device=device)
+        sx, sy, sz = (int(v) for v in span)
+        if n and (idx[:, 0].max() + 1) * sx * sy * sz >= 2**62:
+            raise ValueError("sparse grid too large to index")
+        strides = torch.tensor([sy * sz, sz, 1], device=device)
+        c = coords - lo + 1
+        keys = idx[:, 0] * (sx * sy * sz) + (c * strides).sum(1)
+        sorted_keys, perm = torch.sort(keys, stable=True)
+        self.unique = bool(n < 2 or (sorted_keys[1:] != sorted_keys[:-1]).all())
+        deltas = (_OFFSETS.to(device) * strides).sum(1)  # (27,)
+
+        def lookup(q: torch.Tensor) -> torch.Tensor:
+            pos = torch.searchsorted(sorted_keys, q).clamp_(max=max(n - 1, 0))
+            found = sorted_keys[pos] == q
+            return torch.where(found, perm[pos], torch.full_like(pos, n))
+
+        if self.unique:
+            self.neighbours = lookup(keys[:, None] + deltas[None, :]) if n else torch.zeros(
+                0, 27, dtype=torch.long, device=device
+            )
+            self.pairs = None
+        else:
+            self.neighbours = None
+            self.pairs = {}
+            for k in range(_CENTRE + 1, 27):
+                i = lookup(keys + deltas[k])
+                ok = i < n
+                self.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
+
+
+def submanifold_conv3d(
+    feat: torch.Tensor,
+    rulebook: Rulebook,
+    weight: torch.Tensor,
+    bias: torch.Tensor | None = None,
+    *,
+    chunk_elements: int = 1 << 24,
+) -> torch.Tensor:
+    """Apply a 3x3x3 submanifold convolution.
+
+    Args:
+        feat: (N, C_in) float features.
+        rulebook: the :class:`Rulebook` of the N voxels.
+        weight: (C_out, 3, 3, 3, C_in).
+        bias: (C_out,) or None.
+        chunk_elements: bound on the gathered ``(rows, 27 * C_in)`` buffer of the unique path.
+
+    Returns:
+        (N, C_out) features.
+    """
+    n, c_in = feat.shape
+    c_out = weight.shape[0]
+    w = weight.reshape(c_out, 27, c_in)
+    if rulebook.unique:
+        w_flat = w.reshape(c_out, 27 * c_in).t()
+        padded = torch.cat([feat, feat.new_zeros(1, c_in)], 0)
+        rows = max(1, chunk_elements // (27 * c_in))
+        if n <= rows:
+            out = padded[rulebook.neighbours].reshape(n, 27 * c_in) @ w_flat
+        else:
+            out = feat.new_empty(n, c_out)
+            for s in range(0, n, rows):
+                nb = rulebook.neighbours[s : s + rows]
+                out[s : s + rows] = padded[nb].reshape(nb.shape[0], 27 * c_in) @ w_flat
+    else:
+        out = feat @ w[:, _CENTRE].t()
+        for k, (j, i) in rulebook.pairs.items():
+            if j.numel() == 0:
+                continue
+            out.index_add_(0, j, feat[i] @ w[:, k].t())
+            out.index_add_(0, i, feat[j] @ w[:, 26 - k].t())
+    if bias is not None:
+        out = out + bias
+    return out
+
+
+class SubMConv3d(nn.Module):
+    """3x3x3 submanifold sparse convolution with spconv's parameter layout.
+
+    Parameters are ``weight`` (C_out, 3, 3, 3, C_in) and ``bias`` (C_out,), so spconv state dicts
+    load unchanged. ``forward(feat, rulebook)`` takes features ``(N, C_in)`` and the
+    :class:`Rulebook` of their voxels.
+    """
+
+    def __init__(self, in_channels: int, out_channels: int, kernel_size: int = 3, bias: bool = True,
+                 *, device=None, dtype=None):
+        super().__init__()
+        if kernel_size != 3:
+            from pwkit.errors import ConfigError
+
+            raise ConfigError(f"SubMConv3d: kernel_size={kernel_size!r} is not supported; expected 3")
+        self.in_channels = in_channels
+        self.out_channels = out_channels
+        self.weight = nn.Parameter(torch.empty(out_channels, 3, 3, 3, in_channels, device=device, dtype=dtype))
+        self.bias = nn.Parameter(torch.empty(out_channels, device=device, dtype=dtype)) if bias else None
+        if self.weight.device.type != "meta":
+            nn.init.trunc_normal_(self.weight, std=0.02)
+            if self.bias is not None:
+                nn.init.zeros_(self.bias)
+
+    def forward(self, feat: torch.Tensor, rulebook: Rulebook) -> torch.Tensor:
+        return submanifold_conv3d(feat, rulebook, self.weight, self.bias)
+
+    def extra_repr(self) -> str:
+        return f"{self.in_channels}, {self.out_channels}, kernel_size=3, bias={self.bias is not None}"
+
+
+
+__all__ = ["Rulebook", "SubMConv3d", "submanifold_conv3d"]

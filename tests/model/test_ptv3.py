@@ -1,0 +1,134 @@
+"""PTv3 parity with the official implementation (golden ptv3_tiny.pt) and unit checks."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from _model_testutil import assert_close
+
+from pwkit.model._serialization import ORDERS, encode
+from pwkit.model._sparse_conv import Rulebook, submanifold_conv3d
+from pwkit.model.ptv3 import PointTransformerV3, resolve_ptv3_config
+
+
+@pytest.fixture(scope="module")
+def tiny(load_golden):
+    return load_golden("ptv3_tiny.pt")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_serialization_codes_match_reference(tiny):
+    for name, st in tiny["structure"].items():
+        depth = st["serialized_depth"]
+        assert int(st["grid_coord"].max() + 1).bit_length() == depth
+        for r, order in enumerate(ORDERS):
+            code = encode(st["grid_coord"], st["batch"], depth, order)
+            assert torch.equal(code, st["serialized_code"][r]), (name, order)
+
+
+@pytest.mark.parametrize("case", ["unique_voxels", "duplicate_voxels"])
+def test_submconv_matches_spconv_probe(tiny, case):
+    p = tiny["spconv_probe"][case]
+    rb = Rulebook(p["indices_bxyz"])
+    assert rb.unique == (case == "unique_voxels")
+    out = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
+    assert_close(out, p["output"], 1e-5, case)
+
+
+def test_submconv_chunked_and_pair_paths_agree(tiny):
+    p = tiny["spconv_probe"]["unique_voxels"]
+    rb = Rulebook(p["indices_bxyz"])
+    dense = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
+    chunked = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"], chunk_elements=100)
+    assert_close(chunked, dense, 1e-5, "chunked")
+    # the duplicate-rule (pair) path on unique voxels equals the gather path
+    rb_pairs = Rulebook(p["indices_bxyz"])
+    rb_pairs.unique = False
+    rb_pairs.pairs = {}
+    n = rb.num_points
+    for k in range(14, 27):
+        i = rb.neighbours[:, k]
+        ok = i < n
+        rb_pairs.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
+    pairs = submanifold_conv3d(p["features"], rb_pairs, p["weight_KRSC"], p["bias"])
+    assert_close(pairs, dense, 1e-5, "pairs")
+
+
+@pytest.mark.parametrize("variant", ["reference_init", "observability_init"])
+def test_ptv3_tiny_parity(tiny, variant):
+    v = tiny["variants"][variant]
+    model = PointTransformerV3(**tiny["config"]).eval()
+    model.load_state_dict(v["state_dict"], strict=True)
+    with torch.no_grad():
+        out = model(tiny["input"], return_stages=True)
+    assert_close(out.feat, v["output_feat"], 1e-4, "output_feat")
+    for name, feat in v.get("stage_feat", {}).items():
+        assert_close(out.stage_feat[name], feat, 1e-4, name)
+    for i, stage in enumerate(out.stages):
+        ref = tiny["structure"][f"enc{i}"]
+        assert torch.equal(stage.grid_coord, ref["grid_coord"])
+        assert torch.equal(stage.offset, ref["offset"])
+        assert torch.equal(stage.order, ref["serialized_order"])
+        assert torch.equal(stage.inverse, ref["serialized_inverse"])
+        if i:
+            assert torch.equal(stage.pooling_inverse, ref["pooling_inverse"])
+
+
+def test_patch_layout_matches_reference_padding(tiny):
+    """Our (patch, slot) layout is the reference pad/unpad/cu_seqlens scheme in another form."""
+    model = PointTransformerV3(**tiny["config"]).eval()
+    with torch.no_grad():
+        out = model(tiny["input"], return_stages=True)
+    for i, stage in enumerate(out.stages):
+        ref = tiny["structure"][f"enc{i}"]
+        seq, slot, mask = stage.patches(32)
+        valid = torch.ones_like(seq, dtype=torch.bool) if mask is None else mask[:, 0, 0]
+        assert torch.equal(seq[valid], ref["pad"])  # padded sequence = valid slots, in order
+        cu = ref["cu_seqlens"]
+        assert seq.shape[0] == cu.numel() - 1
+        assert torch.equal(valid.sum(1), torch.diff(cu))
+        flat_valid = torch.cumsum(valid.flatten().long(), 0) - 1
+        assert torch.equal(flat_valid[slot], ref["unpad"])
+
+
+def test_shuffle_orders_permutes_and_can_be_turned_off(tiny):
+    cfg = dict(tiny["config"], shuffle_orders=True)
+    model = PointTransformerV3(**cfg).eval()
+    model.load_state_dict(tiny["variants"]["observability_init"]["state_dict"])
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        a = model(tiny["input"], generator=g).feat
+        model.shuffle_orders = False
+        b = model(tiny["input"]).feat
+    assert_close(b, tiny["variants"]["observability_init"]["output_feat"], 1e-4)
+    assert (a - b).abs().max() > 1e-3
+
+
+def test_bad_inputs_raise_named_errors(tiny):
+    from pwkit.errors import ConfigError, ShapeError
+
+    model = PointTransformerV3(**tiny["config"])
+    with pytest.raises(ShapeError, match="coord"):
+        model({"coord": torch.zeros(4, 2), "feat": torch.zeros(4, 32), "grid_size": 0.01})
+    with pytest.raises(ConfigError, match="unknown arguments"):
+        PointTransformerV3(**dict(tiny["config"], bogus=1))
+
+
+def test_release_presets_resolve():
+    cfg = resolve_ptv3_config("small", 128)
+    assert cfg["enc_channels"] == [128, 128, 128, 256, 512]
+    assert cfg["enc_patch_size"] == [256] * 5
+    assert resolve_ptv3_config("large", 256)["dec_channels"][0] == 256
+    from pwkit.errors import ConfigError, UnknownNameError
+
+    with pytest.raises(UnknownNameError):
+        resolve_ptv3_config("huge", 128)
+    with pytest.raises(ConfigError):
+        resolve_ptv3_config("small", 256)
