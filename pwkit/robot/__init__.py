@@ -1,0 +1,57 @@
+"""Robot embodiments: URDF loading, batched forward kinematics, gripper surface points and
+robot point flows (PointWorld's action representation).
+
+Conventions: joints in rad, link poses ``T_base_link`` as 4x4, points in metres in the robot
+base frame (pwkit's world frame). See :class:`Embodiment`.
+"""
+
+from __future__ import annotations
+
+import functools
+
+from pwkit.robot._embodiment import (
+    DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT,
+)
+from pwkit.robot._embodiment import Embodiment as Embodiment
+from pwkit.robot._embodiment import Mimic as Mimic
+from pwkit.robot._embodiment import SurfaceSamples as SurfaceSamples
+from pwkit.robot._masks import render_point_depth as render_point_depth
+from pwkit.robot._masks import robot_mask as robot_mask
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+#: The DROID "home" configuration of the Panda (7 arm joints).
+PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+
+
+@functools.lru_cache(maxsize=None)
+def franka_robotiq_2f85() -> Embodiment:
+    """The DROID setup: Franka Panda with a Robotiq 2F-85 on ``panda_link8``.
+
+    Joint vector: ``panda_joint1..7`` then ``finger_joint`` (Robotiq, 0 open to ~0.8 closed;
+    DROID's ``gripper_position`` g maps to ``0.725 g``). The URDF is composed on first use from
+    packaged assets (see ``pwkit.robot._assets``) and cached. The same object is returned on
+    every call.
+    """
+    from pwkit.robot._assets import compose_franka_robotiq_2f85
+
+    return Embodiment(compose_franka_robotiq_2f85(), gripper_root="base_link",
+                      name="franka_robotiq_2f85")  # fmt: skip
+
+
+def from_urdf(path, **kwargs) -> Embodiment:
+    """Shorthand for :meth:`Embodiment.from_urdf`."""
+    return Embodiment.from_urdf(path, **kwargs)
+
+
+__all__ = [
+    "ARM_JOINTS",
+    "DROID_GRIPPER_TO_FINGER_JOINT",
+    "PANDA_HOME",
+    "Embodiment",
+    "Mimic",
+    "SurfaceSamples",
+    "franka_robotiq_2f85",
+    "from_urdf",
+    "render_point_depth",
+    "robot_mask",
+]
