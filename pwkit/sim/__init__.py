@@ -1,1 +1,51 @@
-"""pwkit.sim (see DESIGN.md)."""
+"""pwkit.sim: MuJoCo tabletop simulation of the DROID setup (Franka Panda + Robotiq 2F-85).
+
+What it gives: seeded scenes (:func:`sample_scene`), a closed-loop environment
+(:class:`TabletopEnv`), scripted skills (:func:`make_skill_plan`), recordings at 15 Hz
+(:func:`record_episode`), ground-truth point tracks and PointWorld training clips
+(:func:`build_clips`), and the sample-data generator (:func:`generate_samples`).
+
+Conventions: world = robot base, metres, radians, seconds. Cameras are OpenCV pinholes with
+world-to-camera extrinsics. ``import pwkit.sim`` selects the headless GL backend (``MUJOCO_GL``:
+EGL, else OSMesa; a value you set is kept) but loads MuJoCo only when first needed.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from pwkit.sim._backend import render_backend, select_gl_backend
+
+_LAZY = {
+    "SceneSpec": "_scene",
+    "SceneConfig": "_scene",
+    "ObjectSpec": "_scene",
+    "CameraSpec": "_scene",
+    "sample_scene": "_scene",
+    "build_model": "_scene",
+    "HOME_Q": "_scene",
+    "TabletopEnv": "_env",
+    "SimConfig": "_env",
+    "CameraObservation": "_env",
+    "intrinsic_matrix": "_env",
+    "SKILLS": "_skills",
+    "plan_skill": "_skills",
+    "make_skill_plan": "_skills",
+    "keyframes_to_joint_targets": "_skills",
+    "Recording": "_record",
+    "record_episode": "_record",
+    "GroundTruthTracks": "_gt",
+    "compute_tracks": "_gt",
+    "build_clips": "_clips",
+    "generate_samples": "_samples",
+    "SampleConfig": "_samples",
+}
+
+__all__ = sorted([*_LAZY, "render_backend", "select_gl_backend"])
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        mod = importlib.import_module(f"pwkit.sim.{_LAZY[name]}")
+        return getattr(mod, name)
+    raise AttributeError(f"module 'pwkit.sim' has no attribute {name!r}")

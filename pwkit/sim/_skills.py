@@ -1,0 +1,241 @@
+"""Scripted manipulation skills: Cartesian keyframes for the pinch point, then IK joint targets.
+
+Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep`` and ``reach`` (free
+motion, no contact). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
+site, whose z axis is the approach direction and y axis the finger closing direction) which
+:func:`keyframes_to_joint_targets` turns into ``(T, 8)`` joint targets at the control rate by
+minimum-jerk interpolation and damped-least-squares IK (warm-started frame to frame).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from pwkit.errors import ConfigError
+from pwkit.sim._math import axis_angle_to_matrix, make_T, rotation_error
+from pwkit.sim._scene import FINGER_CLOSED, as_rng
+
+SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach"]
+SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach")
+
+OPEN = 0.0
+CLOSED = FINGER_CLOSED
+_HOVER = 0.12
+
+
+@dataclass(frozen=True)
+class Keyframe:
+    """Reach ``T_world_tcp`` (4, 4) with finger target ``finger`` (rad) after ``duration`` s."""
+
+    T_world_tcp: np.ndarray
+    finger: float
+    duration: float
+
+
+@dataclass
+class SkillPlan:
+    """A planned skill: its name, target object, keyframes and, once solved, joint targets."""
+
+    skill: str
+    target: str | None
+    keyframes: list[Keyframe]
+    q_targets: np.ndarray | None = None
+    ik_error: float = 0.0
+    goal_xyz: np.ndarray | None = None
+
+
+def topdown_rotation(closing_axis, *, reference: np.ndarray | None = None) -> np.ndarray:
+    """Pinch-site rotation (3, 3) pointing down with fingers closing along ``closing_axis``.
+
+    The sign of the axis (a parallel gripper is symmetric) is chosen closest to ``reference``'s
+    closing axis, so the wrist turns the short way.
+    """
+    d = np.asarray(closing_axis, dtype=np.float64).copy()
+    d[2] = 0.0
+    d /= np.linalg.norm(d)
+    if reference is not None and float(d @ reference[:, 1]) < 0:
+        d = -d
+    z = np.array([0.0, 0.0, -1.0])
+    x = np.cross(d, z)
+    return np.stack([x, d, z], axis=1)
+
+
+def _obj_frame(env, name: str):
+    T = env.body_pose(env.info.object_bodies[name])
+    return T
+
+
+def _footprint(o) -> float:
+    return math.hypot(o.size[0], o.size[1]) if o.kind == "box" else o.size[0]
+
+
+def _loose(env) -> list:
+    return [o for o in env.scene.objects if o.kind != "drawer"]
+
+
+def _closing_axis_for(o, T_obj) -> np.ndarray:
+    if o.kind == "box" and o.size[0] > o.size[1]:
+        return T_obj[:3, 1]
+    return T_obj[:3, 0]
+
+
+def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) -> SkillPlan:
+    """Keyframes for ``skill`` on the env's current state.
+
+    Args:
+        env: a :class:`pwkit.sim.TabletopEnv`.
+        skill: one of :data:`SKILLS`.
+        rng: generator or seed for the random choices (target, direction, distances).
+        target: object name; drawn from the suitable objects when None.
+
+    Raises:
+        ConfigError: unknown skill, or no object suits it (e.g. ``open_drawer`` without drawer).
+    """
+    rng = as_rng(rng)
+    if skill not in SKILLS:
+        raise ConfigError(f"unknown skill {skill!r}; choose from {list(SKILLS)}")
+    R_now = env.tcp_pose()[:3, :3]
+    p_now = env.tcp_pose()[:3, 3]
+    loose = _loose(env)
+    if skill == "reach":
+        kfs = []
+        R = R_now
+        for _ in range(3):
+            p = np.array([rng.uniform(0.35, 0.65), rng.uniform(-0.2, 0.2), rng.uniform(0.12, 0.3)])
+            yaw = rng.uniform(-0.6, 0.6)
+            R = axis_angle_to_matrix([0, 0, 1], yaw) @ topdown_rotation(R_now[:, 1])
+            kfs.append(Keyframe(make_T(R, p), float(rng.choice([OPEN, CLOSED * 0.6])), 1.3))
+        return SkillPlan(skill, None, kfs)
+    if skill == "open_drawer":
+        drawers = [o for o in env.scene.objects if o.kind == "drawer"]
+        if not drawers:
+            raise ConfigError("skill 'open_drawer' needs a drawer in the scene; none present")
+        o = drawers[0]
+        T = env.body_pose(env.info.object_bodies[o.name])
+        hx = o.size[0]
+        u = -T[:3, 0]  # pull direction (toward the robot)
+        hook = T[:3, :3] @ np.array([-hx - 0.026, 0.0, 0.0]) + T[:3, 3]
+        hook[2] = T[2, 3] - 0.004
+        R = topdown_rotation(T[:3, 1], reference=R_now)
+        pull = float(rng.uniform(0.07, 0.11))
+        up = np.array([0, 0, 1.0])
+        kfs = [
+            Keyframe(make_T(R, hook + up * _HOVER), CLOSED, 1.2),
+            Keyframe(make_T(R, hook), CLOSED, 0.9),
+            Keyframe(make_T(R, hook + u * pull), CLOSED, 1.6),
+            Keyframe(make_T(R, hook + u * (pull - 0.012)), CLOSED, 0.3),
+            Keyframe(make_T(R, hook + u * (pull - 0.012) + up * _HOVER), CLOSED, 0.8),
+        ]
+        return SkillPlan(skill, o.name, kfs, goal_xyz=None)
+    if not loose:
+        raise ConfigError(f"skill {skill!r} needs a loose object; the scene has none")
+    o = loose[int(rng.integers(len(loose)))] if target is None else env.scene.object(target)
+    T = env.body_pose(env.info.object_bodies[o.name])
+    c = T[:3, 3].copy()
+    top = c[2] + o.height / 2
+    up = np.array([0, 0, 1.0])
+    if skill in ("push", "sweep"):
+        # Aim roughly toward the workspace centre so objects stay on the table.
+        centre = np.array([0.52, 0.0, c[2]]) + np.r_[rng.uniform(-0.08, 0.08, 2), 0]
+        u = centre - c
+        u[2] = 0
+        if np.linalg.norm(u) < 0.03:
+            a = rng.uniform(-math.pi, math.pi)
+            u = np.array([math.cos(a), math.sin(a), 0.0])
+        u /= np.linalg.norm(u)
+        a = rng.uniform(-0.5, 0.5)
+        u = axis_angle_to_matrix(up, a) @ u
+        dist = float(rng.uniform(0.06, 0.12))
+        z = 0.028
+        start = c - u * (_footprint(o) + 0.035)
+        start[2] = z
+        end = start + u * (dist + 0.02)
+        if skill == "push":
+            R = topdown_rotation(u, reference=R_now)
+            R_end = R
+        else:
+            v = np.cross(up, u)
+            R = topdown_rotation(v, reference=R_now)
+            R_end = axis_angle_to_matrix(up, rng.uniform(-0.4, 0.4)) @ R
+            start = start - v * rng.uniform(-0.02, 0.02)
+        kfs = [
+            Keyframe(make_T(R, start + up * _HOVER), CLOSED, 1.1),
+            Keyframe(make_T(R, start), CLOSED, 0.8),
+            Keyframe(make_T(R_end, end), CLOSED, 1.4 if skill == "push" else 1.0),
+            Keyframe(make_T(R_end, end + up * _HOVER), CLOSED, 0.7),
+        ]
+        goal = c + u * dist
+        return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
+    # grasp_lift / drag
+    R = topdown_rotation(_closing_axis_for(o, T), reference=R_now)
+    z = max(top - 0.022, 0.021)
+    g = np.array([c[0], c[1], z])
+    kfs = [
+        Keyframe(make_T(R, g + up * _HOVER), OPEN, 1.1),
+        Keyframe(make_T(R, g), OPEN, 0.8),
+        Keyframe(make_T(R, g), CLOSED, 0.6),
+    ]
+    if skill == "grasp_lift":
+        lift = float(rng.uniform(0.1, 0.16))
+        kfs += [Keyframe(make_T(R, g + up * lift), CLOSED, 1.0),
+                Keyframe(make_T(R, g + up * lift), CLOSED, 0.4)]
+        goal = c + up * lift
+    else:
+        a = rng.uniform(-math.pi, math.pi)
+        u = np.array([math.cos(a), math.sin(a), 0.0])
+        to_c = np.array([0.52, 0.0, 0.0]) - np.r_[c[:2], 0]
+        if u @ to_c < 0:
+            u = -u
+        dist = float(rng.uniform(0.07, 0.12))
+        h = g + up * 0.006
+        kfs += [Keyframe(make_T(R, h + u * dist), CLOSED, 1.4),
+                Keyframe(make_T(R, h + u * dist), OPEN, 0.4),
+                Keyframe(make_T(R, h + u * dist + up * _HOVER), OPEN, 0.7)]
+        goal = c + u * dist
+    return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
+
+
+def _minjerk(s: np.ndarray) -> np.ndarray:
+    return 10 * s**3 - 15 * s**4 + 6 * s**5
+
+
+def keyframes_to_joint_targets(env, keyframes: list[Keyframe], *, start_q=None) -> tuple[np.ndarray, float]:
+    """Dense ``(T, 8)`` joint targets at ``env.config.control_hz`` following the keyframes.
+
+    Returns ``(q_targets, worst IK position error in m)``.
+    """
+    hz = env.config.control_hz
+    q = np.asarray(env.joint_positions() if start_q is None else start_q, dtype=np.float64)
+    T_prev = env.tcp_pose()
+    f_prev = float(q[7])
+    q_arm = q[:7].copy()
+    out = []
+    worst = 0.0
+    for kf in keyframes:
+        n = max(1, int(round(kf.duration * hz)))
+        p0, p1 = T_prev[:3, 3], kf.T_world_tcp[:3, 3]
+        R0, R1 = T_prev[:3, :3], kf.T_world_tcp[:3, :3]
+        w = rotation_error(R1, R0)
+        ang = np.linalg.norm(w)
+        for k in range(1, n + 1):
+            s = float(_minjerk(np.array(k / n)))
+            p = p0 + s * (p1 - p0)
+            R = (axis_angle_to_matrix(w, s * ang) if ang > 1e-9 else np.eye(3)) @ R0
+            q_arm, err = env.solve_ik(make_T(R, p), q_init=q_arm, iters=60)
+            worst = max(worst, err)
+            f = f_prev + min(1.0, 2.0 * k / n) * (kf.finger - f_prev)
+            out.append(np.r_[q_arm, f])
+        T_prev = kf.T_world_tcp
+        f_prev = kf.finger
+    return np.asarray(out), worst
+
+
+def make_skill_plan(env, skill: SkillName, rng=None, *, target: str | None = None) -> SkillPlan:
+    """:func:`plan_skill` then :func:`keyframes_to_joint_targets`."""
+    plan = plan_skill(env, skill, rng, target=target)
+    plan.q_targets, plan.ik_error = keyframes_to_joint_targets(env, plan.keyframes)
+    return plan
