@@ -361,7 +361,7 @@ class PointTransformerV3(nn.Module):
         self.shuffle_orders = shuffle_orders
         self.enc_channels = enc_channels
         self.embedding = Embedding(in_channels, enc_channels[0], mask_token)
-        dp = torch.linspace(0, drop_path, sum(enc_depths)).tolist()
+        dp = torch.linspace(0, drop_path, sum(enc_depths), device="cpu").tolist()
         self.enc = nn.ModuleDict()
         for i in range(s):
             stage = nn.ModuleDict()
@@ -379,7 +379,7 @@ class PointTransformerV3(nn.Module):
             dec_num_head = _tuple(dec_num_head, "dec_num_head", s - 1)
             dec_patch_size = _tuple(dec_patch_size, "dec_patch_size", s - 1)
             dch = list(_tuple(dec_channels, "dec_channels", s - 1)) + [enc_channels[-1]]
-            dp = torch.linspace(0, drop_path, sum(dec_depths)).tolist()
+            dp = torch.linspace(0, drop_path, sum(dec_depths), device="cpu").tolist()
             self.dec = nn.ModuleDict()
             for i in reversed(range(s - 1)):
                 dpi = dp[sum(dec_depths[:i]): sum(dec_depths[: i + 1])][::-1]

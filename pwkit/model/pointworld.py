@@ -1,0 +1,349 @@
+"""The PointWorld model: scene and robot embeddings, PTv3 dynamics predictor, heads, norm buffers.
+
+Conventions: the input is a collated batch (see the data layer) with ``scene_flows (B, T, Ns, 3)``
+(only ``t = 0`` is read), ``scene_features (B, 1, Ns, Ds)``, ``scene_exists (B, T, Ns)``,
+``robot_flows (B, T, Nr, 3)``, ``robot_features (B, T, Nr, Fr)``, ``robot_exists (B, T, Nr)``,
+camera keys ``cam<k>_*`` and ``__domain__`` (list of B domain names). T = 11.
+
+Outputs: ``pred`` (B, T, Ns, 3) normalised displacement from t = 0 (``pred[:, 0] = 0``),
+``log_var`` (B, T, Ns, 1), ``scene_relative_norm`` (= pred), ``scene_relative`` (metres),
+``scene_flows`` (B, T, Ns, 3) absolute positions in metres and ``confidence`` (B, T, Ns) in
+[0, 1] (1 - normalised variance). Module names and state-dict keys are those of the release's
+``BaseModel``, so its checkpoints load unchanged.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import torch
+from torch import nn
+
+from pwkit.errors import ConfigError, ShapeError, UnknownNameError
+from pwkit.model.featurizer import SceneFeatureEncoder
+from pwkit.model.ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
+
+CONTEXT_HORIZON = 1
+PRED_HORIZON = 10
+NUM_STEPS = CONTEXT_HORIZON + PRED_HORIZON
+VAR_FLOOR = 1e-6
+VAR_CEILING = 1e2
+SIM_VAR_CONST = 1e-3
+SIM_DOMAIN_KEYWORDS = ("behavior",)
+
+#: (scene_features_dim, robot_features_dim) of the released domain sets.
+FEATURE_DIMS: dict[tuple[str, ...], tuple[int, int]] = {
+    ("droid",): (31, 16),
+    ("droid", "behavior"): (42, 17),
+}
+
+
+def posemb_sincos(pos: torch.Tensor, dim: int, min_period: float = 4e-3, max_period: float = 4.0) -> torch.Tensor:
+    """Sin/cos embedding ``(..., dim)`` of scalar positions with log-spaced periods."""
+    if dim % 2:
+        raise ConfigError(f"embedding dim must be even; got {dim}")
+    frac = torch.linspace(0, 1, dim // 2, device=pos.device)
+    period = min_period * (max_period / min_period) ** frac
+    x = pos.unsqueeze(-1) / period * 2 * math.pi
+    return torch.cat([torch.sin(x), torch.cos(x)], -1)
+
+
+class TemporalEmbedding(nn.Module):
+    def __init__(self, embed_dim: int, device=None):
+        super().__init__()
+        self.embed_dim = embed_dim
+        self.mlp = nn.Sequential(nn.Linear(embed_dim, embed_dim, device=device), nn.SiLU(),
+                                 nn.Linear(embed_dim, embed_dim, device=device))
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return self.mlp(posemb_sincos(t, self.embed_dim))
+
+
+class DynamicsPredictor(nn.Module):
+    """PTv3 over [scene t=0 ; robot all steps] points, FiLM skips, dynamics and log-variance heads."""
+
+    def __init__(self, ptv3_config: Mapping[str, Any], in_channels: int, num_steps: int = NUM_STEPS,
+                 *, grid_size: float = 0.015, dynamics_head_init_scale: float = 1.0):
+        super().__init__()
+        self.in_c, self.T = in_channels, num_steps
+        self.predictor_model = PointTransformerV3(**ptv3_config)
+        self.dynamics_head = nn.Sequential(MLP(in_channels, 128, 128), nn.Linear(128, 3 * (num_steps - 1)))
+        self.u_dim = 1
+        self.log_var_head = nn.Sequential(MLP(in_channels, 128, 128), nn.Linear(128, self.u_dim * (num_steps - 1)))
+        self.skip_film_gamma = nn.Parameter(torch.ones(1, 1, in_channels))
+        self.skip_film_beta = nn.Parameter(torch.zeros(1, 1, in_channels))
+        self.robot_film_gamma = nn.Parameter(torch.ones(1, 1, in_channels))
+        self.robot_film_beta = nn.Parameter(torch.zeros(1, 1, in_channels))
+        self.register_buffer("_grid_size", torch.tensor([float(grid_size)]), persistent=False)
+        if not self.skip_film_gamma.is_meta:
+            with torch.no_grad():
+                nn.init.kaiming_normal_(self.dynamics_head[-1].weight)
+                self.dynamics_head[-1].weight.mul_(dynamics_head_init_scale)
+                self.dynamics_head[-1].bias.zero_()
+                self.log_var_head[-1].bias.fill_(math.log(0.005**2))
+
+    def forward(self, scene_coord0: torch.Tensor, scene_feat0: torch.Tensor, scene_exists0: torch.Tensor,
+                robot_coord: torch.Tensor, robot_feat: torch.Tensor, robot_exists: torch.Tensor,
+                *, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        b, ns, _ = scene_coord0.shape
+        t, nr = robot_coord.shape[1:3]
+        dev = scene_coord0.device
+        coord = torch.cat([scene_coord0, robot_coord.reshape(b, t * nr, 3)], 1)
+        feat = torch.cat([scene_feat0, robot_feat.reshape(b, t * nr, -1)], 1)
+        exists = torch.cat([scene_exists0, robot_exists.reshape(b, t * nr)], 1).bool()
+        is_robot = torch.zeros(b, ns + t * nr, dtype=torch.bool, device=dev)
+        is_robot[:, ns:] = True
+        batch = torch.arange(b, device=dev).repeat_interleave(ns + t * nr)
+        ex = exists.flatten()
+        point = self.predictor_model(
+            {"coord": coord[exists], "feat": feat[exists], "batch": batch[ex], "grid_size": self._grid_size},
+            generator=generator,
+        )
+        robot_mask = is_robot.flatten()[ex]
+        pf = point.feat.float() if point.feat.dtype != scene_feat0.dtype else point.feat
+        if not bool(robot_mask.any()):
+            raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
+        scene_out = pf.new_zeros(b, ns, self.in_c)
+        scene_out[scene_exists0.bool()] = pf[~robot_mask]
+        robot_out = pf.new_full((b, t * nr, self.in_c), float("-inf"))
+        rex = robot_exists.reshape(b, t * nr).bool()
+        robot_out[rex] = pf[robot_mask]
+        summary = robot_out.amax(1, keepdim=True)  # (B, 1, C)
+        summary = torch.where(rex.any(1).view(b, 1, 1), summary, torch.zeros_like(summary))
+        h = (scene_out + scene_feat0 * self.skip_film_gamma + self.skip_film_beta
+             + summary.expand(-1, ns, -1) * self.robot_film_gamma + self.robot_film_beta)
+        dyn = self.dynamics_head(h).view(b, ns, self.T - 1, 3).permute(0, 2, 1, 3)
+        pred = torch.cat([dyn.new_zeros(b, 1, ns, 3), dyn], 1)
+        lv = self.log_var_head(h).view(b, ns, self.T - 1, self.u_dim).permute(0, 2, 1, 3)
+        log_var = torch.cat([lv.new_zeros(b, 1, ns, self.u_dim), lv], 1)
+        return {"pred": pred, "log_var": log_var}
+
+
+def prepare_log_var_for_confidence(log_var: torch.Tensor, domains: Sequence[str]) -> torch.Tensor:
+    """Clamp log-variance to [log 1e-6, log 1e2]; simulated domains get a substitute constant."""
+    b = log_var.shape[0]
+    if len(domains) != b:
+        raise ShapeError(f"__domain__ has {len(domains)} entries; expected batch size {b}")
+    sim = torch.tensor([any(k in d for k in SIM_DOMAIN_KEYWORDS) for d in domains], device=log_var.device)
+    lo, hi = math.log(VAR_FLOOR), math.log(VAR_CEILING)
+    if bool(sim.any()):
+        if bool((~sim).any()):
+            real = log_var.detach().clamp(lo, hi)[~sim]
+            const = float(real.exp().mean().clamp(VAR_FLOOR, VAR_CEILING).log())
+        else:
+            const = math.log(SIM_VAR_CONST)
+        log_var = torch.where(sim.view(b, 1, 1, 1).expand_as(log_var), torch.full_like(log_var, const), log_var)
+    return log_var.clamp(lo, hi)
+
+
+def confidence_from_log_var(log_var: torch.Tensor, domains: Sequence[str]) -> torch.Tensor:
+    """``1 - (var - 1e-6) / (1e2 - 1e-6)`` with the clamped variance -> (B, T, Ns)."""
+    var = prepare_log_var_for_confidence(log_var, domains).exp()
+    var = var.squeeze(-1) if var.shape[-1] == 1 else var.mean(-1)
+    return 1.0 - (var - VAR_FLOOR) / max(1e-12, VAR_CEILING - VAR_FLOOR)
+
+
+class PointWorldModel(nn.Module):
+    """The released ``BaseModel`` (same module tree and state-dict keys).
+
+    Args:
+        predictor_dim: C, the point-feature width.
+        ptv3: PTv3 size ("small" | "base" | "large") or a ``ptv3_arch`` blueprint mapping.
+        domains: training domains; their order is the domain index of the norm buffers.
+        scene_features_dim / robot_features_dim: Ds / Fr (defaults from :data:`FEATURE_DIMS`).
+        ptv3_patch_size: attention patch size (256 in the release).
+        grid_size: stage-0 voxel size in metres. depth_threshold: featurizer depth test (m).
+        dinov3_config: ViT kwargs (default ViT-L/16).
+        norm_stats: the ``norm_stats.json`` content to fill the norm buffers (else mean 0 / var 1
+            placeholders, to be overwritten by a checkpoint).
+        shuffle_orders: PTv3 order shuffling (the release has it on, also at inference).
+        device: e.g. "meta" to build without allocating.
+    """
+
+    def __init__(self, predictor_dim: int, ptv3: str | Mapping[str, Any], domains: Sequence[str], *,
+                 scene_features_dim: int | None = None, robot_features_dim: int | None = None,
+                 ptv3_patch_size: int = 256, grid_size: float = 0.015, depth_threshold: float = 0.003,
+                 dinov3_config: Mapping[str, Any] | None = None,
+                 norm_stats: Mapping[str, Any] | None = None, shuffle_orders: bool = True,
+                 device: str | torch.device | None = None):
+        super().__init__()
+        domains = [str(d) for d in domains]
+        if not domains:
+            raise ConfigError("domains must name at least one domain, e.g. ['droid']")
+        ds, fr = scene_features_dim, robot_features_dim
+        if ds is None or fr is None:
+            if norm_stats is not None:
+                st = norm_stats["statistics"][domains[0]]
+                ds = ds or len(st["scene_features"]["mean"])
+                fr = fr or len(st["robot_features"]["mean"])
+            elif tuple(domains) in FEATURE_DIMS:
+                d0, d1 = FEATURE_DIMS[tuple(domains)]
+                ds, fr = ds or d0, fr or d1
+            else:
+                raise ConfigError(
+                    f"feature dims for domains {domains!r} are unknown; pass scene_features_dim and "
+                    f"robot_features_dim (known sets: {[list(k) for k in FEATURE_DIMS]})")
+        self.T = NUM_STEPS
+        self.channels = int(predictor_dim)
+        self.domains = domains
+        self.domain_to_index = {d: i for i, d in enumerate(domains)}
+        self.config = dict(predictor_dim=self.channels, ptv3=ptv3 if isinstance(ptv3, str) else dict(ptv3),
+                           domains=list(domains), scene_features_dim=int(ds), robot_features_dim=int(fr),
+                           ptv3_patch_size=int(ptv3_patch_size), grid_size=float(grid_size),
+                           depth_threshold=float(depth_threshold))
+        ptv3_cfg = resolve_ptv3_config(ptv3, self.channels, patch_size=ptv3_patch_size,
+                                       shuffle_orders=shuffle_orders)
+        ctx = torch.device(device) if device is not None else None
+        with ctx if ctx is not None else contextlib.nullcontext():
+            self.scene_feature_encoder = SceneFeatureEncoder(
+                self.channels, int(ds), dinov3_config=dinov3_config, depth_threshold=depth_threshold)
+            self.robot_proj = MLP(int(fr), self.channels, self.channels)
+            self.time_embed = TemporalEmbedding(self.channels)
+            self.robot_type_emb = nn.Parameter(torch.zeros(1, self.channels))
+            self.register_buffer("time_steps", torch.linspace(0, 1, self.T))
+            self.dynamics_predictor = DynamicsPredictor(
+                ptv3_cfg, self.channels, self.T, grid_size=grid_size,
+                dynamics_head_init_scale=1.0 if any(d.startswith("droid") for d in domains) else 0.0)
+            nd = len(domains)
+            self.register_buffer("norm_stats_per_step_mean", torch.zeros(nd, self.T, 3))
+            self.register_buffer("norm_stats_per_step_var", torch.ones(nd, self.T, 3))
+            self.register_buffer("robot_norm_mean", torch.zeros(nd, int(fr)))
+            self.register_buffer("robot_norm_var", torch.ones(nd, int(fr)))
+            self.register_buffer("scene_norm_mean", torch.zeros(nd, int(ds)))
+            self.register_buffer("scene_norm_var", torch.ones(nd, int(ds)))
+        if not self.robot_type_emb.is_meta:
+            with torch.no_grad():
+                nn.init.kaiming_normal_(self.robot_type_emb)
+            if norm_stats is not None:
+                self.set_norm_stats(norm_stats)
+
+    # ------------------------------------------------------------------ normalisation
+    def set_norm_stats(self, stats: Mapping[str, Any]) -> None:
+        """Fill the norm buffers from a ``norm_stats.json`` mapping (variances floored at 1e-6)."""
+        try:
+            s, p = stats["statistics"], stats["per_timestep_statistics"]
+        except (KeyError, TypeError):
+            raise ConfigError("norm stats need 'statistics' and 'per_timestep_statistics'") from None
+        vals: dict[str, list] = {k: [] for k in ("m", "v", "rm", "rv", "sm", "sv")}
+        for d in self.domains:
+            if d not in s or d not in p:
+                raise UnknownNameError(f"norm stats have no domain {d!r}; found {sorted(s)}")
+            flow = p[d]["gt_scene_flows_relative"]
+            vals["m"].append([flow[f"timestep_{t}"]["mean"] for t in range(self.T)])
+            vals["v"].append([flow[f"timestep_{t}"]["variance"] for t in range(self.T)])
+            vals["rm"].append(s[d]["robot_features"]["mean"])
+            vals["rv"].append(s[d]["robot_features"]["variance"])
+            vals["sm"].append(s[d]["scene_features"]["mean"])
+            vals["sv"].append(s[d]["scene_features"]["variance"])
+
+        def t(x, floor=False):
+            out = torch.tensor(x, dtype=torch.float64).float()
+            return out.clamp(min=VAR_FLOOR) if floor else out
+
+        with torch.no_grad():
+            for name, key, floor in [("norm_stats_per_step_mean", "m", False), ("norm_stats_per_step_var", "v", True),
+                                     ("robot_norm_mean", "rm", False), ("robot_norm_var", "rv", True),
+                                     ("scene_norm_mean", "sm", False), ("scene_norm_var", "sv", True)]:
+                buf = getattr(self, name)
+                val = t(vals[key], floor)
+                if val.shape != buf.shape:
+                    raise ShapeError(f"norm stats {name}: shape {tuple(val.shape)}; expected {tuple(buf.shape)}")
+                buf.copy_(val)
+
+    def domain_indices(self, domains: Sequence[str], device=None) -> torch.Tensor:
+        for d in domains:
+            if d not in self.domain_to_index:
+                raise UnknownNameError(f"unknown domain {d!r}; this model knows {self.domains}")
+        return torch.tensor([self.domain_to_index[d] for d in domains], dtype=torch.long, device=device)
+
+    def unnormalize(self, pred_norm: torch.Tensor, dom: torch.Tensor) -> torch.Tensor:
+        mean = self.norm_stats_per_step_mean[dom][:, :, None]
+        return pred_norm * self.norm_stats_per_step_var[dom].sqrt()[:, :, None] + mean
+
+    def normalize(self, flows: torch.Tensor, dom: torch.Tensor) -> torch.Tensor:
+        mean = self.norm_stats_per_step_mean[dom][:, :, None]
+        return (flows - mean) / self.norm_stats_per_step_var[dom].sqrt()[:, :, None]
+
+    @staticmethod
+    def _zscore(x: torch.Tensor, mean: torch.Tensor, var: torch.Tensor) -> torch.Tensor:
+        m, s = mean, var.sqrt()
+        while m.dim() < x.dim():
+            m, s = m.unsqueeze(1), s.unsqueeze(1)
+        return (x - m) / s
+
+    # ------------------------------------------------------------------ forward
+    def encode_scene(self, batch: Mapping[str, Any], *, return_intermediates: bool = False):
+        """The scene token ``(B, Ns, C)`` (DINO part + raw features) of a collated batch."""
+        dom = self.domain_indices(_domains(batch), batch["scene_flows"].device)
+        raw = self._zscore(batch["scene_features"][:, 0], self.scene_norm_mean[dom], self.scene_norm_var[dom])
+        return self.scene_feature_encoder(batch, raw, return_intermediates=return_intermediates)
+
+    def forward(self, batch: Mapping[str, Any], training: bool = False, encoded_scene_feat0: torch.Tensor | None = None,
+                *, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        for key in ("scene_flows", "scene_exists", "robot_flows", "robot_features", "robot_exists"):
+            if key not in batch:
+                raise ShapeError(f"model input is missing {key!r}")
+        scene_coord0 = batch["scene_flows"][:, 0]
+        scene_exists0 = batch["scene_exists"][:, 0]
+        robot_coord = batch["robot_flows"]
+        if robot_coord.ndim != 4 or robot_coord.shape[1] != self.T:
+            raise ShapeError(f"robot_flows must be (B, {self.T}, Nr, 3); got {tuple(robot_coord.shape)}")
+        domains = _domains(batch)
+        dom = self.domain_indices(domains, scene_coord0.device)
+        b = scene_coord0.shape[0]
+        if encoded_scene_feat0 is None:
+            encoded_scene_feat0 = self.encode_scene(batch)
+        elif encoded_scene_feat0.shape[0] == 1 and b > 1:
+            encoded_scene_feat0 = encoded_scene_feat0.expand(b, -1, -1)
+        rf = self._zscore(batch["robot_features"], self.robot_norm_mean[dom], self.robot_norm_var[dom])
+        t = robot_coord.shape[1]
+        robot_feat = (self.robot_proj(rf) + self.time_embed(self.time_steps.view(1, t)).unsqueeze(2)
+                      + self.robot_type_emb.view(1, 1, 1, -1))
+        out = self.dynamics_predictor(scene_coord0, encoded_scene_feat0, scene_exists0, robot_coord,
+                                      robot_feat, batch["robot_exists"], generator=generator)
+        pred = out["pred"]
+        rel = self.unnormalize(pred, dom)
+        out["scene_relative_norm"] = pred
+        out["scene_relative"] = rel
+        out["scene_flows"] = scene_coord0.unsqueeze(1) + rel
+        out["confidence"] = confidence_from_log_var(out["log_var"], domains)
+        return out
+
+
+def _domains(batch: Mapping[str, Any]) -> list[str]:
+    doms = batch.get("__domain__")
+    if isinstance(doms, str):
+        doms = [doms]
+    if not isinstance(doms, (list, tuple)):
+        raise ShapeError("batch['__domain__'] must be a list of domain names, one per sample")
+    b = batch["scene_flows"].shape[0]
+    if len(doms) != b:
+        raise ShapeError(f"batch['__domain__'] has {len(doms)} entries; expected batch size {b}")
+    return [str(d) for d in doms]
+
+
+def build_model(size: str | Mapping[str, Any], predictor_dim: int, domains: Sequence[str] | str, *,
+                device: str | torch.device | None = None, **kwargs: Any) -> PointWorldModel:
+    """Build the released model architecture (``size`` small / base / large or a blueprint).
+
+    ``domains`` may be a list or a comma-separated string ("droid,behavior"). Extra keyword
+    arguments go to :class:`PointWorldModel`. ``device="meta"`` allocates nothing.
+    """
+    if isinstance(domains, str):
+        domains = [d.strip() for d in domains.split(",") if d.strip()]
+    return PointWorldModel(predictor_dim, size, domains, device=device, **kwargs)
+
+
+__all__ = [
+    "FEATURE_DIMS",
+    "NUM_STEPS",
+    "DynamicsPredictor",
+    "PointWorldModel",
+    "TemporalEmbedding",
+    "build_model",
+    "confidence_from_log_var",
+    "posemb_sincos",
+]
