@@ -1,0 +1,447 @@
+"""From a stored clip to model inputs: the official PointWorld sample pipeline (eval and train).
+
+Conventions: input is a raw sample (the flat dict as stored in a shard, see `pwkit.data._keys`);
+output is the per-sample model-input dict of the official pipeline (torch tensors: floats as
+float32, masks as bool, images uint8), before collation. Coordinates are metres in a centred
+world frame: ``world = coords - __shift_amount__`` (eval). Eval preprocessing is deterministic per
+``(seed, __key__)``; train preprocessing draws from a generator seeded by ``(seed, __key__)``.
+
+Order of the steps (eval): decode, robot points, camera sampling, centre shift, +-3 m bounds,
+1.5 cm voxel grid (first point per voxel), 12000-point cap, centre shift, colours / 255, GT copy,
+context mask, features, helper targets. Train adds: random voxel pick, sphere crop, random cap,
+yaw, scale, x/y reflection, centre shift, chromatic auto-contrast / translation / jitter.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from pwkit.errors import ConfigError, FormatError, ShapeError
+
+from . import _keys as K
+from . import _transforms as X
+
+DROID_WRIST_TO_TCP = np.array(
+    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -0.15], [0.0, 0.0, 0.0, 1.0]], dtype=np.float32
+)
+"""The fixed DROID transform used by the official decoder: T_tcp = T_wrist @ inv(this)."""
+BEHAVIOR_GRIPPER_TRANSFORM = np.array(
+    [[-1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], dtype=np.float32
+)
+"""BEHAVIOR gripper poses are OpenGL-style; the official decoder right-multiplies this."""
+
+SOFT_SELECTOR_TAU = 0.005
+SOFT_SELECTOR_TEMP_SCALE = 5.0
+MAX_RELATIVE_MOVEMENT = 0.5
+CONTEXT_HORIZON = 1
+DOMAINS = ("droid", "behavior")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Knobs of the sample pipeline; the defaults are the released ones."""
+
+    grid_size: float = 0.015
+    """Voxel edge, m."""
+    max_scene_points: int = 12000
+    """Scene point cap after voxelisation."""
+    max_robot_points: int = 500
+    """Robot surface samples before voxelisation."""
+    bound: float = 3.0
+    """Scene points outside (-bound, bound)^3 at any step are dropped."""
+    eval_cameras: tuple[int, int] = (2, 2)
+    """(min, max) cameras sampled in eval."""
+    train_cameras: tuple[int, int] = (1, 3)
+    """(min, max) cameras sampled in train."""
+    sphere_crop_prob: float = 1.0
+    sphere_crop_radius: tuple[float, float] = (0.10, 0.80)
+    sphere_crop_buffer: float = 0.25
+    sphere_crop_candidates: int = 10
+    sphere_crop_max_spheres: int = 3
+    scale_range: tuple[float, float] = (0.90, 1.10)
+    flip_prob: float = 0.5
+    auto_contrast_prob: float = 0.2
+    auto_contrast_blend: float = 0.2
+    color_translation_prob: float = 0.95
+    color_translation_ratio: float = 0.02
+    color_jitter_prob: float = 0.95
+    color_jitter_std: float = 0.02
+    augment_geometry: bool = True
+    """Train only: random yaw, scale and reflection (off to test invariances)."""
+
+    def __post_init__(self) -> None:
+        if not self.grid_size > 0:
+            raise ConfigError(f"grid_size must be > 0, got {self.grid_size!r}")
+        if self.max_scene_points < 1:
+            raise ConfigError(f"max_scene_points must be >= 1, got {self.max_scene_points!r}")
+        for name in ("eval_cameras", "train_cameras"):
+            lo, hi = getattr(self, name)
+            if not 1 <= lo <= hi:
+                raise ConfigError(f"{name} must satisfy 1 <= min <= max, got {(lo, hi)!r}")
+
+
+# ----------------------------------------------------------------------------- decoding
+def decode_sample(raw: dict, *, domain: str | None = None) -> dict:
+    """The official decode step: float16 to float32, normals / 127, depth mm to m, RGB bytes to
+    arrays, DROID wrist pose to TCP pose (+0.15 m along the wrist z axis), BEHAVIOR per-mesh
+    local points expanded to world flows. Returns a new dict (the input is not modified)."""
+    from ._schema import detect_domain
+
+    domain = domain or raw.get(K.DOMAIN) or detect_domain(raw)
+    if domain not in DOMAINS:
+        raise ConfigError(f"domain {domain!r} unknown; choose from {list(DOMAINS)}")
+    out: dict[str, Any] = {}
+    for k, v in raw.items():
+        if k.endswith("_" + K.INITIAL_RGB) and isinstance(v, (bytes, bytearray)):
+            from ._io_wds import decode_rgb_image
+
+            v = decode_rgb_image(bytes(v), where=f"{raw.get(K.KEY)!r} {k}")
+        elif isinstance(v, np.ndarray):
+            if v.dtype == np.float16:
+                v = v.astype(np.float32)
+            if k.endswith("_" + K.SCENE_NORMALS):
+                if v.dtype != np.int8:
+                    raise ShapeError(f"{raw.get(K.KEY)!r}: {k} must be int8 (x127), got {v.dtype}")
+                v = v.astype(np.float32) / np.float32(127.0)
+            elif k.endswith("_" + K.INITIAL_DEPTH) and v.dtype == np.uint16:
+                v = v.astype(np.float32) / np.float32(1000.0)
+            else:
+                v = v.copy()
+        elif k.endswith("_" + K.LOCAL_SCENE_NORMALS) and isinstance(v, dict):
+            v = {m: np.asarray(a).astype(np.float32) / np.float32(127.0) for m, a in v.items()}
+        out[k] = v
+    if domain == "droid" and K.GRIPPER_POSE in out:
+        wrist = X.pose7_to_mat(out[K.GRIPPER_POSE].astype(np.float32))
+        tcp = wrist @ np.linalg.inv(DROID_WRIST_TO_TCP)
+        out[K.GRIPPER_POSE] = X.mat_to_pose7(tcp.astype(np.float32))
+    if domain == "behavior":
+        for k in [k for k in out if k.endswith("gripper_pose")]:
+            M = X.pose7_to_mat(out[k].astype(np.float32)) @ BEHAVIOR_GRIPPER_TRANSFORM
+            out[k] = X.mat_to_pose7(M)
+        for cam in K.camera_names(out):
+            pk = f"{cam}_{K.LOCAL_SCENE_POINTS}"
+            if pk not in out:
+                continue
+            flows, cols, nrms = _expand_behavior_meshes(out, cam)
+            T = flows.shape[0]
+            out[f"{cam}_{K.SCENE_FLOWS}"] = flows
+            out[f"{cam}_{K.SCENE_COLORS}"] = cols
+            out[f"{cam}_{K.SCENE_NORMALS}"] = nrms
+            out[f"{cam}_{K.SCENE_VISIBILITY}"] = np.ones((T, flows.shape[1]), bool)
+            out[f"{cam}_{K.SCENE_DEPTH_VALID_MASK}"] = np.ones((T, flows.shape[1]), bool)
+            for m in K.BEHAVIOR_SCENE_KEYS:
+                out.pop(f"{cam}_{m}", None)
+    out[K.DOMAIN] = domain
+    return out
+
+
+def _expand_behavior_meshes(s: dict, cam: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    pts = s[f"{cam}_{K.LOCAL_SCENE_POINTS}"]
+    cols = s[f"{cam}_{K.LOCAL_SCENE_COLORS}"]
+    nrms = s[f"{cam}_{K.LOCAL_SCENE_NORMALS}"]
+    traj = s[f"{cam}_{K.SCENE_MESH_TRAJECTORIES}"]
+    T = int(np.asarray(s[K.JOINT_POSITIONS]).shape[0]) if K.JOINT_POSITIONS in s else len(next(iter(traj.values())))
+    F, C, N = [], [], []
+    for mesh in pts:
+        M = X.pose7_to_mat(np.asarray(traj[mesh], dtype=np.float32)[:T])  # (T, 4, 4)
+        p = np.asarray(pts[mesh], dtype=np.float32)
+        F.append(np.einsum("tij,nj->tni", M[:, :3, :3], p) + M[:, None, :3, 3])
+        N.append(np.einsum("tij,nj->tni", M[:, :3, :3], np.asarray(nrms[mesh], dtype=np.float32)))
+        C.append(np.repeat(np.asarray(cols[mesh], dtype=np.uint8)[None], T, 0))
+    if not F:
+        return np.zeros((T, 0, 3), np.float32), np.zeros((T, 0, 3), np.uint8), np.zeros((T, 0, 3), np.float32)
+    return (np.concatenate(F, 1).astype(np.float32), np.concatenate(C, 1), np.concatenate(N, 1).astype(np.float32))
+
+
+# ----------------------------------------------------------------------------- robot points
+def robot_points_from_embodiment(sample: dict, *, n: int, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """(T, n, 3) points and normals on the Franka + Robotiq gripper from the clip's joints
+    (``joint_positions`` (T, 7) and ``gripper_positions`` (T,) = ``finger_joint`` rad)."""
+    from pwkit.robot import franka_robotiq_2f85
+
+    emb = franka_robotiq_2f85()
+    q = np.concatenate(
+        [np.asarray(sample[K.JOINT_POSITIONS], np.float32), np.asarray(sample[K.GRIPPER_POSITIONS], np.float32).reshape(-1, 1)],
+        axis=-1,
+    )
+    samples = emb.sample_surface(n, gripper_only=True, seed=seed)
+    pts, nrm = emb.robot_flows(q[None], samples=samples)
+    return np.asarray(pts[0], np.float32), np.asarray(nrm[0], np.float32)
+
+
+# ----------------------------------------------------------------------------- cameras
+def select_cameras(sample: dict, *, lo: int, hi: int, rs) -> list[str]:
+    """Pick between ``lo`` and ``hi`` cameras of the sample (``rs.randint`` then ``rs.choice``
+    over the sorted camera names, as the official sampler)."""
+    names = sorted(
+        k[: -len("_" + K.SCENE_FLOWS)] for k in sample if k.endswith("_" + K.SCENE_FLOWS) and k.startswith(K.CAMERA_PREFIX)
+    )
+    if not names:
+        raise FormatError(f"sample {sample.get(K.KEY)!r}: no camera_*_scene_flows keys")
+    n = len(names)
+    lo = min(max(int(lo), 1), n)
+    hi = max(min(max(int(hi), 1), n), lo)
+    k = rs.randint(lo, hi + 1)
+    return [str(c) for c in rs.choice(names, size=k, replace=False)]
+
+
+class _GenRS:
+    """RandomState-like ``randint`` / ``choice`` / ``rand`` over a numpy Generator."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def randint(self, lo, hi):
+        return int(self.rng.integers(lo, hi))
+
+    def choice(self, a, size, replace=False):
+        return self.rng.choice(a, size=size, replace=replace)
+
+
+# ----------------------------------------------------------------------------- main entry
+def prepare_sample(
+    raw: dict,
+    *,
+    train: bool,
+    seed: int,
+    domains: Sequence[str] = ("droid",),
+    robot_surface: tuple[np.ndarray, np.ndarray] | None = None,
+    config: PipelineConfig | None = None,
+    domain: str | None = None,
+    return_record: bool = False,
+    voxel_indices: tuple[np.ndarray, np.ndarray] | None = None,
+) -> dict:
+    """Turn one stored clip into the official per-sample model inputs.
+
+    Args:
+        raw: a raw sample (the flat dict of arrays as stored in a shard, e.g. from
+            `pwkit.data.iter_wds_samples`); not modified.
+        train: the training pipeline (random augmentation) instead of the deterministic eval one.
+        seed: the pipeline seed (the official ``args.seed + rank``); eval draws use
+            ``RandomState(md5(str(seed) + key + tag))``, train draws a Generator seeded by
+            ``(seed, md5(key))`` — vary ``seed`` per epoch for new augmentations.
+        domains: the model's domains; when ``"behavior"`` is among them the bimanual layouts
+            (robot 17, scene 42 features) are used.
+        robot_surface: optional ``(points, normals)``, each (T, Nr, 3) float32 in the world
+            frame, instead of sampling 500 points on `pwkit.robot.franka_robotiq_2f85`.
+        config: pipeline knobs (default: the released values).
+        domain: the sample's domain (default: ``raw["__domain__"]`` or detected).
+        return_record: also return intermediate values (``out["__record__"]``) for debugging.
+        voxel_indices: replay a recorded voxel selection ``(scene, robot)`` (eval only), e.g.
+            the official one, whose tie order within a voxel is numpy-version dependent.
+
+    Returns:
+        dict with ``scene_flows`` (T, Ns, 3), ``scene_features`` (1, Ns, Ds), ``robot_flows``
+        (T, Nr, 3), ``robot_features`` (T, Nr, Fr), GT fields, masks, ``cam{i}_*`` camera
+        payloads, ``right_gripper_pose`` (T, 7) TCP, ``__key__``, ``__domain__``, ... as torch
+        tensors (see the golden ``pipeline.pt`` description).
+
+    Raises:
+        FormatError / ShapeError: malformed sample. ConfigError: bad domain or options.
+    """
+    import torch
+
+    cfg = config or PipelineConfig()
+    domains = list(domains)
+    for d in domains:
+        if d not in DOMAINS:
+            raise ConfigError(f"domains: {d!r} unknown; choose from {list(DOMAINS)}")
+    bimanual = "behavior" in domains
+    key = str(raw.get(K.KEY, ""))
+    s = decode_sample(raw, domain=domain)
+    dom = s[K.DOMAIN]
+    T = None
+    rec: dict[str, Any] = {}
+
+    if train:
+        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, X.stable_seed(key)])
+        rs_cam: Any = _GenRS(rng)
+    else:
+        rng = None
+        rs_cam = np.random.RandomState(X.stable_seed(int(seed), key, "cam"))
+
+    # --- robot points (world frame) ---
+    if robot_surface is not None:
+        rp, rn = (np.array(a, dtype=np.float32, copy=True) for a in robot_surface)
+        if rp.ndim != 3 or rp.shape[-1] != 3 or rp.shape != rn.shape:
+            raise ShapeError(
+                f"robot_surface: expected (points, normals) each (T, Nr, 3), got {rp.shape} and {rn.shape}"
+            )
+    elif dom == "droid":
+        rp, rn = robot_points_from_embodiment(
+            s, n=cfg.max_robot_points, seed=(int(rng.integers(2**31)) if train else int(seed))
+        )
+    else:
+        raise ConfigError(
+            "behavior samples need robot_surface=(points, normals): pwkit has no R1Pro embodiment yet"
+        )
+
+    # --- camera sampling and merge ---
+    lo, hi = cfg.train_cameras if train else cfg.eval_cameras
+    cams = select_cameras(s, lo=lo, hi=hi, rs=rs_cam)
+    rec["camera_selection"] = cams
+    ws: dict[str, Any] = {K.KEY: key}
+    for mod in K.DROID_SCENE_KEYS:
+        parts = [s[f"{c}_{mod}"] for c in cams]
+        ws[mod] = np.concatenate(parts, axis=1)
+    T = ws[K.SCENE_FLOWS].shape[0]
+    if rp.shape[0] != T:
+        raise ShapeError(f"robot_surface: T = {rp.shape[0]}, the clip has T = {T}")
+    ws["robot_flows"], ws["robot_normals"] = rp, rn
+    for i, c in enumerate(cams):
+        for mod in K.IMAGE_KEYS:
+            k = f"{c}_{mod}"
+            if k not in s:
+                raise FormatError(f"sample {key!r}: missing key {k!r}")
+            ws[K.model_camera_key(i, mod)] = np.array(s[k], copy=True)
+    # canonical gripper keys (DROID: the single gripper is the right one)
+    if dom == "droid":
+        ws["right_gripper_pose"] = s[K.GRIPPER_POSE].astype(np.float32).reshape(T, 7)
+        ws["right_gripper_open"] = np.asarray(s[K.GRIPPER_OPEN]).reshape(T, 1)
+        ws["left_gripper_pose"] = np.tile(np.array([0, 0, 0, 0, 0, 0, 1], np.float32), (T, 1))
+        ws["left_gripper_open"] = np.zeros((T, 1), np.float32)
+    else:
+        for side in ("right", "left"):
+            pk, ok = f"{side}_gripper_pose", f"{side}_gripper_open"
+            ws[pk] = s[pk].astype(np.float32).reshape(T, 7) if pk in s else np.tile(np.array([0, 0, 0, 0, 0, 0, 1], np.float32), (T, 1))
+            ws[ok] = np.asarray(s[ok]).reshape(T, 1) if ok in s else np.zeros((T, 1), np.float32)
+        for k in (K.JOINT_NAMES, K.BASE_POSE):
+            if k in s:
+                ws[k] = s[k]
+    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
+        if k in s:
+            ws[k] = np.asarray(s[k])
+
+    # --- shared steps ---
+    rec["shift_1"] = X.center_shift(ws).copy()
+    rec["n_before_bounds"] = int(ws[K.SCENE_FLOWS].shape[1])
+    rec["n_after_bounds"] = X.filter_within_bounds(ws, cfg.bound)
+
+    if not train:
+        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=None, indices=voxel_indices)
+        rs = np.random.RandomState(X.stable_seed(int(seed), key, "scene"))
+        rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=rs)
+    else:
+        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=rng)
+        X.sphere_crop(
+            ws, rng, prob=cfg.sphere_crop_prob, min_radius=cfg.sphere_crop_radius[0],
+            max_radius=cfg.sphere_crop_radius[1], buffer=cfg.sphere_crop_buffer,
+            num_candidates=cfg.sphere_crop_candidates, max_num_spheres=cfg.sphere_crop_max_spheres,
+            max_scene_points=cfg.max_scene_points,
+        )  # fmt: skip
+        rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=_GenRS(rng))
+        if cfg.augment_geometry:
+            X.rotate_z(ws, float(rng.uniform(-np.pi, np.pi)))
+            X.scale(ws, float(rng.uniform(*cfg.scale_range)))
+            if rng.random() <= cfg.flip_prob:
+                X.reflect(ws, int(rng.integers(0, 2)))
+    rec["grid_sample_scene_indices"] = idx_s
+    rec["grid_sample_robot_indices"] = idx_r
+    rec["shift_2"] = X.center_shift(ws).copy()
+
+    # --- colours ---
+    colors = ws[K.SCENE_COLORS]
+    if train:
+        colors = colors.astype(np.float32)
+        colors = X.chromatic_auto_contrast(colors, rng, p=cfg.auto_contrast_prob, blend=cfg.auto_contrast_blend)
+        colors = X.chromatic_translation(colors, rng, p=cfg.color_translation_prob, ratio=cfg.color_translation_ratio)
+        colors = X.chromatic_jitter(colors, rng, p=cfg.color_jitter_prob, std=cfg.color_jitter_std)
+    ws[K.SCENE_COLORS] = colors.astype(np.float32) / np.float32(255.0)
+
+    # --- GT copy and context mask (the context step's values fill every later step) ---
+    flows = ws[K.SCENE_FLOWS]
+    Ns = flows.shape[1]
+    ws[K.GT_SCENE_FLOWS] = flows.copy()
+    ctx = np.zeros((T, Ns, 1), np.float32)
+    ctx[:CONTEXT_HORIZON] = 1
+    ws[K.SCENE_CONTEXT_MASK] = ctx
+    for k in (K.SCENE_FLOWS, K.SCENE_COLORS, K.SCENE_NORMALS):
+        v = ws[k]
+        v[CONTEXT_HORIZON:] = v[CONTEXT_HORIZON - 1 : CONTEXT_HORIZON]
+
+    # --- features ---
+    rf, rnrm = ws["robot_flows"], ws["robot_normals"]
+    Nr = rf.shape[1]
+    vel, acc = X.flow_derivatives(rf)
+    if bimanual:
+        g = np.concatenate([ws["right_gripper_open"], ws["left_gripper_open"]], axis=-1).astype(np.float32)  # (T, 2)
+    else:
+        g = ws["right_gripper_open"].astype(np.float32)  # (T, 1)
+    magenta = np.tile(np.array([1.0, 0.0, 1.0], np.float32), (T, Nr, 1))
+    ws[K.ROBOT_FEATURES] = np.concatenate(
+        [rf, magenta, rnrm, np.repeat(g[:, None, :], Nr, axis=1), vel, acc], axis=-1
+    ).astype(np.float32)
+    p0 = ws[K.SCENE_FLOWS][0]
+    dists = np.stack([X.nearest_distances(p0, rf[t]) for t in range(T)], axis=0).astype(np.float32)  # (T, Ns)
+    g_flat = np.repeat(g.reshape(1, 1, -1), Ns, axis=1)  # (1, Ns, T*G): t-major, side-minor
+    ws[K.SCENE_FEATURES] = np.concatenate(
+        [ws[K.SCENE_FLOWS][0:1], ws[K.SCENE_COLORS][0:1], ws[K.SCENE_NORMALS][0:1], g_flat, dists.T[None]], axis=-1
+    ).astype(np.float32)
+
+    # --- helper targets ---
+    gt = ws[K.GT_SCENE_FLOWS]
+    delta = np.concatenate([np.zeros_like(gt[:1]), gt[1:] - gt[:-1]], axis=0)
+    rel = gt - gt[0:1]
+    dn = np.linalg.norm(delta, axis=-1)
+    kk = SOFT_SELECTOR_TEMP_SCALE / SOFT_SELECTOR_TAU
+    sel = 1.0 / (1.0 + np.exp(-kk * (dn - SOFT_SELECTOR_TAU)))
+    if dom == "droid":
+        sup = ws[K.SCENE_VISIBILITY].astype(bool) & ws[K.SCENE_DEPTH_VALID_MASK].astype(bool)
+    else:
+        sup = np.ones(gt.shape[:2], bool)
+
+    out: dict[str, Any] = {
+        K.SCENE_FLOWS_IN: ws[K.SCENE_FLOWS],
+        K.SCENE_FEATURES: ws[K.SCENE_FEATURES],
+        K.SCENE_VISIBILITY: ws[K.SCENE_VISIBILITY].astype(bool),
+        K.SCENE_DEPTH_VALID_MASK: ws[K.SCENE_DEPTH_VALID_MASK].astype(bool),
+        K.ROBOT_FLOWS: rf,
+        K.ROBOT_FEATURES: ws[K.ROBOT_FEATURES],
+    }
+    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
+        if k in ws:
+            out[k] = ws[k]
+    out[K.GT_SCENE_FLOWS] = gt
+    out[K.SCENE_CONTEXT_MASK] = ctx
+    out[K.KEY] = key
+    out[K.DOMAIN] = dom
+    out[K.OUT_OF_BOUNDS] = ws["__out_of_bounds__"]
+    out[K.SCENE_EXCEEDS_MAX] = ws["__scene_exceeds_max__"]
+    out["right_gripper_pose"] = ws["right_gripper_pose"]
+    out["right_gripper_open"] = ws["right_gripper_open"]
+    if bimanual:
+        out["left_gripper_pose"] = ws["left_gripper_pose"]
+        out["left_gripper_open"] = ws["left_gripper_open"]
+        for k in (K.JOINT_NAMES, K.BASE_POSE):
+            if k in ws:
+                out[k] = ws[k]
+    if not train:
+        out[K.SHIFT_AMOUNT] = ws[K.SHIFT_AMOUNT]
+    for i in range(len(cams)):
+        for mod in K.IMAGE_KEYS:
+            mk = K.model_camera_key(i, mod)
+            out[mk] = ws[mk]
+    out[K.GT_SCENE_FLOWS_DELTA] = delta
+    out[K.GT_SCENE_FLOWS_DELTA_NORM] = dn
+    out[K.GT_SCENE_FLOWS_RELATIVE] = np.clip(rel, -MAX_RELATIVE_MOVEMENT, MAX_RELATIVE_MOVEMENT)
+    out[K.SCENE_SELECTOR_GT] = sel
+    out[K.SCENE_MOVED_MASK] = sel > 0.5
+    out[K.SCENE_STATIC_MASK] = ~(sel > 0.5)
+    out[K.SCENE_SUPERVISED_MASK] = sup
+
+    res: dict[str, Any] = {}
+    for k, v in out.items():
+        if isinstance(v, np.ndarray):
+            t = torch.from_numpy(np.ascontiguousarray(v))
+            if v.dtype in (np.float64, np.float32, np.float16):
+                t = t.float()
+            res[k] = t
+        else:
+            res[k] = v
+    if return_record:
+        res["__record__"] = rec
+    return res

@@ -1,0 +1,384 @@
+"""Point-set transforms of the PointWorld sample pipeline (numpy, in place on a working dict).
+
+Conventions: the working dict ("ws") holds merged scene arrays ``scene_flows`` (T, N, 3) float32,
+``scene_colors`` (T, N, 3), ``scene_normals`` (T, N, 3), ``scene_visibility`` /
+``scene_depth_valid_mask`` (T, N) bool, robot arrays ``robot_flows`` / ``robot_normals``
+(T, Nr, 3), poses ``*gripper_pose`` (T, 7) [x, y, z, qx, qy, qz, qw] and per-camera
+``cam{i}_extrinsic`` (4, 4) world-to-camera. Every transform of the world frame also updates the
+extrinsics (``E_new = E @ W^-1``) and the poses, so projections stay consistent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+
+from pwkit.errors import FormatError
+
+FNV_OFFSET = np.uint64(14695981039346656037)
+FNV_PRIME = np.uint64(1099511628211)
+
+
+def stable_seed(*parts) -> int:
+    """32-bit seed from md5 of the concatenated ``str(part)`` (the official per-key seeding)."""
+    m = hashlib.md5()
+    for p in parts:
+        m.update(str(p).encode("utf-8"))
+    return int.from_bytes(m.digest()[:4], byteorder="little", signed=False)
+
+
+def fnv_hash_rows(coords: np.ndarray) -> np.ndarray:
+    """64-bit FNV hash of each row of a non-negative int (N, D) array, as the official voxeliser:
+    start at the offset basis, then per column ``h = (h * prime) ^ value`` (mod 2**64)."""
+    h = np.full(coords.shape[0], FNV_OFFSET, dtype=np.uint64)
+    c = coords.astype(np.uint64)
+    with np.errstate(over="ignore"):
+        for j in range(coords.shape[1]):
+            h = h * FNV_PRIME
+            h = h ^ c[:, j]
+    return h
+
+
+# ----------------------------------------------------------------------------- rotations
+def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
+    """(..., 4) xyzw quaternion to (..., 3, 3), in the dtype of ``q`` (no normalisation)."""
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    one = np.asarray(1.0, dtype=q.dtype)
+    two = np.asarray(2.0, dtype=q.dtype)
+    R = np.empty(q.shape[:-1] + (3, 3), dtype=q.dtype)
+    R[..., 0, 0] = one - two * (yy + zz)
+    R[..., 0, 1] = two * (xy - wz)
+    R[..., 0, 2] = two * (xz + wy)
+    R[..., 1, 0] = two * (xy + wz)
+    R[..., 1, 1] = one - two * (xx + zz)
+    R[..., 1, 2] = two * (yz - wx)
+    R[..., 2, 0] = two * (xz - wy)
+    R[..., 2, 1] = two * (yz + wx)
+    R[..., 2, 2] = one - two * (xx + yy)
+    return R
+
+
+def matrix_to_quat_np(R: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) to (N, 4) xyzw by Shoemake's branch on the trace (w > 0 when trace > 0)."""
+    R = np.asarray(R)
+    out = np.empty(R.shape[:-2] + (4,), dtype=R.dtype)
+    flat_R = R.reshape(-1, 3, 3)
+    flat = out.reshape(-1, 4)
+    for i, m in enumerate(flat_R):
+        t = m[0, 0] + m[1, 1] + m[2, 2]
+        if t > 0.0:
+            s = 0.5 / np.sqrt(t + 1.0)
+            flat[i] = ((m[2, 1] - m[1, 2]) * s, (m[0, 2] - m[2, 0]) * s, (m[1, 0] - m[0, 1]) * s, 0.25 / s)
+        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
+            flat[i] = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
+        elif m[1, 1] > m[2, 2]:
+            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
+            flat[i] = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
+        else:
+            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
+            flat[i] = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
+    return out
+
+
+def pose7_to_mat(p: np.ndarray) -> np.ndarray:
+    """(T, 7) [xyz, xyzw] to (T, 4, 4) in the dtype of ``p``."""
+    T = np.zeros(p.shape[:-1] + (4, 4), dtype=p.dtype)
+    T[..., :3, :3] = quat_to_matrix_np(p[..., 3:])
+    T[..., :3, 3] = p[..., :3]
+    T[..., 3, 3] = 1
+    return T
+
+
+def mat_to_pose7(T: np.ndarray) -> np.ndarray:
+    """(T, 4, 4) to (T, 7) [xyz, xyzw]."""
+    out = np.empty(T.shape[:-2] + (7,), dtype=T.dtype)
+    out[..., :3] = T[..., :3, 3]
+    out[..., 3:] = matrix_to_quat_np(T[..., :3, :3])
+    return out
+
+
+def _pose_keys(ws: dict) -> list[str]:
+    return [k for k in ws if k.endswith("gripper_pose")]
+
+
+def _extrinsic_keys(ws: dict) -> list[str]:
+    return [k for k in ws if k.endswith("_extrinsic")]
+
+
+# ----------------------------------------------------------------------------- transforms
+def center_shift(ws: dict) -> np.ndarray:
+    """Subtract the mean of [scene t=0 ; robot t=0] from everything; returns the shift (3,)."""
+    dtype = ws["scene_flows"].dtype
+    combined = np.concatenate([ws["scene_flows"][0], ws["robot_flows"][0]], axis=0)
+    shift = combined.mean(axis=0).astype(dtype)
+    ws["scene_flows"] -= shift
+    ws["robot_flows"] -= shift
+    for k in _pose_keys(ws):
+        ws[k][:, :3] -= shift
+    for k in _extrinsic_keys(ws):
+        E = ws[k]
+        E[:3, 3] = E[:3, 3] + E[:3, :3] @ shift
+    ws["__shift_amount__"] = ws.get("__shift_amount__", np.zeros(3, dtype)) - shift
+    return shift
+
+
+def _select_scene(ws: dict, idx: np.ndarray, n_before: int) -> None:
+    for k in list(ws):
+        v = ws[k]
+        if k.startswith("scene_") and isinstance(v, np.ndarray) and v.ndim >= 2 and v.shape[1] == n_before:
+            ws[k] = v[:, idx]
+
+
+def filter_within_bounds(ws: dict, bound: float = 3.0) -> int:
+    """Drop scene points outside the open box (-bound, bound)^3 at ANY step; returns the count
+    kept. Sets ``__out_of_bounds__`` when any point was dropped."""
+    f = ws["scene_flows"]
+    n = f.shape[1]
+    lo = np.asarray(-bound, dtype=f.dtype)
+    hi = np.asarray(bound, dtype=f.dtype)
+    keep = np.all((f > lo) & (f < hi), axis=(0, 2))
+    ws["__out_of_bounds__"] = bool(keep.sum() < n)
+    if not keep.all():
+        _select_scene(ws, np.nonzero(keep)[0], n)
+    if ws["scene_flows"].shape[1] == 0:
+        raise FormatError(f"sample {ws.get('__key__')!r}: no scene points left inside +-{bound} m")
+    return int(keep.sum())
+
+
+def voxel_select(points: np.ndarray, grid_size: float, *, rng: np.random.Generator | None) -> np.ndarray:
+    """Indices keeping one point per voxel of ``floor(p / grid_size)``, in the order of the
+    sorted FNV keys: the first point of each voxel (``rng is None``) or a random one of it.
+
+    Ties (points of one voxel) are ordered by a STABLE sort, i.e. "first" is the lowest input
+    index. The official code uses numpy's default (unstable) argsort, whose tie order depends on
+    the numpy version and CPU (AVX-512 sorts differ), so its pick within a voxel is not portable;
+    the voxels and their order are the same."""
+    if points.shape[0] == 0:
+        return np.zeros(0, dtype=np.int64)
+    grid = np.floor(points / np.asarray(grid_size, dtype=points.dtype)).astype(np.int64)
+    grid -= grid.min(axis=0)
+    keys = fnv_hash_rows(grid)
+    order = np.argsort(keys, kind="stable")
+    _, counts = np.unique(keys[order], return_counts=True)
+    starts = np.cumsum(np.insert(counts, 0, 0)[:-1])
+    if rng is None:
+        offsets = np.zeros_like(counts)
+    else:
+        offsets = rng.integers(0, counts.max(), size=counts.shape) % counts
+    return order[starts + offsets]
+
+
+def grid_sample(
+    ws: dict, grid_size: float, *, rng: np.random.Generator | None, indices: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Voxelise scene and robot points by their t = 0 positions (separately), applied to every
+    step. ``indices`` replaces the selection (scene, robot), e.g. to replay a recorded one."""
+    if indices is not None:
+        idx_s, idx_r = (np.asarray(i, dtype=np.int64) for i in indices)
+    else:
+        idx_s = voxel_select(ws["scene_flows"][0], grid_size, rng=rng)
+        idx_r = voxel_select(ws["robot_flows"][0], grid_size, rng=rng)
+    _select_scene(ws, idx_s, ws["scene_flows"].shape[1])
+    nr = ws["robot_flows"].shape[1]
+    for k in ("robot_flows", "robot_normals"):
+        if k in ws and ws[k].shape[1] == nr:
+            ws[k] = ws[k][:, idx_r]
+    return idx_s, idx_r
+
+
+def enforce_max_points(ws: dict, max_points: int, *, rs) -> np.ndarray | None:
+    """Subsample the scene to ``max_points`` without replacement (sorted indices) when above it.
+    ``rs`` has a ``choice`` (a ``RandomState`` for the official eval seeding, or a Generator)."""
+    ns = ws["scene_flows"].shape[1]
+    ws["__scene_exceeds_max__"] = bool(ns > max_points)
+    if ns <= max_points:
+        return None
+    idx = np.sort(rs.choice(ns, max_points, replace=False))
+    _select_scene(ws, idx, ns)
+    return idx
+
+
+def sphere_crop(
+    ws: dict,
+    rng: np.random.Generator,
+    *,
+    prob: float = 1.0,
+    min_radius: float = 0.10,
+    max_radius: float = 0.80,
+    buffer: float = 0.25,
+    num_candidates: int = 10,
+    max_num_spheres: int = 3,
+    max_scene_points: int = 12000,
+) -> int:
+    """Remove up to ``max_num_spheres`` balls of scene points far from the robot (the official
+    multi-sphere crop): at least one ball, then more while above ``max_scene_points``. Each ball
+    is centred on one of the ``num_candidates`` points farthest from any robot point, radius
+    ``clip(d - buffer, min_radius, max_radius)``, choosing the candidate that removes the most.
+    Returns the number of balls removed."""
+    from scipy.spatial import cKDTree
+
+    if rng.random() > prob:
+        return 0
+    robot_tree = cKDTree(ws["robot_flows"].reshape(-1, 3))
+    used = 0
+    while used < max_num_spheres and (used == 0 or ws["scene_flows"].shape[1] > max_scene_points):
+        pts0 = ws["scene_flows"][0]
+        d2r, _ = robot_tree.query(pts0, k=1)
+        cand = np.argsort(-d2r)[:num_candidates]
+        tree = cKDTree(pts0)
+        best, best_c, best_r = 0, None, None
+        for i in cand:
+            d = d2r[i]
+            if d <= buffer + min_radius:
+                continue
+            r = min(max_radius, max(min_radius, d - buffer))
+            cnt = len(tree.query_ball_point(pts0[i], r))
+            if cnt > best:
+                best, best_c, best_r = cnt, i, r
+        if best_c is None:
+            break
+        remove = np.asarray(tree.query_ball_point(pts0[best_c], best_r), dtype=np.int64)
+        if remove.size >= pts0.shape[0]:
+            break
+        keep = np.setdiff1d(np.arange(pts0.shape[0]), remove)
+        _select_scene(ws, keep, pts0.shape[0])
+        used += 1
+    return used
+
+
+def _apply_world_linear(ws: dict, A: np.ndarray, b: np.ndarray) -> None:
+    """x -> A x + b on poses and extrinsics (E_new = E @ W^-1), A orthogonal times a scale."""
+    dtype = ws["scene_flows"].dtype
+    W = np.eye(4, dtype=dtype)
+    W[:3, :3] = A
+    W[:3, 3] = b
+    Winv = np.linalg.inv(W.astype(np.float64)).astype(dtype)
+    for k in _extrinsic_keys(ws):
+        ws[k] = (ws[k] @ Winv).astype(dtype)
+
+
+def rotate_z(ws: dict, angle: float) -> None:
+    """Rotate the world by ``angle`` about the z axis through the centre of the scene's t = 0
+    bounding box (flows, normals, poses, extrinsics)."""
+    dtype = ws["scene_flows"].dtype
+    c, s = np.cos(angle).astype(dtype), np.sin(angle).astype(dtype)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=dtype)
+    xyz0 = ws["scene_flows"][0]
+    center = ((xyz0.min(0) + xyz0.max(0)) * 0.5).astype(dtype)
+    for k in ("scene_flows", "robot_flows"):
+        ws[k] = ((ws[k] - center) @ R.T + center).astype(dtype)
+    for k in ("scene_normals", "robot_normals"):
+        if k in ws:
+            ws[k] = (ws[k] @ R.T).astype(dtype)
+    for k in _pose_keys(ws):
+        M = pose7_to_mat(ws[k])
+        M[:, :3, :3] = R @ M[:, :3, :3]
+        M[:, :3, 3] = M[:, :3, 3] @ R.T + (center - R @ center)
+        ws[k] = mat_to_pose7(M)
+    _apply_world_linear(ws, R, center - R @ center)
+
+
+def scale(ws: dict, s: float) -> None:
+    """Scale the world uniformly by ``s`` about the origin."""
+    dtype = ws["scene_flows"].dtype
+    s = np.asarray(s, dtype=dtype)
+    for k in ("scene_flows", "robot_flows"):
+        ws[k] = ws[k] * s
+    for k in _pose_keys(ws):
+        ws[k][:, :3] *= s
+    for k in _extrinsic_keys(ws):
+        ws[k][:3, :3] *= 1.0 / s
+    if "__shift_amount__" in ws:
+        ws["__shift_amount__"] = ws["__shift_amount__"] * s
+
+
+def reflect(ws: dict, axis: int) -> None:
+    """Mirror the world across the plane ``axis = 0`` (x) or ``1`` (y); poses stay proper
+    (R' = S R S)."""
+    dtype = ws["scene_flows"].dtype
+    sign = np.ones(3, dtype=dtype)
+    sign[axis] = -1
+    S = np.diag(sign)
+    for k in ("scene_flows", "robot_flows", "scene_normals", "robot_normals"):
+        if k in ws:
+            ws[k] = ws[k] * sign
+    for k in _pose_keys(ws):
+        M = pose7_to_mat(ws[k])
+        M[:, :3, 3] = M[:, :3, 3] * sign
+        M[:, :3, :3] = S @ M[:, :3, :3] @ S
+        ws[k] = mat_to_pose7(M)
+    S4 = np.eye(4, dtype=dtype)
+    S4[:3, :3] = S
+    for k in _extrinsic_keys(ws):
+        ws[k] = ws[k] @ S4
+    if "__shift_amount__" in ws:
+        ws["__shift_amount__"] = ws["__shift_amount__"] * sign
+
+
+def chromatic_auto_contrast(colors: np.ndarray, rng: np.random.Generator, *, p: float = 0.2, blend: float = 0.2, min_range: float = 50.0) -> np.ndarray:
+    """Stretch each colour channel to [0, 255] using the t = 0 range, blended by ``blend``
+    (scaled down for near-uniform colours); the same mapping for every step. 0-255 floats."""
+    if rng.random() >= p:
+        return colors
+    t0 = colors[0].astype(np.float32)
+    lo = t0.min(0, keepdims=True)
+    hi = t0.max(0, keepdims=True)
+    rngc = hi - lo
+    eff = blend
+    if np.any(rngc < min_range):
+        eff = blend * float(np.min(np.clip(rngc / min_range, 0, 1)))
+    sc = 255.0 / np.where(rngc > 1e-8, rngc, 1.0)
+    c = colors.astype(np.float32)
+    out = (1 - eff) * c + eff * ((c - lo) * sc)
+    return np.clip(out, 0, 255).astype(colors.dtype)
+
+
+def chromatic_translation(colors: np.ndarray, rng: np.random.Generator, *, p: float = 0.95, ratio: float = 0.02) -> np.ndarray:
+    """Add one random RGB offset in +-255 * ratio to every point and step (0-255 floats)."""
+    if rng.random() >= p:
+        return colors
+    tr = (rng.random((1, 3)) - 0.5) * 255 * 2 * ratio
+    return np.clip(colors + tr, 0, 255).astype(colors.dtype)
+
+
+def chromatic_jitter(colors: np.ndarray, rng: np.random.Generator, *, p: float = 0.95, std: float = 0.02) -> np.ndarray:
+    """Add per-point Gaussian colour noise (std 255 * std), the same for every step."""
+    if rng.random() >= p:
+        return colors
+    noise = rng.standard_normal((colors.shape[1], 3)) * std * 255
+    return np.clip(colors + noise, 0, 255).astype(colors.dtype)
+
+
+def flow_derivatives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Velocity and acceleration of (T, N, 3) positions: forward difference at t = 0, central
+    ``(x[t+1] - x[t-1]) / 2`` inside, backward at the end; the same scheme on the velocity."""
+    def d(a: np.ndarray) -> np.ndarray:
+        out = np.zeros_like(a)
+        T = a.shape[0]
+        if T >= 2:
+            out[0] = a[1] - a[0]
+            if T >= 3:
+                out[1:-1] = (a[2:] - a[:-2]) / np.asarray(2.0, a.dtype)
+                out[-1] = a[-1] - a[-2]
+        return out
+
+    v = d(x)
+    a = d(v) if x.shape[0] >= 3 else np.zeros_like(x)
+    if x.shape[0] == 3:  # the official scheme has no interior acceleration for T = 3
+        a[1] = 0
+        a[2] = 0
+        a[0] = v[1] - v[0]
+    return v, a
+
+
+def nearest_distances(points: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    """(Ns,) distance from each point to the nearest of ``robot`` (Nr, 3); exact (KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    d, _ = cKDTree(robot).query(points)
+    return d

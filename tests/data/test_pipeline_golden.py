@@ -1,0 +1,82 @@
+"""Parity of `prepare_sample` (eval path) with the official pipeline (golden pipeline.pt)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from pwkit.data import PipelineConfig, prepare_sample
+
+VARIANTS = ["default_max_scene_points_12000", "max_scene_points_600"]
+
+
+def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool):
+    var = golden_pipeline["variants"][variant]
+    rec = var["record"]
+    surface = (rec["robot_flows_presampled"].numpy(), rec["robot_normals_presampled"].numpy())
+    vox = None
+    if replay_voxels:
+        vox = (rec["grid_sample_scene_indices"].numpy(), rec["grid_sample_robot_indices"].numpy())
+    out = prepare_sample(
+        golden_raw, train=False, seed=golden_pipeline["seed"], domains=["droid"], robot_surface=surface,
+        config=PipelineConfig(max_scene_points=var["max_scene_points"]), return_record=True,
+        voxel_indices=vox,
+    )  # fmt: skip
+    return out, out.pop("__record__"), var
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant):
+    """Every output field to 1e-5 given the official within-voxel picks (see test below)."""
+    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=True)
+    exp = var["output"]
+    assert set(out) == set(exp)
+    assert rec["camera_selection"] == list(var["record"]["camera_selection_expected"])
+    np.testing.assert_allclose(rec["shift_1"], var["record"]["shift_1"].numpy(), atol=1e-6)
+    np.testing.assert_allclose(rec["shift_2"], var["record"]["shift_2"].numpy(), atol=1e-6)
+    assert rec["n_after_bounds"] == var["record"]["n_after_bounds"]
+    if rec["enforce_max_indices"] is not None:
+        np.testing.assert_array_equal(rec["enforce_max_indices"], var["record"]["enforce_max_indices"].numpy())
+    for k, b in exp.items():
+        a = out[k]
+        if not isinstance(b, torch.Tensor):
+            assert a == b, k
+            continue
+        assert a.shape == b.shape and a.dtype == b.dtype, (k, a.shape, b.shape, a.dtype, b.dtype)
+        if b.dtype in (torch.bool, torch.uint8):
+            assert torch.equal(a, b), k
+        else:
+            diff = (a - b).abs()
+            assert diff.max() <= 1e-5, f"{k}: max diff {diff.max():.3g} at {np.unravel_index(int(diff.argmax()), diff.shape)}"
+
+
+@pytest.mark.parametrize("variant", VARIANTS[:1])
+def test_eval_voxel_grid_same_voxels(golden_pipeline, golden_raw, variant):
+    """Our own voxelisation keeps the same voxels in the same order. Within a voxel it takes the
+    lowest input index (a stable sort); the official unstable argsort's pick depends on the
+    numpy build (1.26 AVX-512 here), so the chosen point may differ."""
+    from pwkit.data import decode_sample
+
+    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=False)
+    gold = var["record"]
+    s = decode_sample(golden_raw)
+    cams = list(gold["camera_selection_expected"])
+    scene0 = np.concatenate([s[f"{c}_scene_flows"][0] for c in cams]) - rec["shift_1"]
+    robot0 = gold["robot_flows_presampled"][0].numpy() - rec["shift_1"]
+    for name, pts, ours, theirs in [
+        ("scene", scene0, rec["grid_sample_scene_indices"], gold["grid_sample_scene_indices"].numpy()),
+        ("robot", robot0, rec["grid_sample_robot_indices"], gold["grid_sample_robot_indices"].numpy()),
+    ]:
+        vox = np.floor(pts / np.float32(0.015)).astype(np.int64)
+        np.testing.assert_array_equal(vox[ours], vox[theirs], err_msg=name)
+    assert out["scene_features"].shape == var["output"]["scene_features"].shape
+    assert out["robot_features"].shape == var["output"]["robot_features"].shape
+
+
+def test_eval_is_deterministic(golden_pipeline, golden_raw):
+    a, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1], replay_voxels=False)
+    b, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1], replay_voxels=False)
+    for k in a:
+        if isinstance(a[k], torch.Tensor):
+            assert torch.equal(a[k], b[k]), k
