@@ -193,7 +193,8 @@ class PointWorldModel(nn.Module):
         self.config = dict(predictor_dim=self.channels, ptv3=ptv3 if isinstance(ptv3, str) else dict(ptv3),
                            domains=list(domains), scene_features_dim=int(ds), robot_features_dim=int(fr),
                            ptv3_patch_size=int(ptv3_patch_size), grid_size=float(grid_size),
-                           depth_threshold=float(depth_threshold))
+                           depth_threshold=float(depth_threshold),
+                           dinov3_config=None if dinov3_config is None else dict(dinov3_config))
         ptv3_cfg = resolve_ptv3_config(ptv3, self.channels, patch_size=ptv3_patch_size,
                                        shuffle_orders=shuffle_orders)
         ctx = torch.device(device) if device is not None else None
