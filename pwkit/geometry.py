@@ -245,7 +245,7 @@ def matrix_to_euler_xyz(R):
     torch = _torch()
     sb = (-R[..., 2, 0]).clamp(-1.0, 1.0)
     b = torch.asin(sb)
-    cb = torch.sqrt((R[..., 0, 0] ** 2 + R[..., 1, 0] ** 2))
+    cb = torch.sqrt(R[..., 0, 0] ** 2 + R[..., 1, 0] ** 2)
     lock = cb < 1e-7
     a = torch.atan2(R[..., 2, 1], R[..., 2, 2])
     c = torch.atan2(R[..., 1, 0], R[..., 0, 0])

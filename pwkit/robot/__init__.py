@@ -23,7 +23,7 @@ ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def franka_robotiq_2f85() -> Embodiment:
     """The DROID setup: Franka Panda with a Robotiq 2F-85 on ``panda_link8``.
 

@@ -151,7 +151,7 @@ class Embodiment:
             self.gripper_links: tuple[str, ...] | None = tuple(gripper_links)
         elif gripper_root is not None:
             self._check_link(gripper_root)
-            self.gripper_links = tuple(l for l in self.link_names if self._descends(l, gripper_root))
+            self.gripper_links = tuple(n for n in self.link_names if self._descends(n, gripper_root))
         else:
             self.gripper_links = None
 
@@ -394,7 +394,7 @@ class Embodiment:
             chosen = list(self.gripper_links)
         else:
             chosen = list(self.link_names)
-        chosen = [l for l in chosen if meshes.get(l)]
+        chosen = [name for name in chosen if meshes.get(name)]
         if not chosen:
             raise AssetError(f"{self.name}: none of the selected links has visual geometry")
 

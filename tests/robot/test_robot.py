@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import numpy as np
 import pytest
 import torch
@@ -82,7 +81,7 @@ def test_mimic_expansion_follows_urdf_tags(emb):
     assert all(m.driver == "finger_joint" for m in emb.mimic.values())
     q = np.array([*PANDA_HOME, 0.5])
     full = emb.expand_joints(q)
-    by_name = dict(zip(emb.all_joint_names, full))
+    by_name = dict(zip(emb.all_joint_names, full, strict=True))
     for joint, mult in expected.items():
         assert by_name[joint] == pytest.approx(0.5 * mult)
     assert by_name["panda_joint4"] == pytest.approx(PANDA_HOME[3])
@@ -107,7 +106,7 @@ def test_sample_surface_counts_links_and_normals(emb):
     assert len(s) == 500 and s.points.shape == (500, 3) and s.normals.shape == (500, 3)
     assert s.points.dtype == np.float32
     assert set(s.link_names) <= set(emb.gripper_links)
-    assert not any(l.startswith("panda_") for l in s.link_names)  # no arm points
+    assert not any(n.startswith("panda_") for n in s.link_names)  # no arm points
     np.testing.assert_allclose(np.linalg.norm(s.normals, axis=-1), 1.0, atol=1e-5)
     assert np.all(np.diff(s.link_index) >= 0)  # grouped by link
     # the base housing is by far the largest surface
