@@ -86,7 +86,62 @@ def model_contract_of(model: torch.nn.Module) -> dict:
             return dict(_mc.build_contract(model))
     except ImportError:
         pass
-    return dict(getattr(model, "model_contract", {}) or {})
+    if getattr(model, "model_contract", None):
+        return dict(model.model_contract)
+    cfg = getattr(model, "config", None)
+    if isinstance(cfg, dict) and "predictor_dim" in cfg:
+        ptv3 = cfg.get("ptv3")
+        return {
+            "ptv3_size": ptv3 if isinstance(ptv3, str) else "custom",
+            "ptv3_patch_size": int(cfg.get("ptv3_patch_size", 256)),
+            "predictor_dim": int(cfg["predictor_dim"]),
+            "max_scene_points": int(cfg.get("max_scene_points", 12000)),
+            "max_robot_points": int(cfg.get("max_robot_points", 500)),
+            "grid_size": float(cfg.get("grid_size", 0.015)),
+            "depth_threshold": float(cfg.get("depth_threshold", 0.003)),
+            "norm_stats_path": str(cfg.get("norm_stats_path", "stats/" + "_".join(cfg.get("domains", ["droid"])))),
+            "train_min_num_cameras": 1,
+            "train_max_num_cameras": 3,
+            "eval_min_num_cameras": 2,
+            "eval_max_num_cameras": 2,
+        }
+    return {}
+
+
+def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", shuffle_orders: bool = False):
+    """Rebuild a PointWorld model from a trainer checkpoint and load its weights (strict).
+
+    The architecture comes from ``args.pwkit_model_config`` (written by pwkit's trainer), or
+    else from the official ``model_contract`` (released sizes) and ``data_contract`` domains.
+
+    Returns:
+        (model in eval mode, the checkpoint dict).
+    """
+    from pwkit.model.pointworld import build_model
+
+    ck = load_checkpoint(path)
+    args = ck.get("args")
+    cfg = dict(getattr(args, "pwkit_model_config", None) or {}) if args is not None else {}
+    if cfg:
+        cfg = dict(cfg)
+        size = cfg.pop("ptv3")
+        dim = cfg.pop("predictor_dim")
+        domains = cfg.pop("domains")
+        for k in ("max_scene_points", "max_robot_points", "norm_stats_path"):
+            cfg.pop(k, None)
+    else:
+        mc, dc = ck.get("model_contract") or {}, ck.get("data_contract") or {}
+        if "ptv3_size" not in mc or "domains" not in dc:
+            raise FormatError(f"{str(path)!r}: no pwkit_model_config and no model_contract/data_contract to rebuild from")
+        size, dim, domains = mc["ptv3_size"], int(mc["predictor_dim"]), list(dc["domains"])
+        cfg = {"ptv3_patch_size": int(mc.get("ptv3_patch_size", 256)), "grid_size": float(mc.get("grid_size", 0.015)),
+               "depth_threshold": float(mc.get("depth_threshold", 0.003))}
+    model = build_model(size, dim, domains, shuffle_orders=shuffle_orders, **cfg)
+    missing = set(model.state_dict()) ^ set(ck["model"])
+    if missing:
+        raise FormatError(f"{str(path)!r}: state dict keys differ from the rebuilt model: {sorted(missing)[:10]}")
+    model.load_state_dict(ck["model"], strict=True)
+    return model.to(device).eval(), ck
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:

@@ -470,6 +470,9 @@ class Trainer:
     def _args_namespace(self) -> argparse.Namespace:
         cfg = asdict(self.config)
         ns = {**{k: v for k, v in cfg.items()}, "base_lr": self.config.lr, "grad_clip_max_norm": self.config.grad_clip}
+        mcfg = getattr(self.core_model, "config", None)
+        if isinstance(mcfg, dict):
+            ns["pwkit_model_config"] = dict(mcfg)
         ns.update(self.extra_args)
         ns["domains"] = list(self.data_domains)
         return argparse.Namespace(**ns)
