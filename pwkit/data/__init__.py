@@ -40,6 +40,7 @@ _LAZY = {
     "WdsClipDataset": "._loader",
     "make_dataloader": "._loader",
     "synthetic_clip": "._synthetic",
+    "synthetic_robot_surface": "._synthetic",
 }
 
 

@@ -209,7 +209,7 @@ def prepare_sample(
     train: bool,
     seed: int,
     domains: Sequence[str] = ("droid",),
-    robot_surface: tuple[np.ndarray, np.ndarray] | None = None,
+    robot_surface: tuple[np.ndarray, np.ndarray] | Any | None = None,
     config: PipelineConfig | None = None,
     domain: str | None = None,
     return_record: bool = False,
@@ -227,7 +227,8 @@ def prepare_sample(
         domains: the model's domains; when ``"behavior"`` is among them the bimanual layouts
             (robot 17, scene 42 features) are used.
         robot_surface: optional ``(points, normals)``, each (T, Nr, 3) float32 in the world
-            frame, instead of sampling 500 points on `pwkit.robot.franka_robotiq_2f85`.
+            frame, instead of sampling 500 points on `pwkit.robot.franka_robotiq_2f85`; or a
+            callable ``raw -> (points, normals)``.
         config: pipeline knobs (default: the released values).
         domain: the sample's domain (default: ``raw["__domain__"]`` or detected).
         return_record: also return intermediate values (``out["__record__"]``) for debugging.
@@ -265,6 +266,8 @@ def prepare_sample(
         rs_cam = np.random.RandomState(X.stable_seed(int(seed), key, "cam"))
 
     # --- robot points (world frame) ---
+    if callable(robot_surface):
+        robot_surface = robot_surface(raw)
     if robot_surface is not None:
         rp, rn = (np.array(a, dtype=np.float32, copy=True) for a in robot_surface)
         if rp.ndim != 3 or rp.shape[-1] != 3 or rp.shape != rn.shape:

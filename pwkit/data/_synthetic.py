@@ -113,3 +113,26 @@ def synthetic_clip(
     pose[:, 3] = 1.0  # 180 deg about x: wrist z pointing down
     s[K.GRIPPER_POSE] = pose
     return s
+
+
+def synthetic_robot_surface(sample: dict, *, n: int = 120, rng: np.random.Generator | int | None = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Stand-in robot points: a 4 x 8 x 6 cm box below the wrist pose of each step (world frame).
+
+    Returns ``(points, normals)`` each (T, n, 3) float32, usable as ``robot_surface=`` of
+    `pwkit.data.prepare_sample` when no robot model is installed.
+    """
+    from ._transforms import pose7_to_mat
+
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    half = np.array([0.02, 0.04, 0.03])
+    face = rng.integers(0, 6, n)
+    local = rng.uniform(-1, 1, (n, 3)) * half
+    axis, sign = face // 2, np.where(face % 2 == 0, -1.0, 1.0)
+    local[np.arange(n), axis] = sign * half[axis]
+    nrm = np.zeros((n, 3))
+    nrm[np.arange(n), axis] = sign
+    local[:, 2] += 0.12  # below the wrist, along its z axis (towards the fingers)
+    P = pose7_to_mat(np.asarray(sample[K.GRIPPER_POSE], np.float64))
+    pts = np.einsum("tij,nj->tni", P[:, :3, :3], local) + P[:, None, :3, 3]
+    nr = np.einsum("tij,nj->tni", P[:, :3, :3], nrm)
+    return pts.astype(np.float32), nr.astype(np.float32)
