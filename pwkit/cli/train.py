@@ -1,0 +1,132 @@
+"""``pwkit train``: train a PointWorld model on WebDataset shards (single process or torchrun DDP).
+
+Usage:
+    pwkit train --data data/samples/wds --preset tiny --out runs/tiny --steps 300
+    torchrun --nproc_per_node 2 -m pwkit.cli train --data ... --preset tiny --out runs/ddp
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+NAME = "train"
+HELP = "train a PointWorld model (presets tiny/small/base/large) on WebDataset shards"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", action="append", required=True, metavar="WDS_DIR",
+                   help="WDS root with <split>/ shards (repeat to mix several data sets)")
+    p.add_argument("--mix", type=float, nargs="+", default=None, help="sampling weight of each --data")
+    p.add_argument("--split", default="train", help="training split directory (default: train)")
+    p.add_argument("--eval-split", default=None, help="evaluate on this split during and after training")
+    p.add_argument("--eval-every", type=int, default=0, help="evaluate every N batches (0: only at the end)")
+    p.add_argument("--eval-batches", type=int, default=None, help="limit evaluation to N batches")
+    p.add_argument("--preset", default="tiny", help="model preset: tiny, small, base, large")
+    p.add_argument("--domains", default="droid", help="comma-separated model domains (default: droid)")
+    p.add_argument("--norm-stats", default=None, metavar="JSON",
+                   help="norm_stats.json; default: computed from the training split and saved in --out")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, metrics.jsonl, metrics.csv)")
+    p.add_argument("--steps", type=int, default=None, help="number of batches (default: the preset's)")
+    p.add_argument("--batch-size", type=int, default=None, help="samples per batch and process")
+    p.add_argument("--lr", type=float, default=None, help="AdamW learning rate (default: the preset's)")
+    p.add_argument("--weight-decay", type=float, default=1e-2)
+    p.add_argument("--grad-clip", type=float, default=5.0)
+    p.add_argument("--max-scene-points", type=int, default=None, help="scene point cap (default: the preset's)")
+    p.add_argument("--max-samples", type=int, default=None, help="use at most N training samples per epoch")
+    p.add_argument("--cache", action="store_true", help="prepare the training samples once and keep them")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--deterministic", action="store_true", help="deterministic algorithms")
+    p.add_argument("--resume", default=None, metavar="CKPT|auto",
+                   help="resume from a checkpoint ('auto': <out>/model-last.pt when it exists)")
+    p.add_argument("--save-every", type=int, default=0, help="save model-last.pt every N batches")
+    p.add_argument("--log-every", type=int, default=10)
+    p.add_argument("--device", default=None, help="cpu or cuda (default: cuda when available)")
+    p.add_argument("--amp", default="auto", choices=["auto", "bf16", "off"], help="bf16 autocast (CUDA only)")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads")
+    p.add_argument("--tensorboard", action="store_true", help="also log to TensorBoard (if installed)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _norm_stats(args, domains, pipeline_config, out: Path) -> dict:
+    if args.norm_stats:
+        return json.loads(Path(args.norm_stats).read_text())
+    from pwkit import data as pdata
+    from pwkit.train.data import WdsBatches
+
+    src = WdsBatches(args.data, args.split, domains, batch_size=1, train=False, seed=args.seed,
+                     max_samples=args.max_samples, pipeline_config=pipeline_config)
+    stats = pdata.compute_norm_stats(src.samples()).to_json()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "norm_stats.json").write_text(json.dumps(stats, indent=1))
+    return stats
+
+
+def run(args: argparse.Namespace) -> int:
+    import torch
+
+    from pwkit.errors import ConfigError
+    from pwkit.train import ddp
+    from pwkit.train.data import WdsBatches
+    from pwkit.train.evaluate import evaluate
+    from pwkit.train.presets import get_preset, make_model
+    from pwkit.train.trainer import TrainConfig, Trainer
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    device = ddp.init_from_env(args.device)
+    preset = get_preset(args.preset)
+    domains = [d.strip() for d in args.domains.split(",") if d.strip()]
+    out = Path(args.out)
+    max_points = args.max_scene_points or preset.max_scene_points
+    from pwkit.data import PipelineConfig
+
+    pcfg = PipelineConfig(max_scene_points=max_points)
+    stats = _norm_stats(args, domains, pcfg, out) if ddp.is_main_process() else None
+    if ddp.is_distributed():
+        box = [stats]
+        torch.distributed.broadcast_object_list(box, src=0)
+        stats = box[0]
+    torch.manual_seed(args.seed)
+    model = make_model(preset, domains, norm_stats=stats)
+    bs = args.batch_size or preset.batch_size
+    train_src = WdsBatches(args.data, args.split, domains, batch_size=bs, train=True, seed=args.seed, mix=args.mix,
+                           rank=ddp.rank(), world_size=ddp.world_size(), max_samples=args.max_samples,
+                           cache=args.cache, pipeline_config=pcfg)
+    eval_fn = None
+    if args.eval_split:
+        eval_src = WdsBatches(args.data, args.eval_split, domains, batch_size=bs, train=False, seed=42,
+                              cache=True, pipeline_config=pcfg)
+
+        def eval_fn(trainer):
+            m = trainer.core_model
+            m.eval()
+            return evaluate(lambda b: m(b, training=False), eval_src, split=args.eval_split, domains=domains,
+                            norm_mean=trainer.norm_mean, norm_var=trainer.norm_var, device=trainer.device,
+                            baselines=False, max_batches=args.eval_batches)
+
+    cfg = TrainConfig(lr=args.lr or preset.lr, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
+                      max_steps=args.steps or preset.max_steps, amp=args.amp, seed=args.seed,
+                      deterministic=args.deterministic, log_every=args.log_every, save_every=args.save_every,
+                      eval_every=args.eval_every, out_dir=str(out), exp_name=out.name,
+                      progress=not args.no_progress, tensorboard=args.tensorboard)
+    trainer = Trainer(model, cfg, device=device, eval_fn=eval_fn,
+                      args={"preset": preset.name, "max_scene_points": max_points, "batch_size": bs,
+                            "data_dirs": [str(d) for d in args.data], "seed": args.seed})
+    resume = args.resume
+    if resume == "auto":
+        resume = str(out / "model-last.pt") if (out / "model-last.pt").exists() else None
+    if resume:
+        if not Path(resume).exists():
+            raise ConfigError(f"--resume {resume!r}: no such checkpoint")
+        trainer.load(resume)
+    rows = trainer.fit(train_src)
+    if ddp.is_main_process():
+        last = rows[-1] if rows else {}
+        print(json.dumps({"out": str(out), "batch_count": trainer.batch_count, "step": trainer.step,
+                          "loss": last.get("loss"), "skipped": trainer.skipped_total}))
+    trainer.close()
+    if ddp.is_distributed():
+        torch.distributed.destroy_process_group()
+    return 0
