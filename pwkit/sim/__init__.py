@@ -16,6 +16,8 @@ import importlib
 
 from pwkit.sim._backend import render_backend, select_gl_backend
 
+select_gl_backend()
+
 _LAZY = {
     "SceneSpec": "_scene",
     "SceneConfig": "_scene",

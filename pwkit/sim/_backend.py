@@ -1,8 +1,10 @@
 """Headless OpenGL backend selection for MuJoCo rendering.
 
 MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is first imported. :func:`select_gl_backend`
-therefore runs before that import: it keeps a value the user set, otherwise it probes EGL in a
-short subprocess and falls back to OSMesa. The choice is reported by :func:`render_backend`.
+therefore runs when ``pwkit.sim`` is imported, before that import: it keeps a value the user
+set, otherwise picks EGL when ``libEGL`` can be loaded and OSMesa when only ``libOSMesa`` can
+(``probe=True`` instead tries each in a short subprocess). The choice is reported by
+:func:`render_backend`.
 """
 
 from __future__ import annotations
@@ -26,11 +28,29 @@ def _probe(backend: str) -> bool:
     return res.returncode == 0
 
 
-def select_gl_backend() -> str:
+def _loadable(name: str) -> bool:
+    import ctypes
+    import ctypes.util
+
+    lib = ctypes.util.find_library(name)
+    for cand in ([lib] if lib else []) + [f"lib{name}.so.1", f"lib{name}.so"]:
+        try:
+            ctypes.CDLL(cand)
+            return True
+        except OSError:
+            continue
+    return False
+
+
+def select_gl_backend(*, probe: bool = False) -> str:
     """Choose ``MUJOCO_GL`` (egl, then osmesa) unless it is already set; return the choice.
 
     A value already in the environment is kept as is. When ``mujoco`` was imported before this
     call, whatever it picked stays in force and is returned.
+
+    Args:
+        probe: create a tiny context of each backend in a subprocess (about a second) instead
+            of only checking that its library loads.
     """
     global _CHOSEN
     if _CHOSEN is not None:
@@ -41,8 +61,8 @@ def select_gl_backend() -> str:
         _CHOSEN = os.environ.get("MUJOCO_GL", "glfw")
     else:
         _CHOSEN = "osmesa"
-        for backend in ("egl", "osmesa"):
-            if _probe(backend):
+        for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+            if _probe(backend) if probe else _loadable(lib):
                 _CHOSEN = backend
                 break
         os.environ["MUJOCO_GL"] = _CHOSEN

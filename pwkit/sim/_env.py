@@ -316,7 +316,14 @@ class TabletopEnv:
 
         key = (width, height)
         if key not in self._renderers:
-            self._renderers[key] = mujoco.Renderer(self.model, height=height, width=width)
+            try:
+                self._renderers[key] = mujoco.Renderer(self.model, height=height, width=width)
+            except mujoco.FatalError as e:
+                raise ConfigError(
+                    f"MUJOCO_GL={self.backend!r}: cannot create an OpenGL context ({e}). Set "
+                    "MUJOCO_GL=egl (or osmesa) before anything imports mujoco, or import "
+                    "pwkit.sim first so it can choose"
+                ) from e
         return self._renderers[key]
 
     def render(

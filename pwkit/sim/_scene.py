@@ -164,7 +164,7 @@ class SceneConfig:
     """Stereo baseline of the external cameras, m (DROID's ZED 2: 0.12)."""
     wrist_baseline: float = 0.063
     """Stereo baseline of the wrist camera, m (ZED mini: 0.063)."""
-    fovy_deg: float = 55.0
+    fovy_deg: float = 50.0
     """Vertical field of view of the external cameras, degrees."""
     camera_jitter: float = 0.05
     """Uniform jitter of the external camera positions, m."""
@@ -199,7 +199,7 @@ def default_cameras(
     rng = as_rng(rng)
     cams = []
     for name, side in (("ext1", 1.0), ("ext2", -1.0)):
-        pos = np.array([0.52, 0.62 * side, 0.45]) + rng.uniform(-1, 1, 3) * config.camera_jitter
+        pos = np.array([0.52, 0.52 * side, 0.4]) + rng.uniform(-1, 1, 3) * config.camera_jitter
         target = np.array([0.52, 0.0, 0.0]) + rng.uniform(-1, 1, 3) * np.array([0.05, 0.05, 0.02])
         R = look_at_cv(pos, target)
         q = matrix_to_quat_wxyz(R)
@@ -419,8 +419,14 @@ def _add_drawer(spec, world, o: ObjectSpec, mat: str) -> None:
     ex.bodyname2 = dr.name
 
 
-def build_spec(scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720)):
-    """Compose the scene as an ``mujoco.MjSpec`` (not compiled). See :func:`build_model`."""
+def build_spec(
+    scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720), render_max_faces: int | None = 3000
+):
+    """Compose the scene as an ``mujoco.MjSpec`` (not compiled). See :func:`build_model`.
+
+    ``render_max_faces`` decimates robot meshes above that many triangles (cached on disk) for
+    render speed; None keeps the original meshes.
+    """
     import mujoco
 
     spec = mujoco.MjSpec()
@@ -484,6 +490,15 @@ def build_spec(scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720)):
         j.armature = 0.1
         j.frictionloss = 0.0
     grip = mujoco.MjSpec.from_file(str(robotiq_xml()))
+    if render_max_faces:
+        from pwkit.sim._meshes import decimate_spec_meshes
+
+        for sub in (panda, grip):
+            decimate_spec_meshes(sub, max_faces=render_max_faces)
+        for mat in panda.materials:  # decimated meshes carry no UVs: drop the texture
+            if mat.name == "panda":
+                mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = ""
+                mat.rgba = [0.92, 0.92, 0.92, 1.0]
     link8 = panda.body("panda_link8")
     mount = link8.add_frame()
     mount.pos = [0, 0, GRIPPER_MOUNT_Z]
@@ -575,7 +590,9 @@ def _cv_rotation(c: CameraSpec) -> np.ndarray:
     return quat_wxyz_to_matrix(np.array([q[3], q[0], q[1], q[2]]))
 
 
-def build_model(scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720)):
+def build_model(
+    scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720), render_max_faces: int | None = 3000
+):
     """Compile a scene.
 
     Returns:
@@ -583,7 +600,7 @@ def build_model(scene: SceneSpec, *, offscreen: tuple[int, int] = (1280, 720)):
     """
     import mujoco
 
-    spec = build_spec(scene, offscreen=offscreen)
+    spec = build_spec(scene, offscreen=offscreen, render_max_faces=render_max_faces)
     with _quiet():
         model = spec.compile()
     return model, _model_info(model, scene)

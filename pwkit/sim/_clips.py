@@ -1,0 +1,91 @@
+"""PointWorld training clips (the released DROID-domain raw-sample layout) from recordings.
+
+A clip is 11 frames at 7.5 Hz: recording frames ``start, start + 2, ..., start + 20`` of a
+15 Hz recording. Each camera contributes ground-truth tracks (:func:`compute_tracks`) and its
+first-frame RGB-D; clip-level robot state comes from the simulator. Keys, dtypes and shapes
+follow ``pwkit.data._keys`` (the released format): ``camera_{i}_scene_flows`` (11, N, 3)
+float16, ``..._scene_colors`` uint8, ``..._scene_normals`` int8 (x127), ``..._scene_visibility``
+and ``..._scene_depth_valid_mask`` bool (11, N), ``..._initial_rgb`` (180, 320, 3) uint8,
+``..._initial_depth`` (180, 320) uint16 mm, ``..._intrinsic`` (3, 3) and ``..._extrinsic``
+(4, 4, world-to-camera) float32; ``joint_positions`` (11, 7), ``gripper_positions`` (11,)
+finger_joint rad, ``gripper_open`` (11, 1) bool (= gripper_positions < 0.1) and ``gripper_pose``
+(11, 7) panda_link8 ``[x, y, z, qx, qy, qz, qw]``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pwkit.errors import ConfigError
+from pwkit.sim._gt import compute_tracks
+from pwkit.sim._math import T_to_pose7
+from pwkit.sim._scene import as_rng
+
+CLIP_FRAMES = 11
+CLIP_HZ = 7.5
+GRIPPER_OPEN_BELOW = 0.1
+
+
+def clip_frames(start: int, rec_hz: float = 15.0) -> np.ndarray:
+    """Recording frame indices (11,) of a clip starting at ``start``."""
+    stride = int(round(rec_hz / CLIP_HZ))
+    return start + stride * np.arange(CLIP_FRAMES)
+
+
+def clip_starts(n_frames: int, *, every: int = 10, rec_hz: float = 15.0) -> list[int]:
+    """Start frames of clips that fit in ``n_frames``, one every ``every`` frames."""
+    last = int(clip_frames(0, rec_hz)[-1])
+    return list(range(0, n_frames - last, every))
+
+
+def build_clip(
+    rec,
+    start: int,
+    *,
+    key: str,
+    cameras=("ext1_left", "ext2_left"),
+    voxel: float = 0.01,
+    max_points: int = 2000,
+    rng=None,
+) -> dict:
+    """One raw sample (see module docstring) from recording ``rec`` starting at ``start``.
+
+    Cameras are stored as ``camera_0``, ``camera_1``, ... in the order given.
+    """
+    rng = as_rng(rng)
+    frames = clip_frames(start, rec.hz)
+    if frames[-1] >= rec.n_frames:
+        raise ConfigError(
+            f"clip start {start}: needs recording frames up to {frames[-1]}, the recording has "
+            f"{rec.n_frames}"
+        )
+    s: dict = {"__key__": key}
+    for i, cam in enumerate(cameras):
+        gt = compute_tracks(rec, cam, frames, voxel=voxel, max_points=max_points, rng=rng)
+        p = f"camera_{i}_"
+        s[p + "scene_flows"] = gt.points.astype(np.float16)
+        s[p + "scene_colors"] = np.broadcast_to(gt.colors, gt.points.shape).astype(np.uint8)
+        s[p + "scene_normals"] = np.clip(np.rint(gt.normals * 127), -127, 127).astype(np.int8)
+        s[p + "scene_visibility"] = gt.visibility
+        s[p + "scene_depth_valid_mask"] = gt.depth_valid
+        s[p + "initial_rgb"] = np.ascontiguousarray(rec.rgb[cam][start], dtype=np.uint8)
+        d = rec.depth[cam][start]
+        s[p + "initial_depth"] = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+        s[p + "intrinsic"] = rec.K[cam].astype(np.float32)
+        s[p + "extrinsic"] = rec.T_cam_world[cam][start].astype(np.float32)
+    q = rec.q[frames]
+    s["joint_positions"] = q[:, :7].astype(np.float32)
+    s["gripper_positions"] = q[:, 7].astype(np.float32)
+    s["gripper_open"] = (q[:, 7:8] < GRIPPER_OPEN_BELOW)
+    s["gripper_pose"] = T_to_pose7(rec.T_world_link8[frames]).astype(np.float32)
+    return s
+
+
+def build_clips(rec, starts, *, uuid: str, rng=None, **kw) -> list[dict]:
+    """Clips of ``rec`` at ``starts``; keys ``f"{uuid}-{start}:{end}"`` (end = last frame)."""
+    rng = as_rng(rng)
+    out = []
+    for st in starts:
+        end = int(clip_frames(st, rec.hz)[-1])
+        out.append(build_clip(rec, st, key=f"{uuid}-{st}:{end}", rng=rng, **kw))
+    return out

@@ -1,0 +1,364 @@
+"""The sample data set: simulated DROID-format episodes and ground-truth training clips.
+
+``generate_samples(out, seed=N)`` writes, deterministically from the seed:
+
+- ``out/droid/<lab>/success/<date>/<stamp>/``: K DROID raw episodes (two external ZED stereo
+  cameras + wrist, 15 Hz, MP4 left and side-by-side stereo, ZED ``.conf`` per serial, metadata
+  extrinsics with seeded calibration noise, ``ground_truth.json`` + ``ground_truth.npz``);
+- ``out/wds/{train,test}/``: M PointWorld training clips as WebDataset shards (released naming,
+  ``metadata_rank0.json``), split by scene so no scene is in both;
+- ``out/MANIFEST.json``: what was generated, from which seed, sizes and timings.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import time
+import uuid as _uuid
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pwkit.errors import ConfigError
+from pwkit.sim._math import axis_angle_to_matrix, inv_T, make_T
+from pwkit.sim._scene import as_rng
+
+#: Skill mix for training clips (drawer skills are used only where a drawer exists).
+SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
+
+
+@dataclass(frozen=True)
+class SampleConfig:
+    """Sizes of a generated sample set."""
+
+    episodes: int = 1
+    """DROID-format episodes under ``droid/``."""
+    clips: int = 64
+    """Training clips under ``wds/`` (train + test)."""
+    test_fraction: float = 0.25
+    """Share of scenes whose clips go to ``test``."""
+    clips_per_scene: int = 4
+    """At most this many clips per simulated scene (one every ``clip_every`` frames)."""
+    clip_every: int = 10
+    """Frames between clip starts within one recording (15 Hz frames)."""
+    max_points: int = 1024
+    """Tracks per camera and clip (after the 1 cm voxel pick)."""
+    voxel: float = 0.01
+    """Voxel size of the per-camera track subsampling, m."""
+    video_size: tuple[int, int] = (640, 360)
+    """(W, H) of the DROID MP4s."""
+    calib_noise_m: float = 0.03
+    """Translation error of the metadata calibration, m (exact norm, random direction)."""
+    calib_noise_deg: float = 3.0
+    """Rotation error of the metadata calibration, degrees (exact angle, random axis)."""
+    samples_per_shard: int = 64
+    """Clips per WDS tar."""
+    episode_skills: tuple[str, ...] = ("grasp_lift",)
+    """Skills run in sequence in each DROID episode (3-5 s each)."""
+
+    def __post_init__(self) -> None:
+        if self.episodes < 0 or self.clips < 0:
+            raise ConfigError(f"SampleConfig: episodes/clips must be >= 0, got {self.episodes!r}/{self.clips!r}")
+        if not 0.0 <= self.test_fraction < 1.0:
+            raise ConfigError(f"SampleConfig.test_fraction: expected in [0, 1), got {self.test_fraction!r}")
+
+
+def _uuid_from(rng: np.random.Generator) -> str:
+    return str(_uuid.UUID(bytes=rng.bytes(16), version=4))
+
+
+def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.ndarray:
+    """``T`` with a rotation error of exactly ``deg`` and a translation error of exactly ``m``."""
+    axis = rng.normal(size=3)
+    dirn = rng.normal(size=3)
+    R = axis_angle_to_matrix(axis, np.deg2rad(deg)) @ T[:3, :3]
+    t = T[:3, 3] + dirn / np.linalg.norm(dirn) * m
+    return make_T(R, t)
+
+
+def _pick_skill(env, rng: np.random.Generator) -> str:
+    names = [k for k in SKILL_WEIGHTS if k != "open_drawer" or env.info.drawer_joint_qpos is not None]
+    loose = [o for o in env.scene.objects if o.kind != "drawer"]
+    if not loose:
+        names = [k for k in names if k in ("open_drawer", "reach")]
+    w = np.array([SKILL_WEIGHTS[k] for k in names])
+    return str(rng.choice(names, p=w / w.sum()))
+
+
+def _plan(env, skill: str, rng: np.random.Generator):
+    from pwkit.sim._skills import make_skill_plan
+
+    plan = make_skill_plan(env, skill, rng)
+    if plan.ik_error > 0.01:
+        return None
+    return plan
+
+
+# ---------------------------------------------------------------------------------------------
+# training clips
+
+
+def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConfig(), log=None):
+    """Yield ``(split, raw_sample)`` for ``n_clips`` clips over freshly sampled scenes."""
+    from pwkit.sim._clips import build_clips, clip_frames, clip_starts
+    from pwkit.sim._env import TabletopEnv
+    from pwkit.sim._record import record_episode
+
+    rng = np.random.default_rng([seed, 1])
+    env = None
+    made = 0
+    scene_i = 0
+    test_every = int(round(1 / config.test_fraction)) if config.test_fraction > 0 else 0
+    try:
+        while made < n_clips:
+            scene_seed = int(rng.integers(2**31))
+            srng = np.random.default_rng(scene_seed)
+            if env is None:
+                env = TabletopEnv(seed=scene_seed)
+            else:
+                env.reset(scene_seed)
+            skill = _pick_skill(env, srng)
+            plan = _plan(env, skill, srng)
+            scene_i += 1
+            if plan is None:
+                continue
+            n = len(plan.q_targets) + 1
+            starts = clip_starts(n, every=config.clip_every)[: config.clips_per_scene]
+            starts = starts[: n_clips - made]
+            if not starts:
+                continue
+            need = sorted({int(f) for s in starts for f in clip_frames(s)})
+            rec = record_episode(env, plan.q_targets, rgb_frames=starts, depth_frames=need)
+            split = "test" if test_every and scene_i % test_every == 0 else "train"
+            uid = _uuid_from(srng)
+            for s in build_clips(rec, starts, uuid=uid, rng=srng, voxel=config.voxel, max_points=config.max_points):
+                made += 1
+                yield split, s
+            if log:
+                log(f"scene {scene_i}: {skill} -> {made}/{n_clips} clips")
+    finally:
+        if env is not None:
+            env.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# DROID episodes
+
+
+def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
+    """Simulate one DROID episode; returns ``(DroidEpisode, ground_truth, arrays, lab_path)``."""
+    from pwkit.data.droid import DroidCamera, DroidEpisode, pose_to_droid6
+    from pwkit.robot import DROID_GRIPPER_TO_FINGER_JOINT
+    from pwkit.sim._env import TabletopEnv
+    from pwkit.sim._gt import compute_tracks
+    from pwkit.sim._record import record_episode
+
+    rng = np.random.default_rng([seed, 2])
+    vw, vh = config.video_size
+    with TabletopEnv(seed=int(rng.integers(2**31))) as env:
+        q_all = []
+        plans = []
+        for skill in config.episode_skills:
+            if skill == "open_drawer" and env.info.drawer_joint_qpos is None:
+                skill = "push"
+            plan = _plan(env, skill, rng)
+            if plan is None:
+                raise ConfigError(f"episode skill {skill!r} has no IK solution in scene seed {seed}")
+            plans.append(plan)
+            q_all.append(plan.q_targets)
+        q_targets = np.concatenate(q_all)  # planned from the same start; fine for one skill
+        gt_cams = ("ext1_left", "ext2_left", "wrist_left")
+        eyes = [f"{c}_{e}" for c in ("ext1", "ext2", "wrist") for e in ("left", "right")]
+        rec = record_episode(env, q_targets, cameras=gt_cams, rgb_frames=[0], video_eyes=eyes,
+                             video_size=config.video_size)
+        scene = env.scene
+        serial = {c.name: c.serial for c in scene.cameras}
+        baseline = {c.name: c.baseline for c in scene.cameras}
+        T_l8_wrist = inv_T(rec.T_world_link8[0]) @ inv_T(rec.video_T_cam_world["wrist_left"][0])
+        T = rec.n_frames
+        cams = {}
+        truth_cams = {}
+        arrays: dict[str, np.ndarray] = {}
+        for role in ("ext1", "ext2", "wrist"):
+            s = serial[role]
+            T_wc_true = inv_T(rec.video_T_cam_world[f"{role}_left"])  # (T, 4, 4)
+            offset = make_T(np.eye(3), [baseline[role], 0, 0])
+            if role == "wrist":
+                noisy_off = _noisy(T_l8_wrist, rng, config.calib_noise_m, config.calib_noise_deg)
+                T_wc_noisy = rec.T_world_link8 @ noisy_off
+            else:
+                T_wc_noisy = np.broadcast_to(
+                    _noisy(T_wc_true[0], rng, config.calib_noise_m, config.calib_noise_deg), (T, 4, 4)
+                ).copy()
+            K = rec.video_K[f"{role}_left"]
+            cams[s] = DroidCamera(
+                serial=s, role=role,
+                extrinsics_left=pose_to_droid6(T_wc_noisy),
+                extrinsics_right=pose_to_droid6(T_wc_noisy @ offset),
+                K_left=K, K_right=rec.video_K[f"{role}_right"], baseline=baseline[role],
+                left=rec.video[f"{role}_left"], right=rec.video[f"{role}_right"],
+                video_size=(vw, vh),
+            )
+            truth_cams[s] = {
+                "role": role,
+                "extrinsic": rec.video_T_cam_world[f"{role}_left"][0].tolist(),
+                "intrinsic": K.tolist(),
+                "right_extrinsic": rec.video_T_cam_world[f"{role}_right"][0].tolist(),
+                "baseline": baseline[role],
+                "video_size": [vw, vh],
+                "static": role != "wrist",
+                "calibration_error": {
+                    "translation_m": config.calib_noise_m, "rotation_deg": config.calib_noise_deg,
+                },
+            }
+            cam = f"{role}_left"
+            arrays[f"{s}_extrinsic"] = rec.video_T_cam_world[cam].astype(np.float64)
+            arrays[f"{s}_depth_mm"] = np.clip(np.rint(rec.depth[cam] * 1000), 0, 65535).astype(np.uint16)
+            arrays[f"{s}_depth_intrinsic"] = rec.K[cam]
+            if role != "wrist":
+                gt = compute_tracks(rec, cam, np.arange(T), voxel=0.015, max_points=1500, rng=rng)
+                arrays[f"{s}_track_points"] = gt.points.astype(np.float32)
+                arrays[f"{s}_track_visibility"] = gt.visibility
+                arrays[f"{s}_track_depth_valid"] = gt.depth_valid
+                arrays[f"{s}_track_pixels"] = gt.pixels.astype(np.int32)
+        arrays["object_poses"] = rec.object_poses.astype(np.float32)
+        arrays["joint_positions"] = rec.q.astype(np.float64)
+        arrays["T_world_link8"] = rec.T_world_link8
+        finger = rec.q[:, 7]
+        g = np.clip(finger / DROID_GRIPPER_TO_FINGER_JOINT, 0.0, 1.0)
+        ts = (1_700_000_000_000 + int(seed) * 1000 + np.rint(rec.times * 1000)).astype(np.int64)
+        uid = _uuid_from(rng)
+        date = datetime.date(2026, 1, 1) + datetime.timedelta(days=int(seed) % 365)
+        ep = DroidEpisode(
+            uuid=uid,
+            joint_positions=rec.q[:, :7],
+            gripper_position=g,
+            cartesian_position=pose_to_droid6(rec.T_world_link8),
+            timestamps_ms=ts,
+            cameras=cams,
+            action_joint_position=rec.q_target[:, :7],
+            action_gripper_position=np.clip(rec.q_target[:, 7] / DROID_GRIPPER_TO_FINGER_JOINT, 0, 1),
+            hz=rec.hz,
+            metadata={
+                "lab": "PWKIT-SIM",
+                "user": "pwkit",
+                "date": date.isoformat(),
+                "building": "sim",
+                "scene_id": int(seed),
+                "success": True,
+                "robot_serial": "sim-panda",
+                "current_task": " then ".join(p.skill.replace("_", " ") for p in plans),
+                "pwkit": {
+                    "simulated": True,
+                    "seed": int(seed),
+                    "calibration_noise": {"translation_m": config.calib_noise_m, "rotation_deg": config.calib_noise_deg},
+                    "skills": [{"skill": p.skill, "target": p.target} for p in plans],
+                },
+            },
+        )
+        truth = {
+            "note": "simulator ground truth; never read by annotation or training code",
+            "world_frame": "robot base (panda_link0)",
+            "cameras": truth_cams,
+            "objects": [asdict(o) for o in scene.objects],
+            "object_names": rec.object_names,
+            "arrays": "ground_truth.npz: <serial>_extrinsic (T,4,4) world-to-camera per frame at "
+                      "video res; <serial>_depth_mm (T,H,W) uint16 at 320x180 with "
+                      "<serial>_depth_intrinsic; <serial>_track_* (T,N,...) tracks of the first "
+                      "frame; object_poses (T,n,7); joint_positions (T,8); T_world_link8 (T,4,4)",
+        }
+        stamp = f"{date.strftime('%a_%b_%d')}_{uid[:8]}"
+        lab_path = Path("PWKIT-SIM") / "success" / date.isoformat() / stamp
+        return ep, truth, arrays, lab_path
+
+
+# ---------------------------------------------------------------------------------------------
+# everything
+
+
+def _dir_size(p: Path) -> int:
+    return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
+
+
+def generate_samples(
+    out: str | os.PathLike,
+    *,
+    seed: int = 0,
+    episodes: int | None = None,
+    clips: int | None = None,
+    config: SampleConfig | None = None,
+    log=print,
+) -> dict:
+    """Regenerate the sample set under ``out`` (see module docstring); return the manifest.
+
+    Args:
+        out: output folder (created); existing ``droid/`` and ``wds/`` content is replaced.
+        seed: everything is drawn from this seed.
+        episodes: DROID episodes (overrides ``config.episodes``).
+        clips: training clips (overrides ``config.clips``).
+        config: sizes; defaults to :class:`SampleConfig`.
+        log: progress printer (None for quiet).
+    """
+    import shutil
+
+    from pwkit.data import write_wds_shards
+    from pwkit.data.droid import write_droid_episode
+    from pwkit.sim._backend import render_backend
+
+    cfg = config or SampleConfig()
+    if episodes is not None or clips is not None:
+        import dataclasses
+
+        cfg = dataclasses.replace(cfg, episodes=cfg.episodes if episodes is None else episodes,
+                                  clips=cfg.clips if clips is None else clips)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("droid", "wds"):
+        if (out / sub).exists():
+            shutil.rmtree(out / sub)
+    t0 = time.perf_counter()
+    eps = []
+    for k in range(cfg.episodes):
+        ep, truth, arrays, rel = simulate_droid_episode(seed * 1000 + k, config=cfg)
+        write_droid_episode(out / "droid" / rel, ep, ground_truth=truth, ground_truth_arrays=arrays)
+        eps.append({"uuid": ep.uuid, "path": str(Path("droid") / rel), "frames": ep.n_frames,
+                    "seconds": ep.n_frames / ep.hz, "task": ep.metadata["current_task"]})
+        if log:
+            log(f"[samples] droid episode {k + 1}/{cfg.episodes}: {ep.n_frames} frames")
+    t_eps = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    by_split: dict[str, list[dict]] = {"train": [], "test": []}
+    for split, s in generate_clips(cfg.clips, seed=seed, config=cfg, log=None):
+        by_split[split].append(s)
+        n = sum(len(v) for v in by_split.values())
+        if log and n % 16 == 0:
+            log(f"[samples] clips {n}/{cfg.clips} ({time.perf_counter() - t1:.0f} s)")
+    shards = {}
+    for split, samples in by_split.items():
+        if samples:
+            paths = write_wds_shards(samples, out / "wds", samples_per_shard=cfg.samples_per_shard,
+                                     rank=0, split=split)
+            shards[split] = [str(p.relative_to(out)) for p in paths]
+    t_clips = time.perf_counter() - t1
+    manifest = {
+        "generator": "pwkit samples",
+        "seed": int(seed),
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "render_backend": render_backend(),
+        "droid_episodes": eps,
+        "clips": {k: len(v) for k, v in by_split.items()},
+        "shards": shards,
+        "bytes": {"droid": _dir_size(out / "droid") if (out / "droid").exists() else 0,
+                  "wds": _dir_size(out / "wds") if (out / "wds").exists() else 0},
+        "seconds": {"droid": round(t_eps, 1), "clips": round(t_clips, 1)},
+    }
+    tmp = out / ".MANIFEST.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, out / "MANIFEST.json")
+    if log:
+        log(f"[samples] done: {manifest['clips']} clips, {len(eps)} episodes, "
+            f"{sum(manifest['bytes'].values()) / 1e6:.1f} MB in {t_eps + t_clips:.0f} s")
+    return manifest
