@@ -58,10 +58,9 @@ def run(args: argparse.Namespace) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, ck = load_model(args.checkpoint, device=device)
+    model, ck_args = load_model(args.checkpoint, device=device)
     domains = list(model.domains)
-    ck_args = ck.get("args")
-    max_points = args.max_scene_points or int(getattr(ck_args, "max_scene_points", 12000) or 12000)
+    max_points = args.max_scene_points or int(ck_args.get("max_scene_points", 12000) or 12000)
     from pwkit.data import PipelineConfig
 
     src = WdsBatches([args.data], args.split, domains, batch_size=args.batch_size, train=False, seed=args.seed,

@@ -6,11 +6,11 @@ Layout (the release's top-level keys): ``model`` (state dict), ``optimizer`` (st
 (``{"domains": [...]}``). pwkit adds ``pwkit_trainer`` beside them (RNG states, skip counters,
 format version) so that a resumed run continues bit-identically.
 
-When ``pwkit.model.checkpoint`` provides ``build_contract(model)`` the contract comes from there;
-otherwise from ``model.model_contract`` (a dict) if the model has one. Saving and loading are
-local to the trainer until the model package's writer is wired in (see the issue note).
-Files are written to a temporary name and renamed. Loading uses ``weights_only=True`` with only
-``argparse.Namespace`` allowed.
+The model contract comes from ``pwkit.model.checkpoint.model_contract_for`` and custom
+architectures are described by ``args.pwkit_arch``, exactly as ``pwkit.model.checkpoint.save``
+writes them, so ``pwkit.model.checkpoint.load`` (and the release's loader) read these files; the
+trainer writes the file itself only to add ``pwkit_trainer``. Files are written to a temporary
+name and renamed. Loading uses ``weights_only=True`` with only ``argparse.Namespace`` allowed.
 """
 
 from __future__ import annotations
@@ -78,70 +78,43 @@ def set_rng_state(state: dict) -> None:
         torch.cuda.set_rng_state_all(state["cuda"])
 
 
-def model_contract_of(model: torch.nn.Module) -> dict:
-    try:  # the model package's contract builder, when it exists
-        from pwkit.model import checkpoint as _mc  # type: ignore
-
-        if hasattr(_mc, "build_contract"):
-            return dict(_mc.build_contract(model))
+def model_contract_of(model: torch.nn.Module, **overrides) -> dict:
+    """The 12-key model contract: ``pwkit.model.checkpoint.model_contract_for`` when available."""
+    try:
+        from pwkit.model.checkpoint import model_contract_for
     except ImportError:
-        pass
+        model_contract_for = None
+    if model_contract_for is not None and isinstance(getattr(model, "config", None), dict):
+        return dict(model_contract_for(model, **overrides))
     if getattr(model, "model_contract", None):
-        return dict(model.model_contract)
+        return {**dict(model.model_contract), **overrides}
+    return dict(overrides)
+
+
+def arch_of(model: torch.nn.Module) -> dict:
+    """``pwkit_arch`` (custom PTv3 blueprint / DINOv3 config) as ``pwkit.model.checkpoint`` reads it."""
     cfg = getattr(model, "config", None)
-    if isinstance(cfg, dict) and "predictor_dim" in cfg:
-        ptv3 = cfg.get("ptv3")
-        return {
-            "ptv3_size": ptv3 if isinstance(ptv3, str) else "custom",
-            "ptv3_patch_size": int(cfg.get("ptv3_patch_size", 256)),
-            "predictor_dim": int(cfg["predictor_dim"]),
-            "max_scene_points": int(cfg.get("max_scene_points", 12000)),
-            "max_robot_points": int(cfg.get("max_robot_points", 500)),
-            "grid_size": float(cfg.get("grid_size", 0.015)),
-            "depth_threshold": float(cfg.get("depth_threshold", 0.003)),
-            "norm_stats_path": str(cfg.get("norm_stats_path", "stats/" + "_".join(cfg.get("domains", ["droid"])))),
-            "train_min_num_cameras": 1,
-            "train_max_num_cameras": 3,
-            "eval_min_num_cameras": 2,
-            "eval_max_num_cameras": 2,
-        }
-    return {}
+    if not isinstance(cfg, dict):
+        return {}
+    arch = {}
+    if not isinstance(cfg.get("ptv3", "small"), str):
+        arch["ptv3"] = dict(cfg["ptv3"])
+    if cfg.get("dinov3_config") is not None:
+        arch["dinov3"] = dict(cfg["dinov3_config"])
+    return arch
 
 
 def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", shuffle_orders: bool = False):
-    """Rebuild a PointWorld model from a trainer checkpoint and load its weights (strict).
-
-    The architecture comes from ``args.pwkit_model_config`` (written by pwkit's trainer), or
-    else from the official ``model_contract`` (released sizes) and ``data_contract`` domains.
+    """Rebuild a PointWorld model from a checkpoint with ``pwkit.model.checkpoint`` (strict keys).
 
     Returns:
-        (model in eval mode, the checkpoint dict).
+        (model in eval mode, the checkpoint's ``args`` as a dict).
     """
-    from pwkit.model.pointworld import build_model
+    from pwkit.model import checkpoint as mck
 
-    ck = load_checkpoint(path)
-    args = ck.get("args")
-    cfg = dict(getattr(args, "pwkit_model_config", None) or {}) if args is not None else {}
-    if cfg:
-        cfg = dict(cfg)
-        size = cfg.pop("ptv3")
-        dim = cfg.pop("predictor_dim")
-        domains = cfg.pop("domains")
-        for k in ("max_scene_points", "max_robot_points", "norm_stats_path"):
-            cfg.pop(k, None)
-    else:
-        mc, dc = ck.get("model_contract") or {}, ck.get("data_contract") or {}
-        if "ptv3_size" not in mc or "domains" not in dc:
-            raise FormatError(f"{str(path)!r}: no pwkit_model_config and no model_contract/data_contract to rebuild from")
-        size, dim, domains = mc["ptv3_size"], int(mc["predictor_dim"]), list(dc["domains"])
-        cfg = {"ptv3_patch_size": int(mc.get("ptv3_patch_size", 256)), "grid_size": float(mc.get("grid_size", 0.015)),
-               "depth_threshold": float(mc.get("depth_threshold", 0.003))}
-    model = build_model(size, dim, domains, shuffle_orders=shuffle_orders, **cfg)
-    missing = set(model.state_dict()) ^ set(ck["model"])
-    if missing:
-        raise FormatError(f"{str(path)!r}: state dict keys differ from the rebuilt model: {sorted(missing)[:10]}")
-    model.load_state_dict(ck["model"], strict=True)
-    return model.to(device).eval(), ck
+    ck = mck.load(path)
+    model = ck.build_model(device=device, shuffle_orders=shuffle_orders)
+    return model.eval(), dict(ck.args)
 
 
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:

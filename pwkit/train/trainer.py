@@ -470,16 +470,21 @@ class Trainer:
     def _args_namespace(self) -> argparse.Namespace:
         cfg = asdict(self.config)
         ns = {**{k: v for k, v in cfg.items()}, "base_lr": self.config.lr, "grad_clip_max_norm": self.config.grad_clip}
-        mcfg = getattr(self.core_model, "config", None)
-        if isinstance(mcfg, dict):
-            ns["pwkit_model_config"] = dict(mcfg)
         ns.update(self.extra_args)
+        ns.update(self._contract())
+        arch = ckpt_io.arch_of(self.core_model)
+        if arch:
+            ns["pwkit_arch"] = arch
         ns["domains"] = list(self.data_domains)
         return argparse.Namespace(**ns)
 
+    def _contract(self) -> dict:
+        over = {k: self.extra_args[k] for k in ("max_scene_points", "max_robot_points") if k in self.extra_args}
+        return ckpt_io.model_contract_of(self.core_model, **over)
+
     def checkpoint_payload(self, log_dict: Mapping | None = None) -> dict:
         """The checkpoint dict (official top-level keys plus ``pwkit_trainer``)."""
-        contract = ckpt_io.model_contract_of(self.core_model)
+        contract = self._contract()
         return {
             "model": self.core_model.state_dict(),
             "optimizer": self.optimizer.state_dict(),
