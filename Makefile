@@ -5,7 +5,7 @@ SHELL := /bin/bash
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
-PIP := $(PY) -m pip
+PIP := scripts/quiet.sh $(PY) -m pip
 # Holds torch at the CPU build; empty it on a machine where a CUDA torch is already in the venv.
 TORCH_CONSTRAINT ?= constraints.txt
 TORCH_SPEC ?= torch==2.13.0
@@ -38,8 +38,8 @@ samples: setup
 
 lab: setup samples
 	@echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab"
-	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) --notebook-dir=notebooks \
-	  --ServerApp.token='' --ServerApp.password=''
+	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) --ServerApp.root_dir=notebooks \
+	  --ServerApp.token='' --ServerApp.password='' $(if $(filter 0,$(shell id -u)),--allow-root)
 
 test: setup
 	$(VENV)/bin/pytest -q tests
