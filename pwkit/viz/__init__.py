@@ -1,1 +1,55 @@
-"""pwkit.viz (see DESIGN.md)."""
+"""pwkit.viz: 3D views of clips and predictions (viser, rerun) and matplotlib plots.
+
+Conventions: build a `SceneContent` (`content_from_sample` for stored clips in their world
+frame, `content_from_prepared` for pipeline outputs / batches with an optional prediction), then
+view it: `show_clip` (static offline notebook embed with a timeline), `serve_clip` (live viser
+server on 127.0.0.1), `log_clip_rerun` (``.rrd``) / `rerun_notebook`. viser and rerun load on
+first use.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from ._content import CameraContent as CameraContent
+from ._content import SceneContent as SceneContent
+from ._content import content_from_prepared as content_from_prepared
+from ._content import content_from_sample as content_from_sample
+from ._content import error_colors as error_colors
+from ._content import flow_segments as flow_segments
+from ._content import turbo as turbo
+
+_LAZY = {
+    "ClipScene": "._viser",
+    "serve_clip": "._viser",
+    "show_clip": "._viser",
+    "clip_html": "._viser",
+    "log_clip_rerun": "._rerun",
+    "rerun_notebook": "._rerun",
+    "plot_flow_histogram": "._plots",
+    "plot_cameras": "._plots",
+    "flow_magnitudes": "._plots",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'pwkit.viz' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(mod, __name__), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = [
+    "CameraContent",
+    "SceneContent",
+    "content_from_prepared",
+    "content_from_sample",
+    "error_colors",
+    "flow_segments",
+    "turbo",
+    *_LAZY,
+]

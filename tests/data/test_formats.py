@@ -164,3 +164,21 @@ def test_official_webdataset_reads_our_shards(synth, tmp_path):
     (s,) = list(wds.WebDataset(str(p), shardshuffle=False))
     assert s["__key__"] == synth["__key__"]
     assert {"camera_0_initial_rgb.jpg", "camera_0_scene_flows.npy", "gripper_pose.npy"} <= set(s)
+
+
+def test_typed_clip_roundtrip(golden_raw):
+    from pwkit.data import Clip
+
+    clip = Clip.from_sample(golden_raw)
+    assert clip.num_steps == 11 and set(clip.cameras) == {"camera_0", "camera_1", "camera_2"}
+    assert clip.cameras["camera_1"].num_points == 850
+    p, c = clip.scene_points(0, cameras=["camera_0"])
+    assert p.dtype == np.float32 and p.shape == (700, 3) and c.dtype == np.uint8
+    n = clip.cameras["camera_0"].normals(0)
+    assert np.allclose(np.linalg.norm(n, axis=-1), 1, atol=0.02)
+    assert clip.cameras["camera_0"].depth_m().max() < 10
+    back = clip.to_sample()
+    assert set(back) == set(golden_raw)
+    for k, v in golden_raw.items():
+        if isinstance(v, np.ndarray):
+            assert back[k] is v
