@@ -187,10 +187,8 @@ class SceneFeatureEncoder(nn.Module):
         self.scene_raw_norm = nn.LayerNorm(channels, device=device)
         self.scene_proj = nn.Linear(channels * 2, channels, device=device)
 
-    def forward(self, batch: Mapping[str, Any], normalized_scene_feat0: torch.Tensor, *,
-                return_intermediates: bool = False):
-        """Args: batch (the collated dict with scene and camera keys); normalized_scene_feat0
-        (B, N, Ds) z-scored raw scene features at t = 0. Returns (B, N, C)."""
+    def camera_features(self, batch: Mapping[str, Any], *, return_intermediates: bool = False):
+        """The projected DINO part ``(B, N, C)`` (``feat_proj`` output, 0 for absent points)."""
         coord0 = batch["scene_flows"][:, 0]
         exists0 = batch["scene_exists"][:, 0]
         cams = {
@@ -201,13 +199,23 @@ class SceneFeatureEncoder(nn.Module):
             }
             for p in camera_prefixes(batch)
         }
-        res = self.scene_encoder(coord0, exists0, cams, return_intermediates=return_intermediates)
-        dino, inter = res if return_intermediates else (res, None)
-        dino = dino.to(normalized_scene_feat0.dtype)
-        out = self.scene_proj(torch.cat([
-            self.scene_encoder_norm(dino),
+        return self.scene_encoder(coord0, exists0, cams, return_intermediates=return_intermediates)
+
+    def combine(self, camera_feat: torch.Tensor, normalized_scene_feat0: torch.Tensor) -> torch.Tensor:
+        """Scene token from the DINO part ``(B, N, C)`` and z-scored raw features ``(B, N, Ds)``."""
+        camera_feat = camera_feat.to(normalized_scene_feat0.dtype)
+        return self.scene_proj(torch.cat([
+            self.scene_encoder_norm(camera_feat),
             self.scene_raw_norm(self.scene_raw_feat_proj(normalized_scene_feat0)),
         ], -1))
+
+    def forward(self, batch: Mapping[str, Any], normalized_scene_feat0: torch.Tensor, *,
+                return_intermediates: bool = False):
+        """Args: batch (the collated dict with scene and camera keys); normalized_scene_feat0
+        (B, N, Ds) z-scored raw scene features at t = 0. Returns (B, N, C)."""
+        res = self.camera_features(batch, return_intermediates=return_intermediates)
+        dino, inter = res if return_intermediates else (res, None)
+        out = self.combine(dino, normalized_scene_feat0)
         return (out, inter) if return_intermediates else out
 
 

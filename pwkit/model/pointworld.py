@@ -276,10 +276,22 @@ class PointWorldModel(nn.Module):
         return (x - m) / s
 
     # ------------------------------------------------------------------ forward
-    def encode_scene(self, batch: Mapping[str, Any], *, return_intermediates: bool = False):
-        """The scene token ``(B, Ns, C)`` (DINO part + raw features) of a collated batch."""
-        dom = self.domain_indices(_domains(batch), batch["scene_flows"].device)
-        raw = self._zscore(batch["scene_features"][:, 0], self.scene_norm_mean[dom], self.scene_norm_var[dom])
+    def normalized_scene_features(self, batch: Mapping[str, Any]) -> torch.Tensor:
+        """z-scored raw scene features at t = 0, ``(B, Ns, Ds)``, with each sample's domain stats."""
+        dom = self.domain_indices(_domains(batch), batch["scene_features"].device)
+        return self._zscore(batch["scene_features"][:, 0], self.scene_norm_mean[dom], self.scene_norm_var[dom])
+
+    def encode_scene(self, batch: Mapping[str, Any], *, camera_features: torch.Tensor | None = None,
+                     return_intermediates: bool = False):
+        """The scene token ``(B, Ns, C)`` (DINO part + raw features) of a collated batch.
+
+        ``camera_features`` (B or 1, Ns, C), the cached DINO part, skips the ViT.
+        """
+        raw = self.normalized_scene_features(batch)
+        if camera_features is not None:
+            if camera_features.shape[0] == 1 and raw.shape[0] > 1:
+                camera_features = camera_features.expand(raw.shape[0], -1, -1)
+            return self.scene_feature_encoder.combine(camera_features, raw)
         return self.scene_feature_encoder(batch, raw, return_intermediates=return_intermediates)
 
     def forward(self, batch: Mapping[str, Any], training: bool = False, encoded_scene_feat0: torch.Tensor | None = None,

@@ -64,7 +64,9 @@ class _Stage:
             )
         self.depth = depth
         code = torch.stack([encode(grid_coord, batch, depth, o) for o in order])
-        ordr = torch.argsort(code, dim=1)
+        # stable: ties (points sharing a voxel) keep input order, so results do not depend on
+        # how samples are batched (the reference's unstable argsort leaves ties unspecified)
+        ordr = torch.argsort(code, dim=1, stable=True)
         inverse = torch.empty_like(ordr)
         inverse.scatter_(1, ordr, torch.arange(n, device=ordr.device).expand(len(order), n))
         if perm is not None:

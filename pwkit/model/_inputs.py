@@ -1,0 +1,157 @@
+"""Inference-time model inputs: RGB-D cameras -> scene points; joint trajectories -> robot points.
+
+Conventions: world = robot base, metres; cameras are dicts ``rgb (H, W, 3) uint8``, ``depth (H, W)``
+float metres (0 = invalid), ``intrinsic (3, 3)``, ``extrinsic (4, 4)`` world -> camera (OpenCV).
+The model works in a centred frame: ``centred = world - centre``; extrinsics are updated to match
+(``t' = t + R @ centre``). Feature layouts are the release's DROID layouts (scene 31, robot 16).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from pwkit.errors import ShapeError
+
+GRIPPER_OPEN_BELOW = 0.1  # finger_joint rad: open when below (the release's gripper_open rule)
+
+
+@dataclass
+class SceneSet:
+    """The scene point set used by the model (world frame)."""
+
+    points: torch.Tensor  # (Ns, 3) float32, m
+    colors: torch.Tensor  # (Ns, 3) float32 in [0, 1]
+    normals: torch.Tensor  # (Ns, 3) float32 unit
+    cameras: list[dict[str, torch.Tensor]]  # rgb, depth, intrinsic, extrinsic (world frame)
+    origin: torch.Tensor | None = None  # (3,) world position of the model frame's origin, if fixed
+
+
+def _t(x, dtype=torch.float32) -> torch.Tensor:
+    return x.to(dtype) if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+def voxel_first(points: torch.Tensor, grid_size: float) -> torch.Tensor:
+    """Sorted indices of the first point (lowest index) in each occupied voxel."""
+    if points.shape[0] == 0:
+        return torch.zeros(0, dtype=torch.long)
+    v = torch.floor(points.double() / grid_size).long()
+    v = v - v.min(0).values
+    span = v.max(0).values + 1
+    key = (v[:, 0] * span[1] + v[:, 1]) * span[2] + v[:, 2]
+    _, inv = torch.unique(key, return_inverse=True)
+    first = torch.full((int(inv.max()) + 1,), points.shape[0], dtype=torch.long)
+    first.scatter_reduce_(0, inv, torch.arange(points.shape[0]), reduce="amin")
+    return torch.sort(first).values
+
+
+def backproject(camera: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Valid depth pixels -> world points, colours in [0, 1] and camera-facing normals."""
+    rgb = _t(camera["rgb"], torch.uint8)
+    depth = _t(camera["depth"])
+    K = _t(camera["intrinsic"]).double()
+    E = _t(camera["extrinsic"]).double()
+    if rgb.ndim != 3 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:2]:
+        raise ShapeError(f"camera: rgb must be (H, W, 3) and depth (H, W); got {tuple(rgb.shape)}, {tuple(depth.shape)}")
+    h, w = depth.shape
+    vv, uu = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    z = depth.double()
+    x = (uu - K[0, 2]) / K[0, 0] * z
+    y = (vv - K[1, 2]) / K[1, 1] * z
+    p = torch.stack([x, y, z], -1)  # (H, W, 3) camera frame
+    valid = z > 0
+    dx = torch.zeros_like(p)
+    dy = torch.zeros_like(p)
+    dx[:, 1:-1] = p[:, 2:] - p[:, :-2]
+    dy[1:-1] = p[2:] - p[:-2]
+    n = torch.cross(dx, dy, dim=-1)
+    nv = torch.zeros_like(valid)
+    nv[1:-1, 1:-1] = valid[1:-1, 2:] & valid[1:-1, :-2] & valid[2:, 1:-1] & valid[:-2, 1:-1]
+    norm = n.norm(dim=-1, keepdim=True)
+    ok = nv & (norm.squeeze(-1) > 0)
+    fallback = -p / p.norm(dim=-1, keepdim=True).clamp(min=1e-9)
+    n = torch.where(ok[..., None], n / norm.clamp(min=1e-12), fallback)
+    n = torch.where(((n * p).sum(-1, keepdim=True) > 0), -n, n)  # face the camera
+    R, t = E[:3, :3], E[:3, 3]
+    pc, nc = p[valid], n[valid]
+    pw = (pc - t) @ R  # R^T (p - t)
+    nw = nc @ R
+    col = rgb[valid].float() / 255.0
+    return pw.float(), col, nw.float()
+
+
+def scene_from_cameras(cameras: Sequence[Mapping[str, Any]], *, grid_size: float = 0.015,
+                       max_points: int = 12000, seed: int = 0) -> SceneSet:
+    """Fuse RGB-D cameras into one voxel-downsampled scene point set (world frame)."""
+    if not cameras:
+        raise ShapeError("observation: expected at least one camera")
+    pts, cols, nrms, cams = [], [], [], []
+    for i, cam in enumerate(cameras):
+        for key in ("rgb", "depth", "intrinsic", "extrinsic"):
+            if key not in cam:
+                raise ShapeError(f"camera {i}: missing {key!r}; expected rgb, depth, intrinsic, extrinsic")
+        p, c, n = backproject(cam)
+        pts.append(p)
+        cols.append(c)
+        nrms.append(n)
+        cams.append({"rgb": _t(cam["rgb"], torch.uint8), "depth": _t(cam["depth"]),
+                     "intrinsic": _t(cam["intrinsic"]), "extrinsic": _t(cam["extrinsic"])})
+    p, c, n = torch.cat(pts), torch.cat(cols), torch.cat(nrms)
+    if p.shape[0] == 0:
+        raise ShapeError("observation: no valid depth in any camera")
+    keep = voxel_first(p, grid_size)
+    if keep.numel() > max_points:
+        rng = np.random.default_rng(seed)
+        sel = np.sort(rng.choice(keep.numel(), size=max_points, replace=False))
+        keep = keep[torch.from_numpy(sel)]
+    return SceneSet(p[keep], c[keep], n[keep], cams)
+
+
+def flow_derivatives(x: torch.Tensor, dim: int = -3) -> tuple[torch.Tensor, torch.Tensor]:
+    """Velocity and acceleration along ``dim`` (forward / central / backward differences)."""
+
+    def d(y):
+        y = y.movedim(dim, 0)
+        out = torch.empty_like(y)
+        out[0] = y[1] - y[0]
+        out[-1] = y[-1] - y[-2]
+        if y.shape[0] > 2:
+            out[1:-1] = (y[2:] - y[:-2]) / 2
+        return out.movedim(0, dim)
+
+    v = d(x)
+    return v, d(v)
+
+
+def robot_features(points: torch.Tensor, normals: torch.Tensor, gripper_open: torch.Tensor) -> torch.Tensor:
+    """(B, T, Nr, 3) points / normals (centred frame), (B, T) open flags -> (B, T, Nr, 16)."""
+    b, t, nr, _ = points.shape
+    vel, acc = flow_derivatives(points, dim=1)
+    magenta = points.new_tensor([1.0, 0.0, 1.0]).expand(b, t, nr, 3)
+    g = gripper_open.to(points.dtype)[:, :, None, None].expand(b, t, nr, 1)
+    return torch.cat([points, magenta, normals, g, vel, acc], -1)
+
+
+def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.Tensor,
+                   robot_points: torch.Tensor, gripper_open: torch.Tensor,
+                   robot_exists: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, Ns, 3) centred t=0 points, (Ns, 3) colours / normals, (B, T, Nr, 3) robot points,
+    (B, T) open flags -> (B, 1, Ns, 9 + 2T) DROID scene features."""
+    b, ns, _ = points0.shape
+    t = robot_points.shape[1]
+    d = torch.cdist(points0.unsqueeze(1).expand(b, t, ns, 3).reshape(b * t, ns, 3),
+                    robot_points.reshape(b * t, -1, 3))  # (B*T, Ns, Nr)
+    if robot_exists is not None:
+        d = d.masked_fill(~robot_exists.reshape(b * t, 1, -1), float("inf"))
+    dist = d.min(-1).values.view(b, t, ns).transpose(1, 2)  # (B, Ns, T)
+    g = gripper_open.to(points0.dtype)[:, None, :].expand(b, ns, t)
+    feat = torch.cat([points0, colors.expand(b, ns, 3), normals.expand(b, ns, 3), g, dist], -1)
+    return feat.unsqueeze(1)
+
+
+__all__ = ["SceneSet", "backproject", "flow_derivatives", "robot_features", "scene_features",
+           "scene_from_cameras", "voxel_first"]

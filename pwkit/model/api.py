@@ -1,0 +1,302 @@
+"""``WorldModel``: load a PointWorld checkpoint and predict scene point flows for robot motions.
+
+Conventions: world = robot base, metres; time step 0.1 s; one model call predicts 10 steps after
+the current one (T = 11 frames). A joint trajectory is ``(T, J)`` or a batch ``(B, T, J)`` of
+candidates sharing the current scene (the MPPI case), with J the embodiment's joint vector
+(Franka + Robotiq: ``panda_joint1..7``, ``finger_joint`` rad). ``T = 1 + 10 k`` frames are
+rolled out in ``k`` chained calls (each starts from the previous call's last predicted points).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from pwkit.errors import ConfigError, ShapeError
+from pwkit.model._inputs import (
+    GRIPPER_OPEN_BELOW,
+    SceneSet,
+    robot_features,
+    scene_features,
+    scene_from_cameras,
+    voxel_first,
+)
+from pwkit.model.pointworld import NUM_STEPS, PointWorldModel
+
+
+@dataclass
+class Prediction:
+    """What :meth:`WorldModel.predict` returns (world frame, torch tensors on the CPU).
+
+    Attributes:
+        flows: (B, T, Ns, 3) predicted scene point positions, m; ``flows[:, 0]`` = ``points``.
+        confidence: (B, T, Ns) in [0, 1] (t = 0 carries the model's value for log_var = 0, 0.99).
+        points: (Ns, 3) the scene points used. colors / normals: (Ns, 3).
+        robot_points: (B, T, Nr, 3) the robot surface points fed to the model.
+        log_var: (B, T, Ns) predicted log-variance (normalised units).
+    """
+
+    flows: torch.Tensor
+    confidence: torch.Tensor
+    points: torch.Tensor
+    colors: torch.Tensor
+    normals: torch.Tensor
+    robot_points: torch.Tensor
+    log_var: torch.Tensor
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+class WorldModel:
+    """A PointWorld model ready for inference.
+
+    Build it with :meth:`from_checkpoint` (released ``model-best.pt`` or a slim ``.safetensors``)
+    or wrap a :class:`PointWorldModel`. ``predict`` takes either calibrated RGB-D cameras or an
+    already prepared sample (the output of ``pwkit.data.prepare_sample``).
+    """
+
+    def __init__(self, model: PointWorldModel, *, device: str | torch.device = "cpu",
+                 embodiment=None, domain: str | None = None, contract: Mapping[str, Any] | None = None,
+                 num_robot_points: int = 500, seed: int = 0, dtype: torch.dtype | None = None):
+        self.model = model.to(device).eval()
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.domain = domain or model.domains[0]
+        if self.domain not in model.domains:
+            raise ConfigError(f"domain {self.domain!r} unknown; the model knows {model.domains}")
+        self.contract = dict(contract or {})
+        self._embodiment = embodiment
+        self._samples = None
+        self.num_robot_points = int(num_robot_points)
+        self.seed = int(seed)
+        self.grid_size = float(model.config.get("grid_size", 0.015))
+        self.max_scene_points = int(self.contract.get("model_contract", {}).get("max_scene_points", 12000))
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike, *, device: str | torch.device = "cpu",
+                        **kwargs: Any) -> WorldModel:
+        """Load a released checkpoint (``.pt``) or a slim ``.safetensors`` (see ``pwkit convert``)."""
+        from pwkit.model import checkpoint
+
+        ck = checkpoint.load(path)
+        model = ck.build_model(device=device)
+        contract = {"model_contract": ck.model_contract, "data_contract": ck.data_contract}
+        return cls(model, device=device, contract=contract, **kwargs)
+
+    @property
+    def embodiment(self):
+        if self._embodiment is None:
+            from pwkit.robot import franka_robotiq_2f85
+
+            self._embodiment = franka_robotiq_2f85()
+        return self._embodiment
+
+    @property
+    def surface_samples(self):
+        if self._samples is None:
+            self._samples = self.embodiment.sample_surface(self.num_robot_points, seed=self.seed)
+        return self._samples
+
+    # ------------------------------------------------------------------ observation
+    def scene_from_observation(self, observation: Any) -> SceneSet:
+        """Cameras (a list of dicts) or a prepared sample -> the scene point set (world frame)."""
+        if isinstance(observation, SceneSet):
+            return observation
+        if isinstance(observation, Mapping) and "scene_flows" in observation:
+            return _scene_from_prepared(observation)
+        if isinstance(observation, Mapping):
+            observation = [observation]
+        if isinstance(observation, Sequence):
+            return scene_from_cameras(observation, grid_size=self.grid_size,
+                                      max_points=self.max_scene_points, seed=self.seed)
+        raise ShapeError("observation: expected camera dicts (rgb, depth, intrinsic, extrinsic) or a "
+                         f"prepared sample with 'scene_flows'; got {type(observation).__name__}")
+
+    def _robot(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(B, T, J) joints -> voxel-selected robot points / normals (B, T, Nr, 3), open (B, T)."""
+        emb = self.embodiment
+        if q.shape[-1] != emb.num_joints:
+            raise ShapeError(f"joint_trajectory: last dim is {q.shape[-1]}; {emb.name} has {emb.num_joints} joints")
+        pts, nrm = emb.robot_flows(q.double(), samples=self.surface_samples)
+        pts, nrm = pts.float(), nrm.float()
+        keep = voxel_first(pts[0, 0], self.grid_size)
+        finger = q[..., -1]
+        return pts[:, :, keep], nrm[:, :, keep], finger < GRIPPER_OPEN_BELOW
+
+    # ------------------------------------------------------------------ prediction
+    @torch.no_grad()
+    def predict(self, observation: Any, joint_trajectory, *, max_batch: int = 16,
+                robot_points: tuple[torch.Tensor, torch.Tensor] | None = None,
+                gripper_open=None) -> Prediction:
+        """Predict how the scene moves under each candidate joint trajectory.
+
+        Args:
+            observation: a list of RGB-D camera dicts (``rgb``, ``depth``, ``intrinsic``,
+                ``extrinsic``), one such dict, a prepared sample (``pwkit.data.prepare_sample``
+                output) or a :class:`SceneSet`.
+            joint_trajectory: (T, J) or (B, T, J), rad, T = 1 + 10 k. May be None with a prepared
+                sample: its own robot points are used.
+            max_batch: candidates per model call.
+            robot_points: optional ``(points, normals)`` (B, T, Nr, 3) world frame instead of FK.
+            gripper_open: optional (B, T) bool, instead of ``finger_joint < 0.1``.
+
+        Returns:
+            :class:`Prediction`.
+        """
+        scene = self.scene_from_observation(observation)
+        if robot_points is None and joint_trajectory is None:
+            if not (isinstance(observation, Mapping) and "robot_flows" in observation):
+                raise ShapeError("joint_trajectory is required unless a prepared sample gives robot_flows")
+            shift = _shift_amount(observation)
+            rex = observation.get("robot_exists")
+            if rex is not None and not bool(_t(rex, torch.bool).all()):
+                keep = _t(rex, torch.bool).all(0)
+                observation = dict(observation, robot_flows=_t(observation["robot_flows"])[:, keep],
+                                   robot_features=_t(observation["robot_features"])[:, keep])
+            rp = _t(observation["robot_flows"])[None] - shift
+            rn = _t(observation["robot_features"])[None, ..., 6:9]
+            go = _t(observation["robot_features"])[None, :, 0, 9] > 0.5
+        elif robot_points is not None:
+            rp, rn = (_t(a) for a in robot_points)
+            if rp.ndim == 3:
+                rp, rn = rp[None], rn[None]
+            go = None
+        else:
+            q = _t(joint_trajectory)
+            if q.ndim == 2:
+                q = q[None]
+            if q.ndim != 3:
+                raise ShapeError(f"joint_trajectory must be (T, J) or (B, T, J); got {tuple(q.shape)}")
+            rp, rn, go = self._robot(q)
+        if gripper_open is not None:
+            go = _t(gripper_open, torch.bool)
+            go = go[None] if go.ndim == 1 else go
+        if go is None:
+            raise ShapeError("gripper_open is required with robot_points")
+        b, t_total = rp.shape[:2]
+        if (t_total - 1) % (NUM_STEPS - 1) or t_total < NUM_STEPS:
+            raise ShapeError(f"trajectory length T={t_total}; expected 1 + 10 k frames (11, 21, ...)")
+        return self._rollout(scene, rp, rn, go.expand(b, t_total), max_batch=max_batch)
+
+    def _rollout(self, scene: SceneSet, rp, rn, go, *, max_batch: int) -> Prediction:
+        dev = self.device
+        model = self.model
+        b, t_total, nr, _ = rp.shape
+        ns = scene.points.shape[0]
+        centre = scene.origin if scene.origin is not None else torch.cat([scene.points, rp[0, 0]]).mean(0)
+        cams = []
+        for cam in scene.cameras:
+            e = cam["extrinsic"].clone().float()
+            e[:3, 3] = e[:3, 3] + e[:3, :3] @ centre
+            cams.append(dict(cam, extrinsic=e))
+        cur = (scene.points - centre).expand(b, ns, 3).clone()  # per-candidate current points
+        colors, normals = scene.colors, scene.normals
+        dino = None
+        if cams:
+            batch0 = self._batch(cur[:1], colors, normals, rp[:1, :NUM_STEPS] - centre, rn[:1, :NUM_STEPS],
+                                 go[:1, :NUM_STEPS], cams)
+            dino = model.scene_feature_encoder.camera_features(batch0)
+        else:
+            raise ShapeError("the scene featurizer needs the observation's cameras")
+        flows = torch.empty(b, t_total, ns, 3)
+        conf = torch.empty(b, t_total, ns)
+        logv = torch.empty(b, t_total, ns)
+        flows[:, 0] = scene.points
+        logv[:, 0] = 0.0
+        offset = centre.expand(b, 3).clone()  # centred -> world per candidate
+        for c0 in range(0, t_total - 1, NUM_STEPS - 1):
+            sl = slice(c0, c0 + NUM_STEPS)
+            for s in range(0, b, max_batch):
+                e = min(b, s + max_batch)
+                # re-centre each candidate on its current scene + robot t=0 points
+                world_pts = cur[s:e] + offset[s:e, None]
+                r_world = rp[s:e, sl]
+                if c0 == 0:
+                    cen = centre.expand(e - s, 3)
+                else:
+                    cen = torch.cat([world_pts, r_world[:, 0]], 1).mean(1)  # (n, 3)
+                p0 = world_pts - cen[:, None]
+                rpc = r_world - cen[:, None, None]
+                batch = self._batch(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], None)
+                batch = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+                with self._autocast():
+                    token = model.encode_scene(batch, camera_features=dino.to(dev))
+                    out = model(batch, encoded_scene_feat0=token)
+                sf = out["scene_flows"].float().cpu() + cen[:, None, None]
+                flows[s:e, sl] = sf
+                conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
+                if c0 == 0:
+                    conf[s:e, 0] = out["confidence"][:, 0].float().cpu()
+                logv[s:e, c0 + 1: c0 + NUM_STEPS] = out["log_var"][:, 1:, :, 0].float().cpu()
+                cur[s:e] = sf[:, -1] - offset[s:e, None]
+        return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
+                          {"centre": centre, "domain": self.domain})
+
+    def _autocast(self):
+        if self.dtype in (torch.bfloat16, torch.float16):
+            return torch.autocast(self.device.type, dtype=self.dtype)
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    def _batch(self, p0, colors, normals, rp, rn, go, cams) -> dict[str, Any]:
+        """Collated model batch for n candidates (centred frame)."""
+        n, ns, _ = p0.shape
+        t = rp.shape[1]
+        nr = rp.shape[2]
+        feats = scene_features(p0, colors[None], normals[None], rp, go)
+        batch: dict[str, Any] = {
+            "scene_flows": p0[:, None].expand(n, t, ns, 3),
+            "scene_features": feats,
+            "scene_exists": torch.ones(n, t, ns, dtype=torch.bool),
+            "robot_flows": rp,
+            "robot_features": robot_features(rp, rn, go),
+            "robot_exists": torch.ones(n, t, nr, dtype=torch.bool),
+            "__domain__": [self.domain] * n,
+        }
+        for i, cam in enumerate(cams or []):
+            batch[f"cam{i}_initial_rgb"] = cam["rgb"][None].to(self.device)
+            batch[f"cam{i}_initial_depth"] = cam["depth"][None].float().to(self.device)
+            batch[f"cam{i}_intrinsic"] = cam["intrinsic"][None].float().to(self.device)
+            batch[f"cam{i}_extrinsic"] = cam["extrinsic"][None].float().to(self.device)
+            batch[f"cam{i}_exists"] = torch.ones(1, dtype=torch.bool, device=self.device)
+        if cams:
+            batch = {k: (v.to(self.device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+        return batch
+
+
+def _t(x, dtype=torch.float32) -> torch.Tensor:
+    return x.to(dtype) if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=dtype)
+
+
+def _shift_amount(sample: Mapping[str, Any]) -> torch.Tensor:
+    s = sample.get("__shift_amount__")
+    return _t(s).reshape(3) if s is not None else torch.zeros(3)
+
+
+def _scene_from_prepared(sample: Mapping[str, Any]) -> SceneSet:
+    """A prepared sample (centred frame, ``World = coords - __shift_amount__``) -> world SceneSet."""
+    shift = _shift_amount(sample)
+    flows = _t(sample["scene_flows"])
+    if flows.ndim != 3:
+        raise ShapeError(f"prepared sample: scene_flows must be (T, Ns, 3); got {tuple(flows.shape)}")
+    feats = _t(sample["scene_features"]).reshape(-1, _t(sample["scene_features"]).shape[-1])
+    pts = flows[0] - shift
+    cams = []
+    i = 0
+    while f"cam{i}_initial_rgb" in sample:
+        e = _t(sample[f"cam{i}_extrinsic"]).clone()
+        e[:3, 3] = e[:3, 3] + e[:3, :3] @ shift  # centred-frame extrinsic -> world-frame extrinsic
+        cams.append({"rgb": _t(sample[f"cam{i}_initial_rgb"], torch.uint8),
+                     "depth": _t(sample[f"cam{i}_initial_depth"]),
+                     "intrinsic": _t(sample[f"cam{i}_intrinsic"]), "extrinsic": e})
+        i += 1
+    return SceneSet(pts, feats[:, 3:6].clone(), feats[:, 6:9].clone(), cams, origin=-shift)
+
+
+__all__ = ["Prediction", "WorldModel"]

@@ -1,0 +1,106 @@
+"""WorldModel inference API on the tiny golden model."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from _model_testutil import assert_close
+
+from pwkit.errors import ShapeError
+from pwkit.model.api import WorldModel
+from pwkit.model.pointworld import PointWorldModel
+
+
+@pytest.fixture(scope="module")
+def golden(load_golden):
+    return load_golden("pointworld_tiny.pt"), load_golden("dinov3_tiny.pt")
+
+
+@pytest.fixture(scope="module")
+def world_model(golden):
+    pw, dino = golden
+    c = pw["config"]
+    m = PointWorldModel(c["predictor_dim"], c["ptv3_arch"], c["domains"], ptv3_patch_size=32,
+                        dinov3_config=dino["config"], shuffle_orders=False).eval()
+    m.load_state_dict(pw["state_dict"])
+    return WorldModel(m)
+
+
+def prepared_sample(batch, i):
+    ns = int(batch["scene_exists"][i, 0].sum())
+    nr = int(batch["robot_exists"][i, 0].sum())
+    s = {k: v[i] for k, v in batch.items() if k != "weights_norm"}
+    s["scene_flows"], s["scene_features"] = s["scene_flows"][:, :ns], s["scene_features"][:, :ns]
+    s["robot_flows"], s["robot_features"] = s["robot_flows"][:, :nr], s["robot_features"][:, :nr]
+    s.pop("robot_exists")
+    s.pop("scene_exists")
+    return s, ns
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_prepared_sample_reproduces_the_batched_forward(golden, world_model):
+    """Sample 1 holds the packed-batch minimum, so alone it voxelizes as in the B = 2 golden run."""
+    pw, _ = golden
+    sample, ns = prepared_sample(pw["batch"], 1)
+    pred = world_model.predict(sample, None)
+    ref = pw["outputs"]["scene_flows"][1, :, :ns] - pw["batch"]["__shift_amount__"][1]
+    assert pred.flows.shape == (1, 11, ns, 3)
+    assert_close(pred.flows[0], ref, 1e-4, "flows (world)")
+    assert_close(pred.confidence[0], pw["outputs"]["confidence"][1, :, :ns], 1e-4, "confidence")
+    assert_close(pred.points, pw["batch"]["scene_flows"][1, 0, :ns] - pw["batch"]["__shift_amount__"][1], 1e-6)
+
+
+def test_batch_of_candidates_and_chunked_rollout(golden, world_model):
+    pw, _ = golden
+    sample, ns = prepared_sample(pw["batch"], 0)
+    rp = sample["robot_flows"] - sample["__shift_amount__"]
+    rn = sample["robot_features"][..., 6:9]
+    go = sample["robot_features"][:, 0, 9] > 0.5
+    one = world_model.predict(sample, None, robot_points=(rp, rn), gripper_open=go)
+    # 3 identical candidates, 2 per call: each equals the single prediction
+    many = world_model.predict(sample, None, robot_points=(rp.expand(3, -1, -1, -1), rn.expand(3, -1, -1, -1)),
+                               gripper_open=go.expand(3, -1), max_batch=2)
+    for k in range(3):
+        assert_close(many.flows[k], one.flows[0], 1e-5, f"candidate {k}")
+    # 21 frames: two chained calls; the second starts from the first's last prediction
+    rp21 = torch.cat([rp, rp[-1:].expand(10, -1, -1)])
+    rn21 = torch.cat([rn, rn[-1:].expand(10, -1, -1)])
+    go21 = torch.cat([go, go[-1:].expand(10)])
+    long = world_model.predict(sample, None, robot_points=(rp21, rn21), gripper_open=go21)
+    assert long.flows.shape == (1, 21, ns, 3) and long.confidence.shape == (1, 21, ns)
+    assert_close(long.flows[:, :11], one.flows, 1e-5, "first chunk")
+    assert torch.isfinite(long.flows).all()
+    with pytest.raises(ShapeError, match="1 \\+ 10 k"):
+        world_model.predict(sample, None, robot_points=(rp[:5], rn[:5]), gripper_open=go[:5])
+
+
+@pytest.mark.slow
+def test_rgbd_cameras_and_joint_trajectory(golden, world_model):
+    """The camera path: back-project, voxelize, FK for a (B, T, J) batch of Franka trajectories."""
+    pw, _ = golden
+    b = pw["batch"]
+    shift = b["__shift_amount__"][0]
+    cams = []
+    for i in range(2):
+        e = b[f"cam{i}_extrinsic"][0].clone()
+        e[:3, 3] = e[:3, 3] + e[:3, :3] @ shift  # batch frame -> world
+        cams.append({"rgb": b[f"cam{i}_initial_rgb"][0], "depth": b[f"cam{i}_initial_depth"][0],
+                     "intrinsic": b[f"cam{i}_intrinsic"][0], "extrinsic": e})
+    home = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+    q = home.expand(2, 11, 8).clone()
+    q[1, :, 0] += torch.linspace(0, 0.2, 11)
+    pred = world_model.predict(cams, q)
+    n = pred.points.shape[0]
+    assert 100 < n <= 12000
+    assert pred.flows.shape == (2, 11, n, 3) and pred.robot_points.shape[:2] == (2, 11)
+    assert_close(pred.flows[:, 0], pred.points.expand(2, n, 3), 1e-5)
+    assert ((pred.confidence >= -1e-6) & (pred.confidence <= 1 + 1e-6)).all()
+    with pytest.raises(ShapeError, match="joints"):
+        world_model.predict(cams, q[..., :7])
