@@ -21,7 +21,13 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import torch
 
 from pwkit.errors import UnknownNameError
-from pwkit.train.losses import LossConfig, domain_indices_for, normalize_flows, pointworld_loss, pred_exists_supervised_mask
+from pwkit.train.losses import (
+    LossConfig,
+    domain_indices_for,
+    normalize_flows,
+    pointworld_loss,
+    pred_exists_supervised_mask,
+)
 from pwkit.train.metrics import EvalAccumulator, confidence_from_log_var
 
 __all__ = ["BASELINES", "evaluate", "rigid_follow_outputs", "zero_motion_outputs"]

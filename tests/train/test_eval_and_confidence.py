@@ -130,7 +130,7 @@ def test_annotation_from_an_uncertainty_model_roundtrips(tmp_path):
         for key, rec in recs.items():
             got = f.record(key)
             assert got.num_low_voxels == rec.num_low_voxels
-            for a, b in zip(got.voxels, rec.voxels):
+            for a, b in zip(got.voxels, rec.voxels, strict=True):
                 np.testing.assert_array_equal(a, b)
         m = scene_filter_mask(batches[0], f)
     keep = m & pred_exists_supervised_mask(batches[0])
