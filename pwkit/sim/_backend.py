@@ -42,6 +42,34 @@ def _loadable(name: str) -> bool:
     return False
 
 
+def _repair_after_import() -> str:
+    """mujoco was imported without MUJOCO_GL (so it chose GLFW, which needs a display): swap
+    its renderer's context class for EGL, else OSMesa, when that is still possible."""
+    if os.environ.get("DISPLAY"):
+        return "glfw"
+    for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):
+        plat = os.environ.get("PYOPENGL_PLATFORM")
+        if plat not in (None, backend) or ("OpenGL" in sys.modules and plat != backend):
+            continue
+        if not _loadable(lib):
+            continue
+        try:
+            os.environ["PYOPENGL_PLATFORM"] = backend
+            import importlib
+
+            ctx_mod = importlib.import_module(f"mujoco.{backend}")
+            from mujoco.rendering.classic import gl_context
+
+            gl_context.GLContext = ctx_mod.GLContext
+            os.environ["MUJOCO_GL"] = backend
+            return backend
+        except Exception:  # noqa: BLE001 - any failure means: leave mujoco as it was
+            if plat is None:
+                os.environ.pop("PYOPENGL_PLATFORM", None)
+            continue
+    return "glfw"
+
+
 def select_gl_backend(*, probe: bool = False) -> str:
     """Choose ``MUJOCO_GL`` (egl, then osmesa) unless it is already set; return the choice.
 
@@ -58,7 +86,7 @@ def select_gl_backend(*, probe: bool = False) -> str:
     if "MUJOCO_GL" in os.environ:
         _CHOSEN = os.environ["MUJOCO_GL"]
     elif "mujoco" in sys.modules:
-        _CHOSEN = os.environ.get("MUJOCO_GL", "glfw")
+        _CHOSEN = _repair_after_import()
     else:
         _CHOSEN = "osmesa"
         for backend, lib in (("egl", "EGL"), ("osmesa", "OSMesa")):

@@ -57,6 +57,7 @@ def record_episode(
     depth_frames=None,
     video_eyes=(),
     video_size: tuple[int, int] = (640, 360),
+    before_frame=None,
 ) -> Recording:
     """Run ``q_targets`` (T-1, 8) on ``env`` and record T frames.
 
@@ -71,6 +72,8 @@ def record_episode(
         video_eyes: camera eyes (e.g. ``"ext1_left"``, ``"ext1_right"``) rendered at
             ``video_size`` (W, H) every frame for the DROID writer.
         video_size: (width, height) of the video frames.
+        before_frame: optional ``f(env, t)`` called just before frame t is recorded (tests use
+            it to move things, e.g. an occluder).
     """
     from pwkit.sim._math import T_to_pose7
 
@@ -92,6 +95,8 @@ def record_episode(
     vw, vh = video_size
 
     def on_frame(env, t):
+        if before_frame is not None:
+            before_frame(env, t)
         qs.append(env.joint_positions())
         l8.append(env.link8_pose())
         poses.append(env.body_poses())

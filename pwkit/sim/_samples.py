@@ -36,7 +36,7 @@ class SampleConfig:
 
     episodes: int = 1
     """DROID-format episodes under ``droid/``."""
-    clips: int = 64
+    clips: int = 48
     """Training clips under ``wds/`` (train + test)."""
     test_fraction: float = 0.25
     """Share of scenes whose clips go to ``test``."""

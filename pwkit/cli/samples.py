@@ -1,0 +1,43 @@
+"""``pwkit samples``: regenerate the sample data set (simulated DROID episodes + training clips).
+
+Usage::
+
+    pwkit samples --out data/samples --seed 0                # the committed default set
+    pwkit samples --out /tmp/big --seed 1 --clips 400        # a bigger training set on demand
+"""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "samples"
+HELP = "regenerate sample data: simulated DROID episodes (droid/) and training clips (wds/)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from pwkit.sim._samples import SampleConfig
+
+    d = SampleConfig()
+    parser.add_argument("--out", required=True, help="output folder (droid/, wds/ and MANIFEST.json)")
+    parser.add_argument("--seed", type=int, default=0, help="everything is drawn from this seed")
+    parser.add_argument("--episodes", type=int, default=d.episodes, help=f"DROID-format episodes (default {d.episodes})")
+    parser.add_argument("--clips", type=int, default=d.clips, help=f"training clips, train + test (default {d.clips})")
+    parser.add_argument("--max-points", type=int, default=d.max_points,
+                        help=f"ground-truth tracks per camera and clip (default {d.max_points})")
+    parser.add_argument("--quiet", action="store_true", help="no progress output")
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from pwkit.errors import ConfigError
+    from pwkit.sim._samples import SampleConfig, generate_samples
+
+    if args.episodes < 0 or args.clips < 0:
+        raise ConfigError(f"--episodes/--clips: expected >= 0, got {args.episodes}/{args.clips}")
+    if args.max_points < 1:
+        raise ConfigError(f"--max-points: expected >= 1, got {args.max_points}")
+    cfg = dataclasses.replace(SampleConfig(), episodes=args.episodes, clips=args.clips,
+                              max_points=args.max_points)
+    generate_samples(args.out, seed=args.seed, config=cfg, log=None if args.quiet else print)
+    return 0

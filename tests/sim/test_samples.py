@@ -1,0 +1,78 @@
+"""`pwkit samples`: the sample set is complete, calibrated as documented, and seed-reproducible."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+
+def _small():
+    from pwkit.sim import SampleConfig
+
+    return dataclasses.replace(SampleConfig(), episodes=1, clips=5,
+                               max_points=200, video_size=(160, 90), samples_per_shard=2,
+                               test_fraction=0.5)
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    from pwkit.sim import generate_samples
+
+    out = tmp_path_factory.mktemp("samples")
+    manifest = generate_samples(out, seed=3, config=_small(), log=None)
+    return out, manifest
+
+
+@pytest.mark.slow
+def test_sample_set_contents(generated):
+    from pwkit.data import iter_wds_samples, read_metadata
+    from pwkit.data.droid import camera_extrinsic, find_droid_episodes, read_droid_episode, read_droid_ground_truth
+
+    out, manifest = generated
+    assert json.loads((out / "MANIFEST.json").read_text())["seed"] == 3
+    assert sum(manifest["clips"].values()) == 5 and manifest["clips"]["test"] > 0
+    counts = read_metadata(out / "wds")
+    assert counts == manifest["clips"]
+    samples = list(iter_wds_samples(out / "wds"))
+    assert len(samples) == 5 and len({s["__key__"] for s in samples}) == 5
+    (ep_dir,) = find_droid_episodes(out / "droid")
+    ep = read_droid_episode(ep_dir)
+    truth, arrays = read_droid_ground_truth(ep_dir)
+    assert 3.0 <= ep.n_frames / ep.hz <= 5.0
+    assert {c.role for c in ep.cameras.values()} == {"ext1", "ext2", "wrist"}
+    for s, c in ep.cameras.items():
+        t = truth["cameras"][s]
+        E_true = np.array(t["extrinsic"])
+        np.testing.assert_allclose(c.K_left, np.array(t["intrinsic"]), atol=1e-4)
+        assert c.left.shape[1:3] == (90, 160)
+        # Metadata calibration = truth perturbed by 3 cm / 3 degrees.
+        E_meta = camera_extrinsic(np.array(ep.metadata[f"{c.role}_cam_extrinsics"]))
+        A, B = np.linalg.inv(E_meta), np.linalg.inv(E_true)
+        assert np.linalg.norm(A[:3, 3] - B[:3, 3]) == pytest.approx(0.03, abs=1e-6)
+        ang = np.degrees(np.arccos(np.clip((np.trace(A[:3, :3].T @ B[:3, :3]) - 1) / 2, -1, 1)))
+        assert ang == pytest.approx(3.0, abs=1e-4)
+        assert arrays[f"{s}_depth_mm"].shape == (ep.n_frames, 180, 320)
+
+
+@pytest.mark.slow
+def test_generation_is_reproducible(generated, tmp_path):
+    from pwkit.cli import main
+
+    out, _ = generated
+    rc = main(["samples", "--out", str(tmp_path), "--seed", "3", "--episodes", "0", "--clips", "5",
+               "--max-points", "200", "--quiet"])
+    assert rc == 0
+    # Same seed: the clips equal those of the first run except for the config-dependent split
+    # and shard layout, so compare sample by sample.
+    from pwkit.data import iter_wds_samples
+
+    a = {s["__key__"]: s for s in iter_wds_samples(out / "wds")}
+    b = {s["__key__"]: s for s in iter_wds_samples(tmp_path / "wds")}
+    assert set(a) == set(b)
+    for k in a:
+        for name in a[k]:
+            if isinstance(a[k][name], np.ndarray):
+                np.testing.assert_array_equal(a[k][name], b[k][name], err_msg=f"{k} {name}")
