@@ -1,1 +1,55 @@
-"""pwkit.plan (see DESIGN.md)."""
+"""pwkit.plan: MPPI with the world model (or any dynamics) toward goal points.
+
+What it gives: batched damped-least-squares IK on a :class:`pwkit.robot.Embodiment`
+(:class:`IKSolver`), the :class:`Dynamics` interface with a toy
+(:class:`FollowGripperDynamics`), the simulator oracle (:class:`SimDynamics`) and the world
+model (:class:`WorldModelDynamics`), cubic-spline noise (:class:`SplineNoise`), costs
+(:class:`PointGoal`, :class:`CostWeights`), the planner (:class:`MPPIPlanner`,
+:class:`MPPIConfig`) and closed-loop benchmark tasks in pwkit.sim (:func:`run_episode`).
+
+Conventions: world = robot base, metres, radians; joint vectors are the embodiment's
+(``panda_joint1..7``, ``finger_joint``); flows (B, 1 + H, N, 3) with step 0 the current points.
+``import pwkit.plan`` loads torch only when a name is first used.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+_LAZY = {
+    "IKSolver": "_ik",
+    "IKResult": "_ik",
+    "FRANKA_TCP_OFFSET": "_ik",
+    "Dynamics": "_dynamics",
+    "FollowGripperDynamics": "_dynamics",
+    "SplineNoise": "_spline",
+    "noise_schedule": "_spline",
+    "natural_cubic_matrix": "_spline",
+    "PointGoal": "_costs",
+    "CostWeights": "_costs",
+    "task_cost": "_costs",
+    "path_length": "_costs",
+    "ik_residual": "_costs",
+    "proximity": "_costs",
+    "floor_penalty": "_costs",
+    "total_cost": "_costs",
+    "MPPIConfig": "_mppi",
+    "MPPIPlanner": "_mppi",
+    "PlanResult": "_mppi",
+    "plan_to_joint_targets": "_mppi",
+    "SimDynamics": "_sim_oracle",
+    "WorldModelDynamics": "_model",
+    "TASKS": "_tasks",
+    "TaskSpec": "_tasks",
+    "make_task": "_tasks",
+    "run_episode": "_tasks",
+    "EpisodeResult": "_tasks",
+}
+
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(f"pwkit.plan.{_LAZY[name]}"), name)
+    raise AttributeError(f"module 'pwkit.plan' has no attribute {name!r}")
