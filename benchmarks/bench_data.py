@@ -55,7 +55,13 @@ def main(argv: list[str] | None = None) -> None:
 
     import torch
 
-    from pwkit.data import decode_sample, make_dataloader, prepare_sample, synthetic_robot_surface, write_wds_shards
+    from pwkit.data import (
+        decode_sample,
+        make_dataloader,
+        prepare_sample,
+        synthetic_robot_surface,
+        write_wds_shards,
+    )
 
     torch.set_num_threads(1)
     clip = big_clip("bench-0:11")

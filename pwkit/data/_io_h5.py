@@ -26,6 +26,7 @@ from . import _keys as K
 from ._io_wds import JPEG_QUALITY, decode_rgb_image, encode_rgb_jpeg
 from ._schema import validate_sample
 
+
 def split_key(key: str, uuid: str | None = None) -> tuple[str, str]:
     """``__key__`` to ``(uuid, clip_key)``: strip ``uuid + "-"`` when given, else split at the last '-'."""
     if uuid and key.startswith(uuid + "-") and len(key) > len(uuid) + 1:

@@ -188,7 +188,7 @@ def content_from_prepared(
     cams = []
     i = 0
     while f"cam{i}_extrinsic" in sample:
-        if "cam%d_exists" % i in sample and index is not None and not bool(get(f"cam{i}_exists")):
+        if f"cam{i}_exists" in sample and index is not None and not bool(get(f"cam{i}_exists")):
             i += 1
             continue
         E = get(f"cam{i}_extrinsic").astype(np.float64)

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from pwkit.data import decode_sample, iter_wds_samples, prepare_sample, validate_sample, write_wds_shards
+from pwkit.data import (
+    decode_sample,
+    iter_wds_samples,
+    prepare_sample,
+    validate_sample,
+    write_wds_shards,
+)
 
 
 def behavior_clip(T: int = 11) -> dict:

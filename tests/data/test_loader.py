@@ -5,7 +5,13 @@ from __future__ import annotations
 import pytest
 import torch
 
-from pwkit.data import WdsClipDataset, make_dataloader, synthetic_clip, synthetic_robot_surface, write_wds_shards
+from pwkit.data import (
+    WdsClipDataset,
+    make_dataloader,
+    synthetic_clip,
+    synthetic_robot_surface,
+    write_wds_shards,
+)
 
 
 @pytest.fixture(scope="module")

@@ -7,7 +7,13 @@ import pytest
 
 pytest.importorskip("ipywidgets")
 
-from pwkit.data import collate, prepare_sample, synthetic_clip, synthetic_robot_surface, write_wds_shards  # noqa: E402
+from pwkit.data import (  # noqa: E402
+    collate,
+    prepare_sample,
+    synthetic_clip,
+    synthetic_robot_surface,
+    write_wds_shards,
+)
 
 
 @pytest.fixture(scope="module")
