@@ -38,6 +38,36 @@ def clip_starts(n_frames: int, *, every: int = 10, rec_hz: float = 15.0) -> list
     return list(range(0, n_frames - last, every))
 
 
+def motion_starts(rec, k: int, *, min_gap: int = 6, moving_share: float = 0.75,
+                  threshold: float = 0.01) -> list[int]:
+    """Up to ``k`` clip starts, most of them (``moving_share``) where an object moves.
+
+    Motion of a window is the largest displacement of any movable body's origin between its
+    first and last clip frame; moving windows (> ``threshold`` m) are taken greedily by motion,
+    at least ``min_gap`` frames apart; the rest are evenly spaced still windows.
+    """
+    last = int(clip_frames(0, rec.hz)[-1])
+    cands = list(range(0, rec.n_frames - last, 2))
+    if not cands or k <= 0:
+        return []
+    mov = rec.movable_bodies if rec.movable_bodies is not None else np.zeros(0, np.int64)
+    pos = rec.body_poses[:, mov][:, :, :3, 3] if len(mov) else np.zeros((rec.n_frames, 0, 3))
+    motion = np.array([np.linalg.norm(pos[s + last] - pos[s], axis=-1).max(initial=0.0) for s in cands])
+    chosen: list[int] = []
+    n_move = int(np.ceil(k * moving_share))
+    for i in np.argsort(-motion, kind="stable"):
+        if len(chosen) >= n_move or motion[i] <= threshold:
+            break
+        if all(abs(cands[i] - c) >= min_gap for c in chosen):
+            chosen.append(cands[i])
+    still = [c for c, mval in zip(cands, motion, strict=True) if mval <= threshold]
+    rest = k - len(chosen)
+    if rest > 0 and still:
+        idx = np.linspace(0, len(still) - 1, min(rest, len(still))).round().astype(int)
+        chosen += [still[i] for i in sorted(set(idx.tolist())) if all(abs(still[i] - c) >= min_gap for c in chosen)]
+    return sorted(chosen)
+
+
 def build_clip(
     rec,
     start: int,

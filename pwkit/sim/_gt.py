@@ -102,6 +102,7 @@ def compute_tracks(
     tol_abs: float = 0.004,
     tol_rel: float = 0.004,
     include_robot: bool = False,
+    movable_share: float = 0.5,
 ) -> GroundTruthTracks:
     """Ground-truth tracks of ``camera`` over recording frames ``frames`` (first = t0).
 
@@ -115,6 +116,9 @@ def compute_tracks(
         rng: generator or seed for the subsampling.
         tol_abs, tol_rel: depth-test tolerance ``tol_abs + tol_rel * z`` (m).
         include_robot: also track robot pixels (off: PointWorld scene points exclude the robot).
+        movable_share: with ``max_points``, up to this share of the budget goes to points on
+            movable bodies (``rec.movable_bodies``, picked on a voxel half as large), the rest
+            to static ones (table, cabinet, floor); unused budget passes to the other group.
     """
     frames = np.asarray(frames, dtype=np.int64)
     t0 = int(frames[0])
@@ -143,9 +147,17 @@ def compute_tracks(
     T_wc0 = inv_T(rec.T_cam_world[camera][t0])
     p_cam = P[v_idx, u_idx]
     p_w = p_cam @ T_wc0[:3, :3].T + T_wc0[:3, 3]
-    keep = _voxel_pick(p_w, voxel, rng)
-    if max_points is not None and len(keep) > max_points:
-        keep = np.sort(rng.choice(keep, size=max_points, replace=False))
+    movable = np.isin(seg0[v_idx, u_idx], rec.movable_bodies if rec.movable_bodies is not None else [])
+    i_mov = np.nonzero(movable)[0]
+    i_sta = np.nonzero(~movable)[0]
+    k_mov = i_mov[_voxel_pick(p_w[i_mov], voxel / 2, rng)]
+    k_sta = i_sta[_voxel_pick(p_w[i_sta], voxel, rng)]
+    if max_points is not None and len(k_mov) + len(k_sta) > max_points:
+        n_mov = min(len(k_mov), max(int(round(max_points * movable_share)), max_points - len(k_sta)))
+        n_sta = max_points - n_mov
+        k_mov = rng.choice(k_mov, size=n_mov, replace=False)
+        k_sta = rng.choice(k_sta, size=n_sta, replace=False)
+    keep = np.sort(np.concatenate([k_mov, k_sta]).astype(np.int64))
     v_idx, u_idx, p_w = v_idx[keep], u_idx[keep], p_w[keep]
     n_w = N_cam[v_idx, u_idx] @ T_wc0[:3, :3].T
     body = seg0[v_idx, u_idx].astype(np.int64)

@@ -1,5 +1,8 @@
 """Recording a simulated episode at the control rate (15 Hz).
 
+Physics runs first and stores every frame's position state; images are rendered afterwards
+from those states, only at the frames asked for (choosable after seeing the motion).
+
 A :class:`Recording` holds, per recorded frame ``t = 0..T-1`` (frame 0 is the state before the
 first target is applied): joint positions, finger angle, ``panda_link8`` poses, every body's
 world pose, and per recorded camera the depth images (model resolution) plus RGB and body
@@ -38,6 +41,8 @@ class Recording:
     object_poses: np.ndarray | None = None  # (T, n_obj, 7)
     meta: dict = field(default_factory=dict)
     depth_frames: np.ndarray | None = None  # frames with rendered depth (None: all)
+    qpos: np.ndarray | None = None  # (T, nq) full simulator position state per frame
+    movable_bodies: np.ndarray | None = None  # body ids that can move (objects, drawer)
 
     @property
     def n_frames(self) -> int:
@@ -66,34 +71,28 @@ def record_episode(
         q_targets: joint targets at the control rate.
         cameras: cameras whose depth is rendered every frame (model resolution).
         rgb_frames: frame indices at which RGB and segmentation of ``cameras`` are also
-            rendered; None means every frame.
+            rendered; None means every frame; a callable gets the recording (physics filled
+            in, no images yet) and returns the indices, e.g. to pick clips where things move.
         depth_frames: frame indices at which depth is rendered (others stay all-zero and are
-            listed as missing in ``Recording.depth_frames``); None means every frame.
+            listed as missing in ``Recording.depth_frames``); None means every frame; may be a
+            callable like ``rgb_frames``.
         video_eyes: camera eyes (e.g. ``"ext1_left"``, ``"ext1_right"``) rendered at
             ``video_size`` (W, H) every frame for the DROID writer.
         video_size: (width, height) of the video frames.
         before_frame: optional ``f(env, t)`` called just before frame t is recorded (tests use
             it to move things, e.g. an occluder).
     """
+    import mujoco
+
     from pwkit.sim._math import T_to_pose7
 
     q_targets = np.asarray(q_targets, dtype=np.float64)
     n = len(q_targets) + 1
-    want_rgb = None if rgb_frames is None else set(int(t) for t in rgb_frames)
-    want_depth = None if depth_frames is None else set(int(t) for t in depth_frames)
-    if want_depth is not None and want_rgb is not None:
-        want_depth |= want_rgb
-    done_depth: list[int] = []
-    qs, l8, poses, obj = [], [], [], []
-    T_cw = {c: [] for c in cameras}
-    depth = {c: [] for c in cameras}
-    rgb = {c: {} for c in cameras}
-    seg = {c: {} for c in cameras}
-    vid = {e: [] for e in video_eyes}
-    vid_T = {e: [] for e in video_eyes}
+    qs, l8, poses, obj, states = [], [], [], [], []
     names = env.object_names()
-    vw, vh = video_size
+    m, d = env.model, env.data
 
+    # Phase 1: physics only; the full position state of every frame is kept.
     def on_frame(env, t):
         if before_frame is not None:
             before_frame(env, t)
@@ -101,30 +100,11 @@ def record_episode(
         l8.append(env.link8_pose())
         poses.append(env.body_poses())
         obj.append([T_to_pose7(env.body_pose(env.info.object_bodies[nm])) for nm in names] or np.zeros((0, 7)))
-        need_d = want_depth is None or t in want_depth
-        if need_d:
-            done_depth.append(t)
-        for c in cameras:
-            full = want_rgb is None or t in want_rgb
-            if not (need_d or full):
-                T_cw[c].append(env.extrinsic(c))
-                depth[c].append(np.zeros((env.config.height, env.config.width), np.float32))
-                continue
-            o = env.render(c, rgb=full, depth=True, segmentation=full)
-            T_cw[c].append(o.T_cam_world)
-            depth[c].append(o.depth)
-            if full:
-                rgb[c][t] = o.rgb
-                seg[c][t] = o.segmentation
-        for e in video_eyes:
-            o = env.render(e, width=vw, height=vh, rgb=True, depth=False)
-            vid[e].append(o.rgb)
-            vid_T[e].append(o.T_cam_world)
+        states.append(d.qpos.copy())
 
     env.apply_joint_targets(q_targets, on_frame=on_frame)
     assert len(qs) == n
-    m = env.model
-    return Recording(
+    rec = Recording(
         hz=env.config.control_hz,
         q=np.asarray(qs),
         q_target=np.concatenate([q_targets, q_targets[-1:]], axis=0),
@@ -134,14 +114,59 @@ def record_episode(
         body_names=[m.body(i).name for i in range(m.nbody)],
         cameras=list(cameras),
         K={c: env.intrinsic(c) for c in cameras},
-        T_cam_world={c: np.asarray(v) for c, v in T_cw.items()},
-        depth={c: np.asarray(v, dtype=np.float32) for c, v in depth.items()},
-        rgb=rgb,
-        segmentation=seg,
-        video={e: np.asarray(v) for e, v in vid.items()},
-        video_K={e: env.intrinsic(e, vw, vh) for e in video_eyes},
-        video_T_cam_world={e: np.asarray(v) for e, v in vid_T.items()},
+        T_cam_world={},
+        depth={},
         object_names=names,
         object_poses=np.asarray(obj, dtype=np.float64).reshape(n, len(names), 7),
-        depth_frames=np.asarray(done_depth, dtype=np.int64),
+        qpos=np.asarray(states),
+        movable_bodies=np.array(
+            [b for nm, b in env.info.object_bodies.items() if not nm.endswith("_cabinet")], dtype=np.int64
+        ),
     )
+    # Phase 2: render the frames asked for from the stored states (rendering depends on
+    # positions only), then put the simulation back where phase 1 left it.
+    if callable(rgb_frames):
+        rgb_frames = rgb_frames(rec)
+    if callable(depth_frames):
+        depth_frames = depth_frames(rec)
+    want_rgb = set(range(n)) if rgb_frames is None else {int(t) for t in rgb_frames}
+    want_depth = set(range(n)) if depth_frames is None else {int(t) for t in depth_frames}
+    want_depth |= want_rgb
+    vw, vh = video_size
+    H, W = env.config.height, env.config.width
+    rec.depth = {c: np.zeros((n, H, W), np.float32) for c in cameras}
+    rec.T_cam_world = {c: np.zeros((n, 4, 4)) for c in cameras}
+    rec.rgb = {c: {} for c in cameras}
+    rec.segmentation = {c: {} for c in cameras}
+    vid = {e: np.zeros((n, vh, vw, 3), np.uint8) for e in video_eyes}
+    vid_T = {e: np.zeros((n, 4, 4)) for e in video_eyes}
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    saved = np.empty(mujoco.mj_stateSize(m, spec))
+    mujoco.mj_getState(m, d, saved, spec)
+    try:
+        for t in range(n):
+            d.qpos[:] = states[t]
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_camlight(m, d)
+            for c in cameras:
+                rec.T_cam_world[c][t] = env.extrinsic(c)
+                if t not in want_depth:
+                    continue
+                full = t in want_rgb
+                o = env.render(c, rgb=full, depth=True, segmentation=full)
+                rec.depth[c][t] = o.depth
+                if full:
+                    rec.rgb[c][t] = o.rgb
+                    rec.segmentation[c][t] = o.segmentation
+            for e in video_eyes:
+                o = env.render(e, width=vw, height=vh, rgb=True, depth=False)
+                vid[e][t] = o.rgb
+                vid_T[e][t] = o.T_cam_world
+    finally:
+        mujoco.mj_setState(m, d, saved, spec)
+        mujoco.mj_forward(m, d)
+    rec.video = vid
+    rec.video_T_cam_world = vid_T
+    rec.video_K = {e: env.intrinsic(e, vw, vh) for e in video_eyes}
+    rec.depth_frames = np.array(sorted(want_depth), dtype=np.int64)
+    return rec

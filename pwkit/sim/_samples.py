@@ -103,7 +103,7 @@ def _plan(env, skill: str, rng: np.random.Generator):
 
 def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConfig(), log=None):
     """Yield ``(split, raw_sample)`` for ``n_clips`` clips over freshly sampled scenes."""
-    from pwkit.sim._clips import build_clips, clip_frames, clip_starts
+    from pwkit.sim._clips import build_clips, clip_frames, motion_starts
     from pwkit.sim._env import TabletopEnv
     from pwkit.sim._record import record_episode
 
@@ -125,13 +125,20 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
             scene_i += 1
             if plan is None:
                 continue
-            n = len(plan.q_targets) + 1
-            starts = clip_starts(n, every=config.clip_every)[: config.clips_per_scene]
-            starts = starts[: n_clips - made]
+            k = min(config.clips_per_scene, n_clips - made)
+            chosen: list[int] = []
+
+            def pick(rec, k=k, chosen=chosen):
+                chosen[:] = motion_starts(rec, k, min_gap=config.clip_every // 2 + 1)
+                return chosen
+
+            def depth_at(rec, chosen=chosen):
+                return sorted({int(f) for s in chosen for f in clip_frames(s)})
+
+            rec = record_episode(env, plan.q_targets, rgb_frames=pick, depth_frames=depth_at)
+            starts = list(chosen)
             if not starts:
                 continue
-            need = sorted({int(f) for s in starts for f in clip_frames(s)})
-            rec = record_episode(env, plan.q_targets, rgb_frames=starts, depth_frames=need)
             split = "test" if test_every and scene_i % test_every == 0 else "train"
             uid = _uuid_from(srng)
             for s in build_clips(rec, starts, uuid=uid, rng=srng, voxel=config.voxel, max_points=config.max_points):
