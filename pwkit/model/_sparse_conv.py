@@ -12,7 +12,7 @@ Duplicate voxels (two points of a sample in one voxel) follow the measured spcon
 a voxel maps to its lowest point index; every point gets its own centre term; for each of the 13
 upper-half offsets ``k`` (flat index ``a*9 + b*3 + c > 13``) a point ``j`` that finds ``i`` at
 ``voxel(j) + offset_k`` receives ``W_k feat[i]`` and gives ``W_{26-k} feat[j]`` to ``i``.
-With unique voxels this equals the formula above; that case takes a faster gather path.
+With unique voxels this equals the formula above (computed over the existing pairs only).
 """
 
 from __future__ import annotations
@@ -25,13 +25,15 @@ _CENTRE = 13
 
 
 class Rulebook:
-    """Neighbour lookup for one voxel set, reusable by every conv on that set.
+    """Neighbour pairs for one voxel set, reusable by every conv on that set.
 
     Attributes:
         num_points: N.
         unique: whether no two points of a sample share a voxel.
-        neighbours: (N, 27) int64 point index per offset, ``N`` where there is none (unique case).
-        pairs: per upper-half offset ``k``, ``(j, i)`` index pairs (duplicate case).
+        pairs: per upper-half offset ``k`` (14..26), ``(j, i)``: point ``j`` finds point ``i``
+            (the lowest index in that voxel) at ``voxel(j) + offset_k``.
+        neighbours: (N, 27) int64 point per offset, ``N`` where none (built on first use; the
+            dense formula, meaningful for unique voxels only).
     """
 
     def __init__(self, indices: torch.Tensor):
@@ -43,32 +45,34 @@ class Rulebook:
         lo = coords.min(0).values if n else torch.zeros(3, dtype=torch.long, device=device)
         span = (coords.max(0).values - lo + 3) if n else torch.ones(3, dtype=torch.long, device=device)
         sx, sy, sz = (int(v) for v in span)
-        if n and (idx[:, 0].max() + 1) * sx * sy * sz >= 2**62:
+        if n and (int(idx[:, 0].max()) + 1) * sx * sy * sz >= 2**62:
             raise ValueError("sparse grid too large to index")
         strides = torch.tensor([sy * sz, sz, 1], device=device)
         c = coords - lo + 1
-        keys = idx[:, 0] * (sx * sy * sz) + (c * strides).sum(1)
-        sorted_keys, perm = torch.sort(keys, stable=True)
-        self.unique = bool(n < 2 or (sorted_keys[1:] != sorted_keys[:-1]).all())
-        deltas = (_OFFSETS.to(device) * strides).sum(1)  # (27,)
+        self._keys = idx[:, 0] * (sx * sy * sz) + (c * strides).sum(1)
+        self._sorted, self._perm = torch.sort(self._keys, stable=True)
+        self.unique = bool(n < 2 or (self._sorted[1:] != self._sorted[:-1]).all())
+        self._deltas = (_OFFSETS.to(device) * strides).sum(1)  # (27,)
+        self._neighbours: torch.Tensor | None = None
+        self.pairs: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
+        for k in range(_CENTRE + 1, 27):
+            i = self._lookup(self._keys + self._deltas[k])
+            ok = i < n
+            self.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
 
-        def lookup(q: torch.Tensor) -> torch.Tensor:
-            pos = torch.searchsorted(sorted_keys, q).clamp_(max=max(n - 1, 0))
-            found = sorted_keys[pos] == q
-            return torch.where(found, perm[pos], torch.full_like(pos, n))
+    def _lookup(self, q: torch.Tensor) -> torch.Tensor:
+        n = self.num_points
+        if n == 0:
+            return torch.zeros_like(q)
+        pos = torch.searchsorted(self._sorted, q).clamp_(max=n - 1)
+        found = self._sorted[pos] == q
+        return torch.where(found, self._perm[pos], torch.full_like(pos, n))
 
-        if self.unique:
-            self.neighbours = lookup(keys[:, None] + deltas[None, :]) if n else torch.zeros(
-                0, 27, dtype=torch.long, device=device
-            )
-            self.pairs = None
-        else:
-            self.neighbours = None
-            self.pairs = {}
-            for k in range(_CENTRE + 1, 27):
-                i = lookup(keys + deltas[k])
-                ok = i < n
-                self.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
+    @property
+    def neighbours(self) -> torch.Tensor:
+        if self._neighbours is None:
+            self._neighbours = self._lookup(self._keys[:, None] + self._deltas[None, :])
+        return self._neighbours
 
 
 def submanifold_conv3d(
@@ -77,16 +81,22 @@ def submanifold_conv3d(
     weight: torch.Tensor,
     bias: torch.Tensor | None = None,
     *,
+    dense_gather: bool = False,
     chunk_elements: int = 1 << 24,
 ) -> torch.Tensor:
     """Apply a 3x3x3 submanifold convolution.
+
+    The default is the rulebook form (one gather-GEMM-scatter per kernel offset over the existing
+    neighbour pairs, as spconv computes it). ``dense_gather=True`` evaluates the textbook formula
+    with a ``(N, 27 * C_in)`` gather instead (unique voxels only; the benchmark's naive baseline).
 
     Args:
         feat: (N, C_in) float features.
         rulebook: the :class:`Rulebook` of the N voxels.
         weight: (C_out, 3, 3, 3, C_in).
         bias: (C_out,) or None.
-        chunk_elements: bound on the gathered ``(rows, 27 * C_in)`` buffer of the unique path.
+        dense_gather: use the dense formula.
+        chunk_elements: bound on the gathered buffer of the dense formula.
 
     Returns:
         (N, C_out) features.
@@ -94,17 +104,14 @@ def submanifold_conv3d(
     n, c_in = feat.shape
     c_out = weight.shape[0]
     w = weight.reshape(c_out, 27, c_in)
-    if rulebook.unique:
+    if dense_gather and rulebook.unique:
         w_flat = w.reshape(c_out, 27 * c_in).t()
         padded = torch.cat([feat, feat.new_zeros(1, c_in)], 0)
         rows = max(1, chunk_elements // (27 * c_in))
-        if n <= rows:
-            out = padded[rulebook.neighbours].reshape(n, 27 * c_in) @ w_flat
-        else:
-            out = feat.new_empty(n, c_out)
-            for s in range(0, n, rows):
-                nb = rulebook.neighbours[s : s + rows]
-                out[s : s + rows] = padded[nb].reshape(nb.shape[0], 27 * c_in) @ w_flat
+        out = feat.new_empty(n, c_out)
+        for s in range(0, n, rows):
+            nb = rulebook.neighbours[s : s + rows]
+            out[s : s + rows] = padded[nb].reshape(nb.shape[0], 27 * c_in) @ w_flat
     else:
         out = feat @ w[:, _CENTRE].t()
         for k, (j, i) in rulebook.pairs.items():
@@ -142,7 +149,10 @@ class SubMConv3d(nn.Module):
                 nn.init.zeros_(self.bias)
 
     def forward(self, feat: torch.Tensor, rulebook: Rulebook) -> torch.Tensor:
-        return submanifold_conv3d(feat, rulebook, self.weight, self.bias)
+        from pwkit.model.ptv3 import _REFERENCE_PATH
+
+        return submanifold_conv3d(feat, rulebook, self.weight, self.bias,
+                                  dense_gather=_REFERENCE_PATH["conv"])
 
     def extra_repr(self) -> str:
         return f"{self.in_channels}, {self.out_channels}, kernel_size=3, bias={self.bias is not None}"

@@ -270,6 +270,36 @@ class WorldModel:
         return batch
 
 
+def flow_l2_metrics(pred_flows, gt_flows, *, supervised=None, moved=None) -> dict[str, float]:
+    """Mean L2 error (m) of predicted point positions over steps t >= 1.
+
+    Args:
+        pred_flows / gt_flows: (T, N, 3) positions in the same frame.
+        supervised: optional (T, N) bool, points with valid ground truth.
+        moved: optional (T, N) bool, points that move (e.g. ``scene_moved_mask``).
+
+    Returns:
+        ``{"l2/mean", "l2_moved/mean", "l2_static/mean", "l2_per_step"}`` (NaN where empty).
+    """
+    p, g = _t(pred_flows), _t(gt_flows)
+    if p.shape != g.shape or p.ndim != 3:
+        raise ShapeError(f"pred_flows and gt_flows must both be (T, N, 3); got {tuple(p.shape)}, {tuple(g.shape)}")
+    l2 = (p - g).norm(dim=-1)[1:]
+    sup = torch.ones_like(l2, dtype=torch.bool) if supervised is None else _t(supervised, torch.bool)[1:]
+
+    def mean(mask):
+        return float(l2[mask].mean()) if bool(mask.any()) else float("nan")
+
+    out = {"l2/mean": mean(sup)}
+    if moved is not None:
+        mv = _t(moved, torch.bool)[1:]
+        out["l2_moved/mean"] = mean(sup & mv)
+        out["l2_static/mean"] = mean(sup & ~mv)
+    out["l2_per_step"] = [float(l2[t][sup[t]].mean()) if bool(sup[t].any()) else float("nan")
+                          for t in range(l2.shape[0])]
+    return out
+
+
 def _t(x, dtype=torch.float32) -> torch.Tensor:
     return x.to(dtype) if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=dtype)
 
@@ -299,4 +329,4 @@ def _scene_from_prepared(sample: Mapping[str, Any]) -> SceneSet:
     return SceneSet(pts, feats[:, 3:6].clone(), feats[:, 6:9].clone(), cams, origin=-shift)
 
 
-__all__ = ["Prediction", "WorldModel"]
+__all__ = ["Prediction", "WorldModel", "flow_l2_metrics"]

@@ -342,11 +342,18 @@ def build_model(size: str | Mapping[str, Any], predictor_dim: int, domains: Sequ
                 device: str | torch.device | None = None, **kwargs: Any) -> PointWorldModel:
     """Build the released model architecture (``size`` small / base / large or a blueprint).
 
+    ``size="tiny"`` is pwkit's CPU smoke-test model: the tiny PTv3 blueprint and a 64-wide
+    24-block DINOv3 (the golden fixtures' architecture), unless ``dinov3_config`` is given.
+
     ``domains`` may be a list or a comma-separated string ("droid,behavior"). Extra keyword
     arguments go to :class:`PointWorldModel`. ``device="meta"`` allocates nothing.
     """
     if isinstance(domains, str):
         domains = [d.strip() for d in domains.split(",") if d.strip()]
+    if size == "tiny":
+        from pwkit.model.dinov3 import VITL16_CONFIG
+
+        kwargs.setdefault("dinov3_config", dict(VITL16_CONFIG, embed_dim=64, num_heads=4))
     return PointWorldModel(predictor_dim, size, domains, device=device, **kwargs)
 
 

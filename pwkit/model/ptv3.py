@@ -183,6 +183,8 @@ class SerializedAttention(nn.Module):
         self.proj_drop = nn.Dropout(proj_drop)
 
     def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
+        if _REFERENCE_PATH["attention"]:
+            return self._forward_per_patch(feat, stage)
         h, c, k = self.num_heads, self.channels, self.patch_size
         seq, slot, key_mask = stage.patches(k)
         order = stage.order[self.order_index]
@@ -197,6 +199,28 @@ class SerializedAttention(nn.Module):
         out = out.transpose(1, 2).reshape(p * k, c)
         out = out[slot[stage.inverse[self.order_index]]]
         return self.proj_drop(self.proj(out))
+
+
+    def _forward_per_patch(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
+        """Reference-style path (a Python loop over patches, as the CPU stand-in for flash-attn
+        varlen does); used only as the benchmark baseline and in tests."""
+        h, c, k = self.num_heads, self.channels, self.patch_size
+        seq, slot, key_mask = stage.patches(k)
+        order = stage.order[self.order_index]
+        qkv = self.qkv(feat)[order[seq]]  # (P, K, 3C)
+        out = qkv.new_zeros(seq.shape[0], k, c)
+        valid = None if key_mask is None else key_mask[:, 0, 0]
+        for p in range(seq.shape[0]):
+            n = k if valid is None else int(valid[p].sum())
+            q, kk, v = qkv[p, :n].view(n, 3, h, c // h).permute(1, 2, 0, 3).unbind(0)
+            a = torch.softmax((q * self.scale) @ kk.transpose(-1, -2), -1) @ v  # (H, n, D)
+            out[p, :n] = a.transpose(0, 1).reshape(n, c)
+        out = out.reshape(-1, c)[slot[stage.inverse[self.order_index]]]
+        return self.proj_drop(self.proj(out))
+
+
+#: Switches to reference-style (slow) code paths, for the in-process benchmark baseline.
+_REFERENCE_PATH = {"attention": False, "conv": False}
 
 
 class Block(nn.Module):
@@ -523,6 +547,18 @@ PTV3_SIZES: dict[str, dict[str, Any]] = {
         "dec_channels": [256, 384, 384, 512, 512, 768],
         "dec_num_head": [8, 12, 12, 16, 16, 24],
     },
+}
+
+#: A small blueprint for tests, notebooks and CPU smoke runs (the golden fixtures' tiny PTv3;
+#: not a released size).
+PTV3_SIZES["tiny"] = {
+    "channels_max": 128,
+    "enc_depths": [2, 1, 1, 4, 1],
+    "enc_channels": ["channels", "channels", 64, 64, 128],
+    "enc_num_head": [2, 2, 4, 4, 8],
+    "dec_depths": [2, 1, 1, 1],
+    "dec_channels": ["channels", "channels", 64, 64],
+    "dec_num_head": [2, 2, 4, 4],
 }
 
 #: Drop-path rate of the released model's PTv3.

@@ -42,23 +42,17 @@ def test_submconv_matches_spconv_probe(tiny, case):
     assert_close(out, p["output"], 1e-5, case)
 
 
-def test_submconv_chunked_and_pair_paths_agree(tiny):
+def test_submconv_dense_formula_and_rulebook_agree(tiny):
     p = tiny["spconv_probe"]["unique_voxels"]
     rb = Rulebook(p["indices_bxyz"])
-    dense = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
-    chunked = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"], chunk_elements=100)
-    assert_close(chunked, dense, 1e-5, "chunked")
-    # the duplicate-rule (pair) path on unique voxels equals the gather path
-    rb_pairs = Rulebook(p["indices_bxyz"])
-    rb_pairs.unique = False
-    rb_pairs.pairs = {}
+    pairs = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
+    for chunk in (1 << 24, 100):
+        dense = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"], dense_gather=True,
+                                   chunk_elements=chunk)
+        assert_close(dense, pairs, 1e-5, f"dense chunk={chunk}")
+    # every found neighbour of the dense table is one of the rulebook pairs, and vice versa
     n = rb.num_points
-    for k in range(14, 27):
-        i = rb.neighbours[:, k]
-        ok = i < n
-        rb_pairs.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
-    pairs = submanifold_conv3d(p["features"], rb_pairs, p["weight_KRSC"], p["bias"])
-    assert_close(pairs, dense, 1e-5, "pairs")
+    assert sum(j.numel() for j, _ in rb.pairs.values()) * 2 == int((rb.neighbours < n).sum()) - n
 
 
 @pytest.mark.parametrize("variant", ["reference_init", "observability_init"])

@@ -1,0 +1,130 @@
+"""Benchmark: PTv3 backbone forward latency and peak memory on CPU (tiny and small presets).
+
+Usage:
+    .venv/bin/python benchmarks/bench_model.py [--sizes tiny,small] [--batches 1,16] [--threads 1]
+        [--scene-points 12000] [--robot-points 190] [--repeats 3] [--profile]
+
+Input: per sample 12000 scene points (unique 1.5 cm voxels on a table-top layout) plus 11 x 190
+robot points, predictor dim C (tiny 32, small 128), eval mode, fp32, order shuffling off.
+Compared in the same process against a naive path: a Python loop over attention patches (as the
+official CPU stand-in for flash-attn varlen does) and the dense 27-neighbour gather formula for
+the sparse conv. Prints one JSON object per result; compare the ratios, not the absolute times
+(machines here are shared and noisy). Peak memory is the process peak RSS (Linux ru_maxrss) after
+the run and its growth during the timed forwards.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import time
+
+import numpy as np
+import torch
+
+TINY = {
+    "enc_depths": [2, 1, 1, 4, 1], "enc_channels": ["channels", "channels", 64, 64, 128],
+    "enc_num_head": [2, 2, 4, 4, 8], "dec_depths": [2, 1, 1, 1],
+    "dec_channels": ["channels", "channels", 64, 64], "dec_num_head": [2, 2, 4, 4],
+}
+CHANNELS = {"tiny": 32, "small": 128, "base": 256}
+
+
+def make_input(batch: int, n_scene: int, n_robot: int, channels: int, seed: int = 0) -> dict:
+    rng = np.random.default_rng(seed)
+    coords, feats, ids = [], [], []
+    for b in range(batch):
+        # table plane (z = 0) with boxes on it: unique voxels of a 1.5 cm grid
+        grid = rng.choice(80 * 80, size=n_scene // 2, replace=False)
+        plane = np.stack([grid // 80, grid % 80, np.zeros_like(grid)], 1)
+        box = rng.choice(40 * 40 * 30, size=n_scene - n_scene // 2, replace=False)
+        objs = np.stack([box // 1200 + 20, (box // 30) % 40 + 20, box % 30 + 1], 1)
+        scene = np.unique(np.concatenate([plane, objs]), axis=0)[:n_scene]
+        robot = []
+        for t in range(11):  # a gripper-sized blob per step, in disjoint voxels (unique voxels)
+            r = rng.choice(8 * 8 * 8, size=n_robot, replace=False)
+            robot.append(np.stack([r // 64 + 5 + 9 * t, (r // 8) % 8 + 30, r % 8 + 40], 1))
+        pts = (np.concatenate([scene] + robot) + 0.5) * 0.015
+        coords.append(pts)
+        ids.append(np.full(len(pts), b))
+        feats.append(rng.standard_normal((len(pts), channels)))
+    f32 = torch.float32
+    return {"coord": torch.tensor(np.concatenate(coords), dtype=f32),
+            "feat": torch.tensor(np.concatenate(feats), dtype=f32),
+            "batch": torch.tensor(np.concatenate(ids)), "grid_size": torch.tensor([0.015])}
+
+
+def build(size: str):
+    from pwkit.model.ptv3 import PointTransformerV3, resolve_ptv3_config
+
+    arch = TINY if size == "tiny" else size
+    cfg = resolve_ptv3_config(arch, CHANNELS[size], patch_size=256, shuffle_orders=False)
+    return PointTransformerV3(**cfg).eval()
+
+
+def timed(fn, repeats: int) -> tuple[float, float]:
+    fn()  # warm-up (also builds nothing persistent: the structure is rebuilt per call)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), float(np.min(times))
+
+
+def peak_rss_mib() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def main(argv: list[str] | None = None) -> None:
+    from pwkit.model import ptv3
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", default="tiny,small")
+    p.add_argument("--batches", default="1,16")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--scene-points", type=int, default=12000)
+    p.add_argument("--robot-points", type=int, default=190)
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--skip-baseline", action="store_true")
+    p.add_argument("--profile", action="store_true", help="print a torch.profiler table per run")
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    for size in args.sizes.split(","):
+        model = build(size)
+        for batch in (int(b) for b in args.batches.split(",")):
+            data = make_input(batch, args.scene_points, args.robot_points, CHANNELS[size])
+
+            def run():
+                with torch.inference_mode():
+                    return model(data).feat
+
+            rss0 = peak_rss_mib()
+            med, best = timed(run, args.repeats)
+            rss1 = peak_rss_mib()
+            result = {"bench": "ptv3_forward_cpu", "size": size, "batch": batch, "threads": args.threads,
+                      "points": int(data["coord"].shape[0]), "median_s": round(med, 4), "min_s": round(best, 4),
+                      "peak_rss_mib": round(rss1, 1), "peak_rss_growth_mib": round(rss1 - rss0, 1)}
+            if not args.skip_baseline:
+                out = run()
+                ptv3._REFERENCE_PATH.update(attention=True, conv=True)
+                try:
+                    ref_out = run()
+                    bmed, bbest = timed(run, max(1, args.repeats - 1))
+                finally:
+                    ptv3._REFERENCE_PATH.update(attention=False, conv=False)
+                result.update(baseline="naive: per-patch loop attention, dense 27-neighbour gather conv (unique voxels)",
+                              baseline_median_s=round(bmed, 4), speedup=round(bmed / med, 2),
+                              max_abs_diff_vs_baseline=float((out - ref_out).abs().max()))
+            print(json.dumps(result), flush=True)
+            if args.profile:
+                from torch.profiler import ProfilerActivity, profile
+
+                with profile(activities=[ProfilerActivity.CPU]) as prof:
+                    run()
+                print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=15))
+
+
+if __name__ == "__main__":
+    main()
