@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -72,12 +72,18 @@ class PipelineConfig:
     color_jitter_std: float = 0.02
     augment_geometry: bool = True
     """Train only: random yaw, scale and reflection (off to test invariances)."""
+    voxel_ties: Literal["official", "stable"] = "official"
+    """Eval only: which point of a voxel is "first". ``"official"``: the order of the official
+    code under numpy 1.26 on AVX-512 (what the golden fixtures and the released setup give);
+    ``"stable"``: the lowest input index (portable, faster). Train picks at random anyway."""
 
     def __post_init__(self) -> None:
         if not self.grid_size > 0:
             raise ConfigError(f"grid_size must be > 0, got {self.grid_size!r}")
         if self.max_scene_points < 1:
             raise ConfigError(f"max_scene_points must be >= 1, got {self.max_scene_points!r}")
+        if self.voxel_ties not in ("official", "stable"):
+            raise ConfigError(f"voxel_ties must be 'official' or 'stable', got {self.voxel_ties!r}")
         for name in ("eval_cameras", "train_cameras"):
             lo, hi = getattr(self, name)
             if not 1 <= lo <= hi:
@@ -232,8 +238,7 @@ def prepare_sample(
         config: pipeline knobs (default: the released values).
         domain: the sample's domain (default: ``raw["__domain__"]`` or detected).
         return_record: also return intermediate values (``out["__record__"]``) for debugging.
-        voxel_indices: replay a recorded voxel selection ``(scene, robot)`` (eval only), e.g.
-            the official one, whose tie order within a voxel is numpy-version dependent.
+        voxel_indices: replay a recorded voxel selection ``(scene, robot)`` (eval only).
 
     Returns:
         dict with ``scene_flows`` (T, Ns, 3), ``scene_features`` (1, Ns, Ds), ``robot_flows``
@@ -325,7 +330,7 @@ def prepare_sample(
     rec["n_after_bounds"] = X.filter_within_bounds(ws, cfg.bound)
 
     if not train:
-        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=None, indices=voxel_indices)
+        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=None, indices=voxel_indices, ties=cfg.voxel_ties)
         rs = np.random.RandomState(X.stable_seed(int(seed), key, "scene"))
         rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=rs)
     else:

@@ -11,10 +11,11 @@ extrinsics (``E_new = E @ W^-1``) and the poses, so projections stay consistent.
 from __future__ import annotations
 
 import hashlib
+from typing import Literal
 
 import numpy as np
 
-from pwkit.errors import FormatError
+from pwkit.errors import ConfigError, FormatError
 
 FNV_OFFSET = np.uint64(14695981039346656037)
 FNV_PRIME = np.uint64(1099511628211)
@@ -150,20 +151,34 @@ def filter_within_bounds(ws: dict, bound: float = 3.0) -> int:
     return int(keep.sum())
 
 
-def voxel_select(points: np.ndarray, grid_size: float, *, rng: np.random.Generator | None) -> np.ndarray:
+def voxel_select(
+    points: np.ndarray,
+    grid_size: float,
+    *,
+    rng: np.random.Generator | None,
+    ties: Literal["official", "stable"] = "stable",
+) -> np.ndarray:
     """Indices keeping one point per voxel of ``floor(p / grid_size)``, in the order of the
     sorted FNV keys: the first point of each voxel (``rng is None``) or a random one of it.
 
-    Ties (points of one voxel) are ordered by a STABLE sort, i.e. "first" is the lowest input
-    index. The official code uses numpy's default (unstable) argsort, whose tie order depends on
-    the numpy version and CPU (AVX-512 sorts differ), so its pick within a voxel is not portable;
-    the voxels and their order are the same."""
+    ``ties`` orders the points of one voxel before "first" is taken: ``"official"`` reproduces
+    the official pipeline as run with numpy 1.25/1.26 on an AVX-512 CPU (its unstable default
+    argsort, see `pwkit.data._avx512_argsort`; this is how the golden fixtures were made),
+    ``"stable"`` takes the lowest input index (portable and faster). The voxels and their
+    order are the same either way."""
     if points.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
     grid = np.floor(points / np.asarray(grid_size, dtype=points.dtype)).astype(np.int64)
     grid -= grid.min(axis=0)
     keys = fnv_hash_rows(grid)
-    order = np.argsort(keys, kind="stable")
+    if ties == "official":
+        from ._avx512_argsort import numpy1_avx512_argsort
+
+        order = numpy1_avx512_argsort(keys)
+    elif ties == "stable":
+        order = np.argsort(keys, kind="stable")
+    else:
+        raise ConfigError(f"voxel ties {ties!r} unknown; choose from ['official', 'stable']")
     _, counts = np.unique(keys[order], return_counts=True)
     starts = np.cumsum(np.insert(counts, 0, 0)[:-1])
     if rng is None:
@@ -174,15 +189,20 @@ def voxel_select(points: np.ndarray, grid_size: float, *, rng: np.random.Generat
 
 
 def grid_sample(
-    ws: dict, grid_size: float, *, rng: np.random.Generator | None, indices: tuple[np.ndarray, np.ndarray] | None = None
+    ws: dict,
+    grid_size: float,
+    *,
+    rng: np.random.Generator | None,
+    indices: tuple[np.ndarray, np.ndarray] | None = None,
+    ties: Literal["official", "stable"] = "stable",
 ) -> tuple[np.ndarray, np.ndarray]:
     """Voxelise scene and robot points by their t = 0 positions (separately), applied to every
     step. ``indices`` replaces the selection (scene, robot), e.g. to replay a recorded one."""
     if indices is not None:
         idx_s, idx_r = (np.asarray(i, dtype=np.int64) for i in indices)
     else:
-        idx_s = voxel_select(ws["scene_flows"][0], grid_size, rng=rng)
-        idx_r = voxel_select(ws["robot_flows"][0], grid_size, rng=rng)
+        idx_s = voxel_select(ws["scene_flows"][0], grid_size, rng=rng, ties=ties)
+        idx_r = voxel_select(ws["robot_flows"][0], grid_size, rng=rng, ties=ties)
     _select_scene(ws, idx_s, ws["scene_flows"].shape[1])
     nr = ws["robot_flows"].shape[1]
     for k in ("robot_flows", "robot_normals"):

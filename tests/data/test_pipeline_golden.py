@@ -11,7 +11,7 @@ from pwkit.data import PipelineConfig, prepare_sample
 VARIANTS = ["default_max_scene_points_12000", "max_scene_points_600"]
 
 
-def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool):
+def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool = False, ties: str = "official"):
     var = golden_pipeline["variants"][variant]
     rec = var["record"]
     surface = (rec["robot_flows_presampled"].numpy(), rec["robot_normals_presampled"].numpy())
@@ -20,16 +20,21 @@ def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool):
         vox = (rec["grid_sample_scene_indices"].numpy(), rec["grid_sample_robot_indices"].numpy())
     out = prepare_sample(
         golden_raw, train=False, seed=golden_pipeline["seed"], domains=["droid"], robot_surface=surface,
-        config=PipelineConfig(max_scene_points=var["max_scene_points"]), return_record=True,
+        config=PipelineConfig(max_scene_points=var["max_scene_points"], voxel_ties=ties), return_record=True,
         voxel_indices=vox,
     )  # fmt: skip
     return out, out.pop("__record__"), var
 
 
+@pytest.mark.parametrize("replay", [False, True], ids=["own-voxels", "replayed-voxels"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant):
-    """Every output field to 1e-5 given the official within-voxel picks (see test below)."""
-    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=True)
+def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant, replay):
+    """Every output field to 1e-5, with pwkit's own voxelisation (official tie order) and with
+    the recorded official voxel picks replayed (isolates the steps after the grid)."""
+    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=replay)
+    if not replay:
+        for k in ("grid_sample_scene_indices", "grid_sample_robot_indices"):
+            np.testing.assert_array_equal(rec[k], var["record"][k].numpy(), err_msg=k)
     exp = var["output"]
     assert set(out) == set(exp)
     assert rec["camera_selection"] == list(var["record"]["camera_selection_expected"])
@@ -52,13 +57,12 @@ def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant):
 
 
 @pytest.mark.parametrize("variant", VARIANTS[:1])
-def test_eval_voxel_grid_same_voxels(golden_pipeline, golden_raw, variant):
-    """Our own voxelisation keeps the same voxels in the same order. Within a voxel it takes the
-    lowest input index (a stable sort); the official unstable argsort's pick depends on the
-    numpy build (1.26 AVX-512 here), so the chosen point may differ."""
+def test_eval_voxel_grid_stable_ties_same_voxels(golden_pipeline, golden_raw, variant):
+    """With ``voxel_ties="stable"`` the same voxels are kept in the same order; only the point
+    chosen inside a voxel may differ (the lowest input index)."""
     from pwkit.data import decode_sample
 
-    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=False)
+    out, rec, var = _run(golden_pipeline, golden_raw, variant, ties="stable")
     gold = var["record"]
     s = decode_sample(golden_raw)
     cams = list(gold["camera_selection_expected"])
@@ -75,8 +79,8 @@ def test_eval_voxel_grid_same_voxels(golden_pipeline, golden_raw, variant):
 
 
 def test_eval_is_deterministic(golden_pipeline, golden_raw):
-    a, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1], replay_voxels=False)
-    b, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1], replay_voxels=False)
+    a, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1])
+    b, _, _ = _run(golden_pipeline, golden_raw, VARIANTS[1])
     for k in a:
         if isinstance(a[k], torch.Tensor):
             assert torch.equal(a[k], b[k]), k
