@@ -14,7 +14,8 @@ from __future__ import annotations
 
 import importlib
 
-from pwkit.sim._backend import render_backend, select_gl_backend
+from pwkit.sim._backend import render_backend as render_backend
+from pwkit.sim._backend import select_gl_backend as select_gl_backend
 
 select_gl_backend()
 
@@ -39,6 +40,10 @@ _LAZY = {
     "GroundTruthTracks": "_gt",
     "compute_tracks": "_gt",
     "build_clips": "_clips",
+    "build_clip": "_clips",
+    "motion_starts": "_clips",
+    "generate_clips": "_samples",
+    "simulate_droid_episode": "_samples",
     "generate_samples": "_samples",
     "SampleConfig": "_samples",
 }

@@ -16,7 +16,7 @@ import numpy as np
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.sim._backend import select_gl_backend
-from pwkit.sim._math import R_CV_MJ, make_T, quat_wxyz_to_matrix, T_to_pose7
+from pwkit.sim._math import R_CV_MJ, T_to_pose7, make_T
 from pwkit.sim._scene import (
     FINGER_CLOSED,
     HOME_Q,

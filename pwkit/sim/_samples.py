@@ -24,7 +24,6 @@ import numpy as np
 
 from pwkit.errors import ConfigError
 from pwkit.sim._math import axis_angle_to_matrix, inv_T, make_T
-from pwkit.sim._scene import as_rng
 
 #: Skill mix for training clips (drawer skills are used only where a drawer exists).
 SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
@@ -58,8 +57,15 @@ class SampleConfig:
     """Clips per WDS tar."""
     episode_skills: tuple[str, ...] = ("grasp_lift",)
     """Skills run in sequence in each DROID episode (3-5 s each)."""
+    clip_cameras: tuple[str, ...] = ("ext1_left", "ext2_left")
+    """Cameras of each training clip, stored as camera_0, camera_1, ... (add "wrist_left" for a
+    moving third camera; each camera adds ~300 KB per clip)."""
 
     def __post_init__(self) -> None:
+        known = ("ext1_left", "ext1_right", "ext2_left", "ext2_right", "wrist_left", "wrist_right")
+        bad = [c for c in self.clip_cameras if c not in known]
+        if bad or not self.clip_cameras:
+            raise ConfigError(f"SampleConfig.clip_cameras: unknown {bad!r} or empty; choose from {list(known)}")
         if self.episodes < 0 or self.clips < 0:
             raise ConfigError(f"SampleConfig: episodes/clips must be >= 0, got {self.episodes!r}/{self.clips!r}")
         if not 0.0 <= self.test_fraction < 1.0:
@@ -135,13 +141,15 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
             def depth_at(rec, chosen=chosen):
                 return sorted({int(f) for s in chosen for f in clip_frames(s)})
 
-            rec = record_episode(env, plan.q_targets, rgb_frames=pick, depth_frames=depth_at)
+            rec = record_episode(env, plan.q_targets, cameras=config.clip_cameras, rgb_frames=pick,
+                                 depth_frames=depth_at)
             starts = list(chosen)
             if not starts:
                 continue
             split = "test" if test_every and scene_i % test_every == 0 else "train"
             uid = _uuid_from(srng)
-            for s in build_clips(rec, starts, uuid=uid, rng=srng, voxel=config.voxel, max_points=config.max_points):
+            for s in build_clips(rec, starts, uuid=uid, rng=srng, voxel=config.voxel,
+                                 max_points=config.max_points, cameras=config.clip_cameras):
                 made += 1
                 yield split, s
             if log:

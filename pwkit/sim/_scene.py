@@ -598,7 +598,6 @@ def build_model(
     Returns:
         ``(model, info)``: the ``mujoco.MjModel`` and a :class:`ModelInfo` of indices.
     """
-    import mujoco
 
     spec = build_spec(scene, offscreen=offscreen, render_max_faces=render_max_faces)
     with _quiet():

@@ -99,7 +99,6 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
     if skill not in SKILLS:
         raise ConfigError(f"unknown skill {skill!r}; choose from {list(SKILLS)}")
     R_now = env.tcp_pose()[:3, :3]
-    p_now = env.tcp_pose()[:3, 3]
     loose = _loose(env)
     if skill == "reach":
         kfs = []

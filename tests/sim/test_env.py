@@ -26,7 +26,7 @@ def test_sample_scene_is_seeded():
 def test_observe_shapes_and_camera_model(fresh_env):
     env = fresh_env
     obs = env.observe(["ext1_left", "ext2_left", "wrist_left"], segmentation=True)
-    for name, o in obs.items():
+    for o in obs.values():
         assert o.rgb.shape == (180, 320, 3) and o.rgb.dtype == np.uint8
         assert o.depth.shape == (180, 320) and o.depth.dtype == np.float32
         assert o.K.shape == (3, 3) and o.T_cam_world.shape == (4, 4)

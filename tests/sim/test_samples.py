@@ -29,7 +29,12 @@ def generated(tmp_path_factory):
 @pytest.mark.slow
 def test_sample_set_contents(generated):
     from pwkit.data import iter_wds_samples, read_metadata
-    from pwkit.data.droid import camera_extrinsic, find_droid_episodes, read_droid_episode, read_droid_ground_truth
+    from pwkit.data.droid import (
+        camera_extrinsic,
+        find_droid_episodes,
+        read_droid_episode,
+        read_droid_ground_truth,
+    )
 
     out, manifest = generated
     assert json.loads((out / "MANIFEST.json").read_text())["seed"] == 3
