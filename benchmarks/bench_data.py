@@ -8,6 +8,8 @@ measured in the same process and the ratio to it:
 - ``prepare_sample_12000``: eval `prepare_sample` on a clip of 3 x 8000 points spread so that
   more than 12000 survive the voxel grid (the cap is hit); baseline: `decode_sample` of the
   same clip (the unavoidable decode work).
+- ``prepare_sample_12000_stable_ties``: the same with ``voxel_ties="stable"``; baseline: the
+  default (official tie order, a Python re-implementation of numpy 1.26's AVX-512 argsort).
 - ``loader_samples_per_s``: `make_dataloader` with ``--workers`` workers over shards on disk;
   baseline: the same loader with 0 workers (in-process).
 """
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import tempfile
 import time
 
@@ -73,6 +76,13 @@ def main(argv: list[str] | None = None) -> None:
     print(json.dumps({"name": "prepare_sample_12000", "scene_points_in": 24000, "cameras_kept": 2, "scene_points_out": n_scene,
                       "robot_points": int(out["robot_flows"].shape[1]), "seconds_per_sample": round(t_prep, 4),
                       "baseline": "decode_sample", "baseline_seconds": round(t_dec, 4), "ratio": round(t_prep / t_dec, 2)}))  # fmt: skip
+    from pwkit.data import PipelineConfig
+
+    stable = PipelineConfig(voxel_ties="stable")
+    t_stable = timeit(lambda: prepare_sample(clip, train=False, seed=42, robot_surface=surf, config=stable), args.repeat)
+    print(json.dumps({"name": "prepare_sample_12000_stable_ties", "seconds_per_sample": round(t_stable, 4),
+                      "baseline": "prepare_sample eval (official ties)", "baseline_seconds": round(t_prep, 4),
+                      "ratio": round(t_stable / t_prep, 2)}))  # fmt: skip
     t_train = timeit(lambda: prepare_sample(clip, train=True, seed=1, robot_surface=surf), args.repeat)
     print(json.dumps({"name": "prepare_sample_train_12000", "seconds_per_sample": round(t_train, 4),
                       "baseline": "prepare_sample eval", "baseline_seconds": round(t_prep, 4), "ratio": round(t_train / t_prep, 2)}))  # fmt: skip
@@ -85,19 +95,27 @@ def main(argv: list[str] | None = None) -> None:
         write_wds_shards(clips, tmp, samples_per_shard=max(1, args.clips // 4))
         kw = {"robot_surface": synthetic_robot_surface}
 
-        def run(workers: int) -> float:
+        def run(workers: int) -> tuple[float, float, float]:
             dl = make_dataloader(tmp, split="train", train=False, batch_size=4, num_workers=workers, prepare_kwargs=kw,
                                  persistent_workers=False)  # fmt: skip
             t = time.perf_counter()
-            n = sum(len(b["__key__"]) for b in dl)
+            it = iter(dl)
+            n = len(next(it)["__key__"])
+            t_first = time.perf_counter() - t
+            n += sum(len(b["__key__"]) for b in it)
+            total = time.perf_counter() - t
             assert n == args.clips
-            return n / (time.perf_counter() - t)
+            return n / total, (n - 4) / max(total - t_first, 1e-9), t_first
 
-        base = run(0)
-        par = run(args.workers)
+        base, base_steady, base_first = run(0)
+        par, par_steady, par_first = run(args.workers)
+        load = os.getloadavg()[0] if hasattr(os, "getloadavg") else None
         print(json.dumps({"name": "loader_samples_per_s", "workers": args.workers, "samples": args.clips,
                           "points_per_camera": args.points_per_camera, "samples_per_s": round(par, 2),
-                          "baseline": "0 workers", "baseline_samples_per_s": round(base, 2), "ratio": round(par / base, 2)}))  # fmt: skip
+                          "steady_samples_per_s": round(par_steady, 2), "first_batch_s": round(par_first, 2),
+                          "baseline": "0 workers", "baseline_samples_per_s": round(base, 2),
+                          "baseline_steady_samples_per_s": round(base_steady, 2), "ratio": round(par / base, 2),
+                          "steady_ratio": round(par_steady / base_steady, 2), "cpus": os.cpu_count(), "loadavg_1min": load}))  # fmt: skip
 
 
 if __name__ == "__main__":
