@@ -1,1 +1,71 @@
-"""pwkit.control (see DESIGN.md)."""
+"""pwkit.control: execute plans on a Franka arm, simulated (the default) or real.
+
+What it gives: the :class:`FrankaDriver` interface (connect, state, move to joints, execute a
+joint or end-effector plan, gripper, stop; a context manager) and its backends
+:class:`SimFranka` (``pwkit.sim``), :class:`FrankyFranka` (franky-control, FR3) and
+:class:`FrankaRsFranka` (franka-rs, FR3 and Panda/FER). Every backend shares the same checks
+(:class:`ExecutionConfig`): end-effector targets clipped to a workspace box, interpolation in
+steps of at most 5 mm / 1 degree, IK per interpolated pose, joint position and velocity limits
+before anything moves; an unsafe plan raises :class:`UnsafePlanError` with the reason.
+Goal picking helpers (:class:`GoalGroup`, :func:`nearest_point_to_ray`,
+:func:`points_in_rect`) serve ``widgets.GoalPicker``.
+
+Conventions: arm joints ``panda_joint1..7`` rad, gripper ``finger_joint`` rad (0 open .. 0.8
+closed), poses ``[x, y, z, qx, qy, qz, qw]`` or (4, 4) in the robot base frame, end effector
+= the Robotiq pinch point (``T_LINK8_TCP``). Plans hold one target every ``plan_dt`` (0.1 s)
+and start at the robot's current state. Robot addresses are always explicit; nothing connects
+until ``connect()`` (or ``with``); the real-robot packages are imported only then.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_LAZY = {
+    "FrankaDriver": "_driver",
+    "FrankaState": "_driver",
+    "ExecutionReport": "_driver",
+    "ExecutionHandle": "_driver",
+    "NotConnectedError": "_driver",
+    "ConnectionLostError": "_driver",
+    "RobotBusyError": "_driver",
+    "SimFranka": "_sim",
+    "FrankyFranka": "_franky",
+    "FrankaRsFranka": "_franka_rs",
+    "ExecutionConfig": "_safety",
+    "WorkspaceBox": "_safety",
+    "JointLimits": "_safety",
+    "PANDA_LIMITS": "_safety",
+    "FR3_LIMITS": "_safety",
+    "FINGER_CLOSED": "_safety",
+    "Trajectory": "_safety",
+    "UnsafePlanError": "_safety",
+    "prepare_ee_plan": "_safety",
+    "prepare_joint_plan": "_safety",
+    "pose7_to_matrix": "_safety",
+    "T_LINK8_TCP": "_kinematics",
+    "forward_kinematics": "_kinematics",
+    "solve_ik": "_kinematics",
+    "GoalGroup": "_goals",
+    "nearest_point_to_ray": "_goals",
+    "points_in_rect": "_goals",
+    "project_points": "_goals",
+    "goal_points": "_goals",
+    "grow_region": "_goals",
+    "camera_matrix_from_viser": "_goals",
+    "make_driver": "_registry",
+    "DRIVERS": "_registry",
+}
+
+
+def __getattr__(name: str) -> Any:
+    mod = _LAZY.get(name)
+    if mod is None:
+        raise AttributeError(f"module 'pwkit.control' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"pwkit.control.{mod}"), name)
+    globals()[name] = value
+    return value
+
+
+__all__ = sorted(_LAZY)

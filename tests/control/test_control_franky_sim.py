@@ -1,0 +1,119 @@
+"""FrankyFranka against a real libfranka protocol peer: franky-sim (MuJoCo FR3) on loopback.
+
+franky-sim has no safety reflexes, so these also show that pwkit's own checks refuse unsafe plans.
+The tracking errors measured here are printed as JSON (run with ``-s`` to see them).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("franky", reason="franky-control is not installed (pip install franky-control==2.0.0)")
+pytest.importorskip("franky_sim", reason="franky-sim is not installed (pip install franky-sim==1.0.4)")
+
+from pwkit.control import (  # noqa: E402
+    ConnectionLostError,
+    FrankyFranka,
+    NotConnectedError,
+    UnsafePlanError,
+)
+
+HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
+
+
+@pytest.fixture(scope="module")
+def robot(franky_sim):
+    with FrankyFranka(franky_sim.host, realtime="ignore") as r:
+        yield r
+
+
+def _wave(q0, steps=40, dt=0.05, amp=0.2):
+    t = np.arange(1, steps + 1) * dt
+    return q0 + np.outer(np.sin(np.pi * t / t[-1]) * amp, [1.0, 0.5, 0.0, 0.5, 0.0, 0.3, 0.0])
+
+
+def test_address_is_required_and_nothing_connects_on_construction():
+    with pytest.raises(TypeError):
+        FrankyFranka()  # type: ignore[call-arg]
+    r = FrankyFranka("192.0.2.1")  # TEST-NET: never contacted
+    assert not r.is_connected
+    with pytest.raises(NotConnectedError, match=r"connect\(\)"):
+        r.state()
+
+
+def test_reach_a_configuration(robot):
+    rep = robot.move_to_joints(HOME)
+    q = robot.state().q
+    print(json.dumps({"franky_sim_move_to_joints": rep.summary()}))
+    assert rep.n_sent == rep.n_references and not rep.stopped
+    assert np.abs(q - HOME).max() < 0.03
+
+
+def test_follow_a_20hz_plan_with_bounded_tracking_error(robot):
+    robot.move_to_joints(HOME)
+    plan = _wave(robot.state().q)
+    rep = robot.execute_joint_plan(plan, plan_dt=0.05)  # one target every 50 ms
+    print(json.dumps({"franky_sim_20hz_joint_plan": rep.summary()}))
+    assert rep.n_sent == rep.n_references
+    assert 1 / rep.stream_dt >= 20
+    assert rep.max_joint_error < 0.12, rep.summary()
+    assert rep.max_ee_error < 0.05 and rep.final_joint_error < 0.03
+
+    # the same through the end-effector path (IK per interpolated pose)
+    T0 = robot.state().ee_pose
+    ee = np.repeat(T0[None], 20, 0)
+    ee[:, 1, 3] += np.linspace(0.005, 0.1, 20)
+    rep = robot.execute_ee_plan(ee, plan_dt=0.05)
+    print(json.dumps({"franky_sim_20hz_ee_plan": rep.summary()}))
+    assert rep.max_ee_error < 0.05 and rep.final_ee_error < 0.01
+    np.testing.assert_allclose(robot.state().ee_pose[:3, 3], ee[-1, :3, 3], atol=0.01)
+
+
+def test_out_of_workspace_plan_refused_and_nothing_moves(robot):
+    q_before = robot.state().q
+    T = robot.state().ee_pose
+    plan = np.repeat(T[None], 10, 0)
+    plan[:, 0, 3] = np.linspace(T[0, 3], 1.2, 10)  # 35 cm past the box's front face
+    with pytest.raises(UnsafePlanError, match="outside the workspace box"):
+        robot.execute_ee_plan(plan)
+    time.sleep(0.2)
+    assert np.abs(robot.state().q - q_before).max() < 2e-3
+
+
+def test_stop_mid_motion(robot):
+    robot.move_to_joints(HOME)
+    q0 = robot.state().q
+    plan = q0 + np.outer(np.linspace(0, 0.6, 41)[1:], [1.0, 0, 0, 0, 0, 0, 0])  # 4 s
+    h = robot.execute_joint_plan(plan, wait=False)
+    time.sleep(1.0)
+    t = time.perf_counter()
+    robot.stop()
+    rep = h.wait(timeout=10)
+    print(json.dumps({"franky_sim_stop_latency_s": round(time.perf_counter() - t, 3)}))
+    assert rep.stopped and 0 < rep.n_sent < rep.n_references
+    time.sleep(0.3)
+    st = robot.state()
+    assert 0.02 < st.q[0] - q0[0] < 0.5
+    assert np.abs(st.dq).max() < 0.05
+
+
+def test_lost_connection_is_an_error(franky_sim_disposable):
+    r = FrankyFranka(franky_sim_disposable.host, realtime="ignore").connect()
+    q0 = r.state().q
+    h = r.execute_joint_plan(_wave(q0, steps=60), plan_dt=0.05, wait=False)
+    time.sleep(0.5)
+    franky_sim_disposable.kill()
+    with pytest.raises(ConnectionLostError, match="lost the robot at"):
+        h.wait(timeout=20)
+    with pytest.raises(NotConnectedError):
+        r.state()
+
+
+def test_cannot_connect_is_an_error(franky_sim_disposable):
+    franky_sim_disposable.kill()
+    with pytest.raises(ConnectionLostError, match="cannot connect"):
+        FrankyFranka(franky_sim_disposable.host, realtime="ignore").connect()

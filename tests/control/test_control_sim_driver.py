@@ -1,0 +1,67 @@
+"""SimFranka: the default backend on pwkit.sim (Panda + Robotiq 2F-85)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from pwkit.control import NotConnectedError, SimFranka, UnsafePlanError  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def robot():
+    with SimFranka(seed=0) as r:
+        yield r
+
+
+def test_not_connected_errors_name_the_fix():
+    r = SimFranka()
+    with pytest.raises(NotConnectedError, match=r"SimFranka.state\(\): not connected; call connect\(\)"):
+        r.state()
+
+
+def test_ee_plan_tracks_and_reaches(robot):
+    robot.move_to_joints([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+    T0 = robot.state().ee_pose
+    plan = np.repeat(T0[None], 10, 0)
+    plan[:, 0, 3] += np.linspace(0.01, 0.1, 10)
+    plan[:, 2, 3] -= np.linspace(0.01, 0.1, 10)
+    rep = robot.execute_ee_plan(plan, gripper=np.linspace(0.04, 0.4, 10))
+    assert rep.n_sent == rep.n_references and not rep.stopped
+    assert rep.max_ee_error < 0.02 and rep.final_ee_error < 0.005
+    st = robot.state()
+    np.testing.assert_allclose(st.ee_pose[:3, 3], plan[-1, :3, 3], atol=0.005)
+    assert abs(st.gripper - 0.4) < 0.08
+    robot.gripper_open()
+    assert robot.state().gripper < 0.05
+
+
+def test_unsafe_plan_refused_before_moving(robot):
+    q_before = robot.state().q
+    T = robot.state().ee_pose
+    plan = np.repeat(T[None], 5, 0)
+    plan[:, 2, 3] = -0.2  # below the table
+    with pytest.raises(UnsafePlanError, match="outside the workspace box"):
+        robot.execute_ee_plan(plan)
+    np.testing.assert_allclose(robot.state().q, q_before, atol=1e-6)
+
+
+def test_stop_mid_motion(robot):
+    q0 = robot.state().q
+    plan = q0 + np.outer(np.linspace(0, 0.5, 30)[1:], [1, 0, 0, 0, 0, 0, 0])
+    robot.realtime = True
+    try:
+        h = robot.execute_joint_plan(plan, wait=False)
+        time.sleep(0.6)
+        robot.stop()
+        rep = h.wait(timeout=10)
+    finally:
+        robot.realtime = False
+    assert rep.stopped and 0 < rep.n_sent < rep.n_references
+    q = robot.state().q
+    assert 0.02 < q[0] - q0[0] < 0.45  # moved, but not to the end
+    assert np.abs(robot.state().dq).max() < 0.05  # and holds still
