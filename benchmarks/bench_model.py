@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> None:
         for batch in (int(b) for b in args.batches.split(",")):
             data = make_input(batch, args.scene_points, args.robot_points, CHANNELS[size])
 
-            def run():
+            def run(model=model, data=data):
                 with torch.inference_mode():
                     return model(data).feat
 

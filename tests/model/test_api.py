@@ -37,13 +37,6 @@ def prepared_sample(batch, i):
     return s, ns
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def test_prepared_sample_reproduces_the_batched_forward(golden, world_model):
     """Sample 1 holds the packed-batch minimum, so alone it voxelizes as in the B = 2 golden run."""

@@ -30,13 +30,6 @@ def tiny_model(golden, shuffle_orders=False) -> PointWorldModel:
     return m
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def test_norm_buffers_from_json(golden):
     m = tiny_model(golden)

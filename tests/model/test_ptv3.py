@@ -16,13 +16,6 @@ def tiny(load_golden):
     return load_golden("ptv3_tiny.pt")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def test_serialization_codes_match_reference(tiny):
     for name, st in tiny["structure"].items():

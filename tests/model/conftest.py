@@ -1,0 +1,15 @@
+"""Model tests run single-threaded: parity numbers are deterministic and CI's 2 cores are shared."""
+
+from __future__ import annotations
+
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
