@@ -6,7 +6,8 @@ per clip (the clip key; DROID uses ``"start:end"``) holding the clip-level datas
 ``camera_<name>`` group per camera with ``scene_*`` datasets, ``intrinsic``, ``extrinsic``,
 ``initial_depth`` (uint16 mm, gzip) and ``initial_rgb`` (a (1,) variable-length uint8 dataset of
 JPEG bytes). Every dataset carries ``write_complete = True``. The WDS ``__key__`` of a clip is
-``f"{uuid}-{clip_key}"``.
+``f"{uuid}-{clip_key}"``. The official integrity check and H5-to-WDS converter only consider
+clip groups whose name contains ':' (the ``"start:end"`` convention), so name clips that way.
 """
 
 from __future__ import annotations

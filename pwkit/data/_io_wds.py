@@ -157,6 +157,7 @@ def write_wds_shards(
     rank: int = 0,
     split: str = "train",
     jpeg_quality: int = JPEG_QUALITY,
+    warn_small: bool = True,
 ) -> list[Path]:
     """Write raw samples as WebDataset shards in the released layout.
 
@@ -169,6 +170,7 @@ def write_wds_shards(
         rank: writer rank, part of the shard names and the metadata file name.
         split: ``"train"`` or ``"test"``.
         jpeg_quality: JPEG quality of the stored RGB (the released data use 95).
+        warn_small: warn when a shard is under 1 MiB, which the official loader skips.
 
     Returns:
         The shard paths written, in order. Each is written to a temporary file and renamed;
@@ -215,6 +217,15 @@ def write_wds_shards(
             flush()
     flush()
     write_metadata(root, split, count, rank=rank, config={"samples_per_shard": samples_per_shard})
+    small = [p.name for p in paths if p.stat().st_size < K.WDS_MIN_SHARD_BYTES]
+    if warn_small and small:
+        import warnings
+
+        warnings.warn(
+            f"{len(small)} shard(s) under 1 MiB in {split_dir} (e.g. {small[0]}): pwkit reads them, but "
+            "the official PointWorld loader skips shard files smaller than 1 MiB; raise samples_per_shard",
+            stacklevel=2,
+        )
     return paths
 
 

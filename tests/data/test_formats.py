@@ -182,3 +182,13 @@ def test_typed_clip_roundtrip(golden_raw):
     for k, v in golden_raw.items():
         if isinstance(v, np.ndarray):
             assert back[k] is v
+
+
+def test_small_shard_warning(synth, tmp_path):
+    with pytest.warns(UserWarning, match="1 MiB"):
+        write_wds_shards([synth], tmp_path)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        write_wds_shards([synth], tmp_path / "quiet", warn_small=False)
