@@ -35,7 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grad-clip", type=float, default=5.0)
     p.add_argument("--max-scene-points", type=int, default=None, help="scene point cap (default: the preset's)")
     p.add_argument("--max-samples", type=int, default=None, help="use at most N training samples per epoch")
-    p.add_argument("--cache", action="store_true", help="prepare the training samples once and keep them")
+    p.add_argument("--cache", action="store_true",
+                   help="prepare the training samples once and keep them (and memoise the frozen DINOv3 tokens)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deterministic", action="store_true", help="deterministic algorithms")
     p.add_argument("--resume", default=None, metavar="CKPT|auto",
@@ -90,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
         stats = box[0]
     torch.manual_seed(args.seed)
     model = make_model(preset, domains, norm_stats=stats)
+    if args.cache:
+        from pwkit.train.token_cache import cache_patch_tokens
+
+        cache_patch_tokens(model)
     bs = args.batch_size or preset.batch_size
     train_src = WdsBatches(args.data, args.split, domains, batch_size=bs, train=True, seed=args.seed, mix=args.mix,
                            rank=ddp.rank(), world_size=ddp.world_size(), max_samples=args.max_samples,
