@@ -1,0 +1,93 @@
+"""GoalPicker without a browser: build, set groups and goals from Python, callbacks, plan/execute
+through user callbacks, click and rectangle events handled like viser delivers them."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+pytest.importorskip("viser")
+
+from pwkit.control import GoalGroup  # noqa: E402
+from widgets.goal_picker import GoalPicker  # noqa: E402
+
+
+def _scene(rng=None):
+    rng = np.random.default_rng(0)
+    table = np.stack(np.meshgrid(np.linspace(0.3, 0.8, 20), np.linspace(-0.3, 0.3, 20), [0.0]), -1).reshape(-1, 3)
+    box = rng.uniform([0.48, -0.02, 0.0], [0.52, 0.02, 0.05], (60, 3))
+    can = rng.uniform([0.58, 0.18, 0.0], [0.62, 0.22, 0.08], (60, 3))
+    pts = np.concatenate([table, box, can])
+    labels = np.concatenate([np.full(len(table), -1), np.zeros(60, int), np.ones(60, int)])
+    return pts, labels
+
+
+@pytest.fixture()
+def picker():
+    pts, labels = _scene()
+    calls = {}
+
+    def planner(points, groups):
+        calls["plan"] = (points.shape, [g.indices.size for g in groups])
+        idx = groups[0].indices
+        pred = np.repeat(points[None], 3, 0)
+        pred[:, idx] += np.linspace(0.0, 1.0, 3)[:, None, None] * groups[0].translation
+        return {"predicted_points": pred, "ee_plan": "EE"}
+
+    def executor(result):
+        calls["exec"] = result["ee_plan"]
+        return "REPORT"
+
+    p = GoalPicker(pts, labels=labels, planner=planner, executor=executor, ignore_below_z=0.004)
+    p.calls = calls
+    yield p
+    p.close()
+
+
+def test_python_side_groups_goals_and_callbacks(picker):
+    seen = []
+    assert picker.on_change(seen.append) is not None
+    g = picker.add_group(np.arange(400, 460))
+    picker.set_goal(g, [0.1, 0.0, 0.0])
+    assert len(seen) == 2 and seen[-1][0].translation[0] == pytest.approx(0.1)
+    idx, goals = picker.goal_points()
+    np.testing.assert_allclose(goals, picker.points[400:460] + [0.1, 0, 0], atol=1e-6)
+    picker.value = [GoalGroup(np.arange(460, 520), translation=[0, 0.05, 0])]
+    assert list(picker.selection) == list(range(460, 520))
+    assert picker.url.startswith("http://127.0.0.1:")
+
+
+def test_plan_and_execute_call_the_user_callbacks(picker):
+    picker.add_group(np.arange(400, 460), translation=[0.1, 0.0, 0.0])
+    result = picker.plan()
+    assert picker.calls["plan"] == ((520, 3), [60])
+    assert "rollout" in picker._nodes  # predicted flows drawn
+    assert picker.execute() == "REPORT" and picker.calls["exec"] == "EE"
+    picker.reset()
+    assert picker.value == [] and picker.last_plan is None
+    with pytest.raises(Exception, match="nothing selected"):
+        picker.plan()
+    assert result["ee_plan"] == "EE"
+
+
+def test_click_event_selects_the_clicked_object(picker):
+    # a ray from above through the box's centre: nearest pickable point -> its label's points
+    ev = SimpleNamespace(ray_origin=(0.5, 0.0, 1.0), ray_direction=(0.0, 0.0, -1.0))
+    picker._on_click(ev)
+    assert list(picker.value[0].indices) == list(range(400, 460))
+    # without labels, region growing finds the can
+    picker.reset()
+    picker._labels = None
+    picker._on_click(SimpleNamespace(ray_origin=(0.6, 0.2, 1.0), ray_direction=(0.0, 0.0, -1.0)))
+    sel = set(picker.value[0].indices)
+    assert sel <= set(range(460, 520)) and len(sel) >= 50  # (a few sparse random points stay apart)
+
+
+def test_rect_event_selects_points_in_the_rectangle(picker):
+    # camera straight above the box looking down (OpenCV axes: z down the world, x along world x)
+    cam = SimpleNamespace(position=np.array([0.5, 0.0, 1.0]), wxyz=np.array([0.0, 1.0, 0.0, 0.0]), fov=0.5, aspect=1.0)
+    ev = SimpleNamespace(client=SimpleNamespace(camera=cam), screen_min=(0.45, 0.45), screen_max=(0.55, 0.55))
+    picker._on_rect(ev)
+    assert set(picker.value[0].indices) <= set(range(400, 460)) and len(picker.value[0].indices) > 30
