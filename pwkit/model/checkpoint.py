@@ -147,10 +147,15 @@ class Checkpoint:
                 depth_threshold=mc["depth_threshold"], dinov3_config=dinov3_config,
                 shuffle_orders=shuffle_orders)
         check_keys(model.state_dict().keys(), sd.keys(), context=str(self.path or "checkpoint"), strict=strict)
-        model = model.to_empty(device=device)
-        model.load_state_dict({k: v for k, v in sd.items()}, strict=strict)
-        grid = model.dynamics_predictor._grid_size
-        grid.copy_(torch.tensor([float(mc["grid_size"])], device=grid.device))
+        # assign=True: the (mmap-backed) checkpoint tensors become the parameters, no copy, so a
+        # 13 GB file needs little more than the pages actually touched
+        model.load_state_dict(sd, strict=strict, assign=True)
+        if any(t.is_meta for t in list(model.parameters()) + list(model.buffers()) if t is not model.dynamics_predictor._grid_size):
+            raise FormatError(f"{self.path}: some model tensors were not filled by the checkpoint")
+        model.dynamics_predictor._grid_size = torch.tensor([float(mc["grid_size"])])
+        for p in model.scene_feature_encoder.scene_encoder.dinov3.parameters():
+            p.requires_grad_(False)
+        model = model.to(device)
         return model.float().eval()
 
 

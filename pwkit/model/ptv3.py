@@ -188,9 +188,10 @@ class SerializedAttention(nn.Module):
         h, c, k = self.num_heads, self.channels, self.patch_size
         seq, slot, key_mask = stage.patches(k)
         order = stage.order[self.order_index]
-        qkv = self.qkv(feat)
         p = seq.shape[0]
-        qkv = qkv[order[seq]].view(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4)  # (3, P, H, K, D)
+        # gather the C-wide input into patch layout, then project (3x less gather traffic than
+        # gathering the 3C-wide qkv; the extra rows of padded tail slots cost a few % of a GEMM)
+        qkv = self.qkv(feat[order[seq]]).view(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4)  # (3, P, H, K, D)
         q, kk, v = qkv.unbind(0)
         out = F.scaled_dot_product_attention(
             q, kk, v, attn_mask=key_mask, dropout_p=self.attn_drop if self.training else 0.0,
