@@ -24,6 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--clips", type=int, default=d.clips, help=f"training clips, train + test (default {d.clips})")
     parser.add_argument("--max-points", type=int, default=d.max_points,
                         help=f"ground-truth tracks per camera and clip (default {d.max_points})")
+    parser.add_argument("--clips-per-scene", type=int, default=d.clips_per_scene,
+                        help=f"at most this many clips per simulated scene (default {d.clips_per_scene})")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -35,9 +37,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.episodes < 0 or args.clips < 0:
         raise ConfigError(f"--episodes/--clips: expected >= 0, got {args.episodes}/{args.clips}")
+    if args.clips_per_scene < 1:
+        raise ConfigError(f"--clips-per-scene: expected >= 1, got {args.clips_per_scene}")
     if args.max_points < 1:
         raise ConfigError(f"--max-points: expected >= 1, got {args.max_points}")
     cfg = dataclasses.replace(SampleConfig(), episodes=args.episodes, clips=args.clips,
-                              max_points=args.max_points)
+                              max_points=args.max_points, clips_per_scene=args.clips_per_scene)
     generate_samples(args.out, seed=args.seed, config=cfg, log=None if args.quiet else print)
     return 0

@@ -8,11 +8,14 @@ import json
 import numpy as np
 import pytest
 
+# The tiny test set makes shards far below the official loader's 1 MiB minimum, on purpose.
+pytestmark = pytest.mark.filterwarnings("ignore:.*under 1 MiB")
+
 
 def _small():
     from pwkit.sim import SampleConfig
 
-    return dataclasses.replace(SampleConfig(), episodes=1, clips=5,
+    return dataclasses.replace(SampleConfig(), episodes=1, clips=4, clips_per_scene=2,
                                max_points=200, video_size=(160, 90), samples_per_shard=2,
                                test_fraction=0.5)
 
@@ -38,11 +41,11 @@ def test_sample_set_contents(generated):
 
     out, manifest = generated
     assert json.loads((out / "MANIFEST.json").read_text())["seed"] == 3
-    assert sum(manifest["clips"].values()) == 5 and manifest["clips"]["test"] > 0
+    assert sum(manifest["clips"].values()) == 4 and manifest["clips"]["test"] > 0
     counts = read_metadata(out / "wds")
     assert counts == manifest["clips"]
     samples = list(iter_wds_samples(out / "wds"))
-    assert len(samples) == 5 and len({s["__key__"] for s in samples}) == 5
+    assert len(samples) == 4 and len({s["__key__"] for s in samples}) == 4
     (ep_dir,) = find_droid_episodes(out / "droid")
     ep = read_droid_episode(ep_dir)
     truth, arrays = read_droid_ground_truth(ep_dir)
@@ -67,8 +70,8 @@ def test_generation_is_reproducible(generated, tmp_path):
     from pwkit.cli import main
 
     out, _ = generated
-    rc = main(["samples", "--out", str(tmp_path), "--seed", "3", "--episodes", "0", "--clips", "5",
-               "--max-points", "200", "--quiet"])
+    rc = main(["samples", "--out", str(tmp_path), "--seed", "3", "--episodes", "0", "--clips", "4",
+               "--max-points", "200", "--clips-per-scene", "2", "--quiet"])
     assert rc == 0
     # Same seed: the clips equal those of the first run except for the config-dependent split
     # and shard layout, so compare sample by sample.
@@ -81,3 +84,22 @@ def test_generation_is_reproducible(generated, tmp_path):
         for name in a[k]:
             if isinstance(a[k][name], np.ndarray):
                 np.testing.assert_array_equal(a[k][name], b[k][name], err_msg=f"{k} {name}")
+
+
+@pytest.mark.slow
+def test_droid_episode_is_reproducible(generated):
+    from pwkit.data.droid import find_droid_episodes, read_droid_episode, read_droid_ground_truth
+    from pwkit.sim import simulate_droid_episode
+
+    out, _ = generated
+    (ep_dir,) = find_droid_episodes(out / "droid")
+    disk = read_droid_episode(ep_dir, load_video=False, video_size=(160, 90))
+    _, arrays_disk = read_droid_ground_truth(ep_dir)
+    ep, _, arrays, rel = simulate_droid_episode(3 * 1000 + 0, config=_small())
+    assert ep.uuid == disk.uuid and ep_dir.as_posix().endswith(rel.as_posix())
+    np.testing.assert_array_equal(ep.joint_positions, disk.joint_positions)
+    np.testing.assert_array_equal(ep.cartesian_position, disk.cartesian_position)
+    for s, c in ep.cameras.items():
+        np.testing.assert_array_equal(c.extrinsics_left, disk.cameras[s].extrinsics_left)
+    for k, v in arrays.items():
+        np.testing.assert_array_equal(v, arrays_disk[k], err_msg=k)
