@@ -71,7 +71,18 @@ class _quiet_o3d:
 
 
 def decimate_spec_meshes(spec, *, max_faces: int = 3000) -> None:
-    """Point every mesh of ``spec`` above ``max_faces`` triangles at a decimated copy."""
+    """Point every mesh of ``spec`` above ``max_faces`` triangles at a decimated copy.
+
+    Without Open3D the original meshes are kept (slower software rendering, same geometry).
+    """
+    try:
+        import open3d  # noqa: F401
+    except ImportError:
+        import warnings
+
+        warnings.warn("open3d is not installed: robot meshes are not decimated (rendering is "
+                      "slower); pip install open3d-cpu", stacklevel=2)
+        return
     base = Path(spec.modelfiledir or ".")
     meshdir = spec.meshdir or ""
     for mesh in spec.meshes:
