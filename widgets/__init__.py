@@ -6,9 +6,10 @@ from __future__ import annotations
 from typing import Any
 
 _LAZY = {
-    "ClipBrowser": "._clip_browser",
-    "RolloutViewer": "._clip_browser",
-    "depth_to_rgb": "._clip_browser",
+    "ClipBrowser": ".clip_browser",
+    "RolloutViewer": ".clip_browser",
+    "depth_to_rgb": ".clip_browser",
+    "GoalPicker": ".goal_picker",
 }
 
 

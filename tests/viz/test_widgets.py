@@ -22,7 +22,7 @@ def clips():
 
 
 def test_clip_browser(clips, tmp_path):
-    from widgets import ClipBrowser
+    from widgets.clip_browser import ClipBrowser
 
     write_wds_shards(clips, tmp_path)
     w = ClipBrowser({"sim": tmp_path, "mem": clips}, robot_surface=synthetic_robot_surface)
@@ -37,7 +37,7 @@ def test_clip_browser(clips, tmp_path):
 
 
 def test_clip_browser_live(clips):
-    from widgets import ClipBrowser
+    from widgets.clip_browser import ClipBrowser
 
     w = ClipBrowser(clips, live=True, robot_surface=synthetic_robot_surface)
     try:
@@ -50,7 +50,7 @@ def test_clip_browser_live(clips):
 
 
 def test_rollout_viewer(clips):
-    from widgets import RolloutViewer
+    from widgets.clip_browser import RolloutViewer
 
     batch = collate([prepare_sample(c, train=False, seed=0, robot_surface=synthetic_robot_surface) for c in clips])
     pred = batch["gt_scene_flows"].clone()
