@@ -15,6 +15,7 @@ import numpy as np
 
 from pwkit.control._driver import FrankaDriver
 from pwkit.control._safety import PANDA_LIMITS, ExecutionConfig, Trajectory
+from pwkit.errors import UnknownNameError
 
 
 class SimFranka(FrankaDriver):
@@ -97,6 +98,52 @@ class SimFranka(FrankaDriver):
                 self._hold(q_now[:7], float(q_now[7]), 3)
                 return
         self._hold(traj.q[-1], float(traj.gripper[-1]), max(1, int(round(self.settle_s / env.dt))))
+
+    def observe_points(self, cameras=("ext1_left", "ext2_left"), *, voxel: float = 0.015,
+                       max_points: int = 12000, bounds=((-0.1, -0.7, -0.02), (1.1, 0.7, 0.6)),
+                       rng: int | np.random.Generator | None = 0):  # fmt: skip
+        """The scene as points, as a user's RGB-D cameras would see it.
+
+        Renders RGB-D and body segmentation of ``cameras``, back-projects every valid pixel to
+        the world frame, keeps those inside ``bounds`` (min xyz, max xyz; m; None: all) and one
+        point per ``voxel`` (m) grid cell (at most ``max_points``).
+
+        Returns:
+            ``(points (N, 3) float32 m, colors (N, 3) uint8, bodies (N,) int32)`` where
+            ``bodies`` are MuJoCo body ids (see :meth:`object_body`; -1 none).
+        """
+        env = self.env
+        P, C, B = [], [], []
+        for obs in env.observe(list(cameras), segmentation=True).values():
+            H, W = obs.depth.shape
+            v, u = np.mgrid[0:H, 0:W]
+            z = obs.depth
+            ok = z > 0
+            K = obs.K
+            x = (u[ok] - K[0, 2]) / K[0, 0] * z[ok]
+            y = (v[ok] - K[1, 2]) / K[1, 1] * z[ok]
+            pc = np.stack([x, y, z[ok]], 1)
+            T_world_cam = np.linalg.inv(obs.T_cam_world)
+            P.append(pc @ T_world_cam[:3, :3].T + T_world_cam[:3, 3])
+            C.append(obs.rgb[ok])
+            B.append(obs.segmentation[ok])
+        P, C, B = np.concatenate(P), np.concatenate(C), np.concatenate(B)
+        if bounds is not None:
+            inside = np.all((P >= np.asarray(bounds[0])) & (P <= np.asarray(bounds[1])), axis=1)
+            P, C, B = P[inside], C[inside], B[inside]
+        _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
+        if len(keep) > max_points:
+            gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+            keep = gen.choice(keep, max_points, replace=False)
+        keep = np.sort(keep)
+        return P[keep].astype(np.float32), C[keep].astype(np.uint8), B[keep].astype(np.int32)
+
+    def object_body(self, name: str) -> int:
+        """MuJoCo body id of object ``name`` (matches :meth:`observe_points`' ``bodies``)."""
+        bodies = self.env.info.object_bodies
+        if name not in bodies:
+            raise UnknownNameError(f"unknown object {name!r}; choose from {sorted(bodies)}")
+        return int(bodies[name])
 
     def _gripper(self, finger_joint: float, wait: bool) -> None:
         q = self._env.joint_positions()
