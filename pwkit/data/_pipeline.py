@@ -14,6 +14,7 @@ yaw, scale, x/y reflection, centre shift, chromatic auto-contrast / translation 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -164,9 +165,17 @@ def _expand_behavior_meshes(s: dict, cam: str) -> tuple[np.ndarray, np.ndarray, 
 
 
 # ----------------------------------------------------------------------------- robot points
+@functools.lru_cache(maxsize=8)
+def _surface_samples(n: int, seed: int):
+    from pwkit.robot import franka_robotiq_2f85
+
+    return franka_robotiq_2f85().sample_surface(n, gripper_only=True, seed=seed)
+
+
 def robot_points_from_embodiment(sample: dict, *, n: int, seed: int | None) -> tuple[np.ndarray, np.ndarray]:
     """(T, n, 3) points and normals on the Franka + Robotiq gripper from the clip's joints
-    (``joint_positions`` (T, 7) and ``gripper_positions`` (T,) = ``finger_joint`` rad)."""
+    (``joint_positions`` (T, 7) and ``gripper_positions`` (T,) = ``finger_joint`` rad). The
+    surface samples of a given ``(n, seed)`` are drawn once and cached."""
     from pwkit.robot import franka_robotiq_2f85
 
     emb = franka_robotiq_2f85()
@@ -174,7 +183,7 @@ def robot_points_from_embodiment(sample: dict, *, n: int, seed: int | None) -> t
         [np.asarray(sample[K.JOINT_POSITIONS], np.float32), np.asarray(sample[K.GRIPPER_POSITIONS], np.float32).reshape(-1, 1)],
         axis=-1,
     )
-    samples = emb.sample_surface(n, gripper_only=True, seed=seed)
+    samples = _surface_samples(int(n), int(seed) if seed is not None else 0)
     pts, nrm = emb.robot_flows(q[None], samples=samples)
     return np.asarray(pts[0], np.float32), np.asarray(nrm[0], np.float32)
 
@@ -260,7 +269,6 @@ def prepare_sample(
     key = str(raw.get(K.KEY, ""))
     s = decode_sample(raw, domain=domain)
     dom = s[K.DOMAIN]
-    T = None
     rec: dict[str, Any] = {}
 
     if train:
