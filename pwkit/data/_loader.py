@@ -39,6 +39,8 @@ class WdsClipDataset(IterableDataset):
         rank, world_size: distributed position (shards are split across ranks too).
         prepare_kwargs: extra keyword arguments of `prepare_sample` (e.g. ``config=``).
         raw: yield raw samples (no preprocessing).
+        skip_errors: warn about and skip a sample that fails to decode or prepare (as the
+            official loader's ``warn_and_continue``) instead of raising.
     """
 
     def __init__(
@@ -54,6 +56,7 @@ class WdsClipDataset(IterableDataset):
         world_size: int = 1,
         prepare_kwargs: dict[str, Any] | None = None,
         raw: bool = False,
+        skip_errors: bool = False,
     ):
         super().__init__()
         if isinstance(paths, (str, os.PathLike)):
@@ -68,6 +71,7 @@ class WdsClipDataset(IterableDataset):
         self.shuffle_buffer, self.rank, self.world_size = int(shuffle_buffer), rank, world_size
         self.prepare_kwargs = dict(prepare_kwargs or {})
         self.raw = raw
+        self.skip_errors = skip_errors
         self.epoch = 0
 
     def set_epoch(self, epoch: int) -> None:
@@ -91,11 +95,39 @@ class WdsClipDataset(IterableDataset):
         seed = self.seed if not self.train else stable_seed(self.seed, self.epoch, s["__key__"])
         return prepare_sample(s, train=self.train, seed=seed, domains=self.domains, **self.prepare_kwargs)
 
+    def _safe(self, s: dict) -> dict | None:
+        if not self.skip_errors:
+            return self._prepare(s)
+        from pwkit.errors import PwkitError
+
+        try:
+            return self._prepare(s)
+        except PwkitError as exc:
+            import warnings
+
+            warnings.warn(f"skipping sample {s.get('__key__')!r} of {s.get('__url__')}: {exc}", stacklevel=2)
+            return None
+
+    def _samples(self) -> Iterator[dict]:
+        from pwkit.errors import FormatError
+
+        for shard in self._my_shards():
+            try:
+                yield from iter_wds_samples(None, shards=[shard])
+            except FormatError as exc:
+                if not self.skip_errors:
+                    raise
+                import warnings
+
+                warnings.warn(f"skipping the rest of {shard}: {exc}", stacklevel=2)
+
     def __iter__(self) -> Iterator[dict]:
-        it = iter_wds_samples(None, shards=self._my_shards())
+        it = self._samples()
         if not self.train or self.shuffle_buffer <= 1:
             for s in it:
-                yield self._prepare(s)
+                out = self._safe(s)
+                if out is not None:
+                    yield out
             return
         info = get_worker_info()
         rng = np.random.default_rng([self.seed, self.epoch, self.rank, info.id if info else 0])
@@ -103,10 +135,14 @@ class WdsClipDataset(IterableDataset):
         for s in it:
             buf.append(s)
             if len(buf) >= self.shuffle_buffer:
-                yield self._prepare(buf.pop(int(rng.integers(len(buf)))))
+                out = self._safe(buf.pop(int(rng.integers(len(buf)))))
+                if out is not None:
+                    yield out
         rng.shuffle(buf)
         for s in buf:
-            yield self._prepare(s)
+            out = self._safe(s)
+            if out is not None:
+                yield out
 
 
 def make_dataloader(
@@ -123,6 +159,7 @@ def make_dataloader(
     pin_memory: bool = False,
     prepare_kwargs: dict[str, Any] | None = None,
     persistent_workers: bool | None = None,
+    skip_errors: bool = False,
 ):
     """A `torch.utils.data.DataLoader` yielding collated batches (see `pwkit.data.collate`).
 
@@ -134,7 +171,7 @@ def make_dataloader(
 
     ds = WdsClipDataset(
         paths, train=train, seed=seed, domains=domains, split=split, rank=rank, world_size=world_size,
-        prepare_kwargs=prepare_kwargs,
+        prepare_kwargs=prepare_kwargs, skip_errors=skip_errors,
     )  # fmt: skip
     per_rank = max(1, len(ds.shards[rank::world_size]))
     nw = max(0, min(int(num_workers), per_rank))

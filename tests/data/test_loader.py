@@ -58,3 +58,16 @@ def test_ranks_partition_shards(wds_root):
     k0 = [s["__key__"] for s in WdsClipDataset(wds_root, split="train", train=False, rank=0, world_size=2, raw=True)]
     k1 = [s["__key__"] for s in WdsClipDataset(wds_root, split="train", train=False, rank=1, world_size=2, raw=True)]
     assert len(k0) == len(k1) == 2 and not set(k0) & set(k1)
+
+
+def test_skip_errors(tmp_path):
+    good = synthetic_clip(key="good-0:11", points_per_camera=60)
+    bad = synthetic_clip(key="bad-0:11", points_per_camera=60, rng=1)
+    bad["camera_0_scene_flows"] = bad["camera_0_scene_flows"] + 10  # every point out of bounds
+    bad["camera_1_scene_flows"] = bad["camera_1_scene_flows"] + 10
+    write_wds_shards([bad, good], tmp_path)
+    with pytest.raises(Exception, match="bad-0:11|no scene points"):
+        list(WdsClipDataset(tmp_path, train=False, prepare_kwargs=KW))
+    with pytest.warns(UserWarning, match="bad-0:11"):
+        got = [s["__key__"] for s in WdsClipDataset(tmp_path, train=False, prepare_kwargs=KW, skip_errors=True)]
+    assert got == ["good-0:11"]
