@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import os
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -220,6 +221,15 @@ class PointWorldModel(nn.Module):
                 nn.init.kaiming_normal_(self.robot_type_emb)
             if norm_stats is not None:
                 self.set_norm_stats(norm_stats)
+
+    def load_dinov3_weights(self, path: str | os.PathLike) -> None:
+        """Load official DINOv3 weights (``dinov3_vitl16_pretrain_*.pth``) into the scene encoder.
+
+        Not needed for PointWorld checkpoints, whose state dict already holds them.
+        """
+        from pwkit.model.dinov3 import load_dinov3_weights
+
+        load_dinov3_weights(self.scene_feature_encoder.scene_encoder.dinov3, path)
 
     # ------------------------------------------------------------------ normalisation
     def set_norm_stats(self, stats: Mapping[str, Any]) -> None:

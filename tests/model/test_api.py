@@ -97,3 +97,19 @@ def test_rgbd_cameras_and_joint_trajectory(golden, world_model):
     assert ((pred.confidence >= -1e-6) & (pred.confidence <= 1 + 1e-6)).all()
     with pytest.raises(ShapeError, match="joints"):
         world_model.predict(cams, q[..., :7])
+
+
+def test_from_checkpoint_and_bf16(golden, world_model, tmp_path):
+    from pwkit.model import checkpoint
+
+    pw, _ = golden
+    path = checkpoint.save(tmp_path / "model-best.pt", world_model.model)
+    wm = WorldModel.from_checkpoint(path)
+    assert wm.contract["data_contract"] == {"domains": ["droid"]}
+    sample, ns = prepared_sample(pw["batch"], 1)
+    ref = pw["outputs"]["scene_flows"][1, :, :ns] - pw["batch"]["__shift_amount__"][1]
+    assert_close(wm.predict(sample, None).flows[0], ref, 1e-4, "from_checkpoint")
+    wm16 = WorldModel(world_model.model, dtype=torch.bfloat16)
+    flows16 = wm16.predict(sample, None).flows[0]
+    assert torch.isfinite(flows16).all()
+    assert (flows16 - ref).abs().max() < 0.05  # bf16 autocast: about 1e-2 m, as the README measures

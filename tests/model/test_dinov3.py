@@ -71,3 +71,21 @@ def test_vitl16_on_meta_has_release_shapes():
     assert sd["rope_embed.periods"].shape == (16,)
     assert sd["blocks.23.mlp.fc1.weight"].shape == (4096, 1024)
     assert len(sd) == 8 + 24 * 15
+
+
+def test_load_official_pth(tiny, tmp_path):
+    """A DINOv3 .pth (plain state dict, possibly without bias_mask buffers) loads; bad files fail."""
+    from pwkit.errors import FormatError
+    from pwkit.model.dinov3 import load_dinov3_weights
+
+    sd = {k: v for k, v in tiny["state_dict"].items() if not k.endswith("bias_mask")}
+    sd["head.weight"] = torch.zeros(1)  # extra keys of other checkpoints are ignored
+    torch.save(sd, tmp_path / "dinov3_tiny.pth")
+    m = DinoVisionTransformer(**tiny["config"]).eval()
+    load_dinov3_weights(m, tmp_path / "dinov3_tiny.pth")
+    with torch.no_grad():
+        out = m.get_intermediate_layers(tiny["input"], n=tiny["layers"])
+    assert_close(torch.cat(out, -1), tiny["concat_patch_tokens"], 1e-4, "concat")
+    torch.save({k: v for k, v in sd.items() if not k.startswith("blocks.3.")}, tmp_path / "partial.pth")
+    with pytest.raises(FormatError, match="blocks.3"):
+        load_dinov3_weights(m, tmp_path / "partial.pth")
