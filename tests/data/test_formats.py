@@ -192,3 +192,20 @@ def test_small_shard_warning(synth, tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         write_wds_shards([synth], tmp_path / "quiet", warn_small=False)
+
+
+def test_reads_shards_written_by_webdataset(synth, tmp_path):
+    """Shards written the way the released converter does (wds.ShardWriter, encoder off)."""
+    wds = pytest.importorskip("webdataset")
+    from pwkit.data._io_wds import encode_sample
+
+    (tmp_path / "train").mkdir()
+    pattern = str(tmp_path / "train" / "train-rank00-%06d.tar")
+    with wds.ShardWriter(pattern, maxsize=1e9, encoder=False, verbose=0) as w:
+        w.write({"__key__": synth["__key__"], **encode_sample(synth)})
+    (back,) = list(iter_wds_samples(tmp_path / "train"))
+    assert back["__key__"] == synth["__key__"]
+    for k, v in synth.items():
+        if isinstance(v, np.ndarray) and not k.endswith("_initial_rgb"):
+            np.testing.assert_array_equal(back[k], v, err_msg=k)
+    assert check_integrity(tmp_path / "train").ok
