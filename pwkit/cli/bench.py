@@ -1,0 +1,141 @@
+"""``pwkit bench plan``: closed-loop planning benchmark in pwkit.sim.
+
+Usage::
+
+    pwkit bench plan --model oracle --tasks push,push_cylinder,close_drawer --seeds 0-9 --json out.json
+    pwkit bench plan --model data/samples/model/model-best.pt --tasks push --seeds 0-19 --json m.json
+
+``--model`` is ``oracle`` (the simulator itself as dynamics), ``random-tiny`` (a randomly
+initialised tiny PointWorld, for wiring checks) or a checkpoint path. The JSON holds one entry
+per episode, per-task success rate / final distance / planning time, and the overall success rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+from pwkit.errors import ConfigError
+
+NAME = "bench"
+HELP = "benchmarks: closed-loop planning in simulation (bench plan)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bench", metavar="BENCH")
+    p = sub.add_parser("plan", help="MPPI planning closed loop in pwkit.sim", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    p.add_argument("--model", required=True, help="'oracle', 'random-tiny' or a checkpoint path")
+    p.add_argument("--tasks", default="push", help="comma-separated tasks (push, push_cylinder, close_drawer)")
+    p.add_argument("--seeds", default="0-9", help="seed range A-B (inclusive) or a comma list")
+    p.add_argument("--json", dest="json_out", required=True, help="output JSON file")
+    p.add_argument("--samples", type=int, default=None, help="MPPI samples per iteration (default 256)")
+    p.add_argument("--iterations", type=int, default=None, help="MPPI iterations per plan (default 20)")
+    p.add_argument("--max-plans", type=int, default=4, help="plans per episode (replanning)")
+    p.add_argument("--execute-steps", type=int, default=10, help="planned steps executed per plan")
+    p.add_argument("--threads", type=int, default=None, help="torch / MuJoCo rollout threads")
+    p.add_argument("--device", default="cpu", help="torch device of the world model")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'3-7' -> [3, 4, 5, 6, 7]; '1,4,9' -> [1, 4, 9]."""
+    try:
+        if "-" in text and "," not in text:
+            a, b = (int(v) for v in text.split("-", 1))
+            if b < a:
+                raise ValueError
+            return list(range(a, b + 1))
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--seeds: expected a range A-B (A <= B) or a comma list of ints, got {text!r}") from None
+
+
+def load_model(spec: str, *, device: str = "cpu"):
+    """'oracle' -> 'oracle'; 'random-tiny' -> a random tiny WorldModel; else a checkpoint."""
+    if spec == "oracle":
+        return "oracle"
+    from pwkit.model.api import WorldModel
+
+    if spec == "random-tiny":
+        import torch
+
+        from pwkit.train.presets import PRESETS, make_model
+
+        torch.manual_seed(0)
+        m = make_model("tiny", ["droid"], shuffle_orders=False)
+        return WorldModel(m, device=device, contract={"model_contract": {"max_scene_points": PRESETS["tiny"].max_scene_points}})
+    if not os.path.exists(spec):
+        raise ConfigError(f"--model: {spec!r} is neither 'oracle', 'random-tiny' nor an existing checkpoint file")
+    return WorldModel.from_checkpoint(spec, device=device)
+
+
+def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
+                   iterations: int | None = None, max_plans: int = 4, execute_steps: int = 10,
+                   threads: int | None = None, device: str = "cpu", log=print) -> dict:  # fmt: skip
+    """Run every (task, seed) episode and summarise; see the module docstring."""
+    import dataclasses
+
+    import numpy as np
+
+    from pwkit.plan import MPPIConfig
+    from pwkit.plan._tasks import TASKS, make_task, run_episode
+
+    for t in tasks:
+        if t not in TASKS:
+            raise ConfigError(f"--tasks: unknown task {t!r}; choose from {list(TASKS)}")
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+    dyn = load_model(model, device=device)
+    cfg = MPPIConfig()
+    over = {k: v for k, v in (("num_samples", samples), ("num_iterations", iterations)) if v is not None}
+    cfg = dataclasses.replace(cfg, **over)
+    episodes = []
+    t_all = time.perf_counter()
+    for name in tasks:
+        for seed in seeds:
+            task = make_task(name, seed)
+            r = run_episode(task, model=dyn, config=cfg, max_plans=max_plans, execute_steps=execute_steps,
+                            nthread=threads)  # fmt: skip
+            episodes.append(r.to_json())
+            log(json.dumps(episodes[-1]))
+    per_task = {}
+    for name in tasks:
+        eps = [e for e in episodes if e["task"] == name]
+        per_task[name] = {
+            "episodes": len(eps),
+            "success_rate": float(np.mean([e["success"] for e in eps])),
+            "final_distance_mean": float(np.mean([e["final_distance"] for e in eps])),
+            "final_distance_median": float(np.median([e["final_distance"] for e in eps])),
+            "plan_seconds_mean": float(np.mean([s for e in eps for s in e["plan_seconds"]])),
+        }
+    return {
+        "model": model,
+        "config": {"num_samples": cfg.num_samples, "num_iterations": cfg.num_iterations, "horizon": cfg.horizon,
+                   "max_plans": max_plans, "execute_steps": execute_steps, "threads": threads},
+        "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else 0.0,
+        "tasks": per_task,
+        "episodes": episodes,
+        "seconds": time.perf_counter() - t_all,
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    if getattr(args, "bench", None) != "plan":
+        raise ConfigError("bench: expected a benchmark name; available: ['plan']")
+    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    seeds = parse_seeds(args.seeds)
+    out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
+                         max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
+                         device=args.device)  # fmt: skip
+    tmp = f"{args.json_out}.tmp"
+    os.makedirs(os.path.dirname(os.path.abspath(args.json_out)), exist_ok=True)
+    with open(tmp, "w") as f:
+        json.dump(out, f, indent=2)
+    os.replace(tmp, args.json_out)
+    print(json.dumps({"success_rate": out["success_rate"],
+                      **{k: v["success_rate"] for k, v in out["tasks"].items()}}))  # fmt: skip
+    return 0

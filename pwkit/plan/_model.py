@@ -1,0 +1,65 @@
+"""The world model as planning dynamics: an adapter from :class:`pwkit.model.api.WorldModel`.
+
+Conventions: as :mod:`pwkit.plan._dynamics`. The scene (points, colours, normals and the cameras
+the featurizer needs) is fixed when the adapter is built; a rollout of B candidates is one
+``WorldModel.predict`` call with ``max_batch = B``, which makes one batched model call per
+10-step chunk, each chunk starting from the previous chunk's predicted points.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import torch
+
+from pwkit.errors import ShapeError
+from pwkit.plan._dynamics import Dynamics
+
+
+class WorldModelDynamics(Dynamics):
+    """PointWorld predictions for candidate joint trajectories.
+
+    Args:
+        model: a ``pwkit.model.api.WorldModel`` (e.g. ``WorldModel.from_checkpoint(path)``).
+        observation: what ``model.predict`` accepts as an observation (camera dicts with ``rgb``,
+            ``depth``, ``intrinsic``, ``extrinsic``, a prepared sample, or a ``SceneSet``).
+        max_batch: candidates per model call (default: all of them).
+    """
+
+    chunk_steps = 10
+
+    def __init__(self, model, observation: Any, *, max_batch: int | None = None) -> None:
+        self.model = model
+        self.scene = model.scene_from_observation(observation)
+        self.max_batch = max_batch
+
+    @property
+    def points(self) -> torch.Tensor:
+        """(N, 3) the scene points the model uses (plan with these)."""
+        return self.scene.points
+
+    def _check_points(self, points: torch.Tensor) -> None:
+        ref = self.scene.points
+        p = points if points.ndim == 2 else points[0]
+        if p.shape != ref.shape or (points.ndim == 3 and not bool((points == points[:1]).all())):
+            raise ShapeError("points: WorldModelDynamics predicts from its own scene points "
+                             f"{tuple(ref.shape)} shared by every candidate; got {tuple(points.shape)}")  # fmt: skip
+
+    def predict_chunk(self, points, joints, state):
+        self._check_points(points)
+        scene = dataclasses.replace(self.scene, points=points[0].float())
+        pred = self.model.predict(scene, joints, max_batch=self.max_batch or joints.shape[0])
+        return pred.flows, state
+
+    def rollout(self, points, joints, *, state: Any = None) -> torch.Tensor:
+        joints = torch.as_tensor(joints)
+        if joints.ndim != 3:
+            raise ShapeError(f"joints: expected shape (B, 1 + H, J), got {tuple(joints.shape)}")
+        pts = torch.as_tensor(points, dtype=torch.float32)
+        self._check_points(pts)
+        pred = self.model.predict(self.scene, joints, max_batch=self.max_batch or joints.shape[0])
+        return pred.flows
+
+
+__all__ = ["WorldModelDynamics"]
