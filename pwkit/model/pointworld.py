@@ -104,9 +104,14 @@ class DynamicsPredictor(nn.Module):
             generator=generator,
         )
         robot_mask = is_robot.flatten()[ex]
-        pf = point.feat.float() if point.feat.dtype != scene_feat0.dtype else point.feat
         if not bool(robot_mask.any()):
             raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
+        # the heads run in float32 even under autocast, as in the release
+        with torch.autocast(dev.type, enabled=False):
+            return self._heads(point.feat.float(), scene_feat0.float(), scene_exists0, robot_exists,
+                               robot_mask, b, ns, t, nr)
+
+    def _heads(self, pf, scene_feat0, scene_exists0, robot_exists, robot_mask, b, ns, t, nr):
         scene_out = pf.new_zeros(b, ns, self.in_c)
         scene_out[scene_exists0.bool()] = pf[~robot_mask]
         robot_out = pf.new_full((b, t * nr, self.in_c), float("-inf"))
@@ -323,8 +328,9 @@ class PointWorldModel(nn.Module):
             encoded_scene_feat0 = encoded_scene_feat0.expand(b, -1, -1)
         rf = self._zscore(batch["robot_features"], self.robot_norm_mean[dom], self.robot_norm_var[dom])
         t = robot_coord.shape[1]
-        robot_feat = (self.robot_proj(rf) + self.time_embed(self.time_steps.view(1, t)).unsqueeze(2)
-                      + self.robot_type_emb.view(1, 1, 1, -1))
+        with torch.autocast(scene_coord0.device.type, enabled=False):  # float32, as in the release
+            robot_feat = (self.robot_proj(rf.float()) + self.time_embed(self.time_steps.view(1, t)).unsqueeze(2)
+                          + self.robot_type_emb.view(1, 1, 1, -1))
         out = self.dynamics_predictor(scene_coord0, encoded_scene_feat0, scene_exists0, robot_coord,
                                       robot_feat, batch["robot_exists"], generator=generator)
         pred = out["pred"]
