@@ -39,6 +39,8 @@ _LAZY = {
     "save_norm_stats": "._norm_stats",
     "WdsClipDataset": "._loader",
     "make_dataloader": "._loader",
+    "convert_h5_to_wds": "._convert",
+    "load_manifest": "._convert",
     "synthetic_clip": "._synthetic",
     "synthetic_robot_surface": "._synthetic",
 }

@@ -209,3 +209,25 @@ def test_reads_shards_written_by_webdataset(synth, tmp_path):
         if isinstance(v, np.ndarray) and not k.endswith("_initial_rgb"):
             np.testing.assert_array_equal(back[k], v, err_msg=k)
     assert check_integrity(tmp_path / "train").ok
+
+
+def test_convert_h5_to_wds_with_manifest(tmp_path):
+    import h5py
+
+    from pwkit.data import convert_h5_to_wds, synthetic_clip, write_h5_clips
+
+    a = [synthetic_clip(key=f"epA-{i}:{i + 11}", points_per_camera=40, rng=i) for i in (0, 11)]
+    b = [synthetic_clip(key="epB-0:11", points_per_camera=40, rng=5)]
+    fa = write_h5_clips(a, tmp_path / "h5" / "epA.h5")
+    fb = write_h5_clips(b, tmp_path / "h5" / "epB.h5")
+    man = tmp_path / "manifest.json"
+    man.write_text(json.dumps({"schema_version": "wds_manifest.v1", "domain": "droid", "test_clip_keys": ["epA-11:22"]}))
+    out = convert_h5_to_wds([fa, fb], tmp_path / "wds", manifest=man, samples_per_shard=8)
+    assert [p.parent.name for p in out["train"]] == ["train"] and len(out["test"]) == 1
+    assert read_metadata(tmp_path / "wds") == {"train": 2, "test": 1}
+    assert [s["__key__"] for s in iter_wds_samples(tmp_path / "wds", split="test")] == ["epA-11:22"]
+    (s,) = [s for s in iter_wds_samples(tmp_path / "wds", split="train", decode_rgb=False) if s["__key__"] == "epB-0:11"]
+    with h5py.File(fb) as f:
+        jpeg = bytes(np.asarray(f["0:11"]["camera_1"]["initial_rgb"][0], dtype=np.uint8))
+    assert s["camera_1_initial_rgb"] == jpeg  # passed through, not re-encoded
+    assert check_integrity(tmp_path / "wds").ok
