@@ -2,8 +2,7 @@
 
 What it gives: the :class:`FrankaDriver` interface (connect, state, move to joints, execute a
 joint or end-effector plan, gripper, stop; a context manager) and its backends
-:class:`SimFranka` (``pwkit.sim``), :class:`FrankyFranka` (franky-control, FR3) and
-:class:`FrankaRsFranka` (franka-rs, FR3 and Panda/FER). Every backend shares the same checks
+:class:`SimFranka` (``pwkit.sim``) and :class:`FrankyFranka` (franky-control, FR3). Every backend shares the same checks
 (:class:`ExecutionConfig`): end-effector targets clipped to a workspace box, interpolation in
 steps of at most 5 mm / 1 degree, IK per interpolated pose, joint position and velocity limits
 before anything moves; an unsafe plan raises :class:`UnsafePlanError` with the reason.
@@ -32,7 +31,6 @@ _LAZY = {
     "RobotBusyError": "_driver",
     "SimFranka": "_sim",
     "FrankyFranka": "_franky",
-    "FrankaRsFranka": "_franka_rs",
     "ExecutionConfig": "_safety",
     "WorkspaceBox": "_safety",
     "JointLimits": "_safety",

@@ -1,4 +1,4 @@
-"""Driver registry: ``make_driver("sim" | "franky" | "franka_rs", ...)`` imports lazily."""
+"""Driver registry: ``make_driver("sim" | "franky", ...)`` imports lazily."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ from pwkit.errors import UnknownNameError
 DRIVERS = {
     "sim": ("pwkit.control._sim", "SimFranka"),
     "franky": ("pwkit.control._franky", "FrankyFranka"),
-    "franka_rs": ("pwkit.control._franka_rs", "FrankaRsFranka"),
 }
 
 
