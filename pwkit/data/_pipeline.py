@@ -188,6 +188,44 @@ def robot_points_from_embodiment(sample: dict, *, n: int, seed: int | None) -> t
     return np.asarray(pts[0], np.float32), np.asarray(nrm[0], np.float32)
 
 
+def behavior_gripper_filter(sample: dict, *, seed: int, rng: np.random.Generator | None) -> str:
+    """Which BEHAVIOR grippers to keep: ``"both"``, ``"left"`` or ``"right"`` (the official rule).
+
+    A gripper is dropped when it has no finger collision and stays more than 0.2 m from every
+    object (``clip_attributes``); which side is checked first is a coin flip, drawn from
+    ``md5(str(seed) + key)`` in eval (``rng is None``) or from ``rng`` in train. Without clip
+    attributes both are kept.
+    """
+    attrs = sample.get(K.CLIP_ATTRIBUTES)
+    if not isinstance(attrs, dict):
+        return "both"
+    try:
+        left = (not attrs["has_left_gripper_finger_collision"]) and attrs["left_min_distance_to_all_objects"] > 0.2
+        right = (not attrs["has_right_gripper_finger_collision"]) and attrs["right_min_distance_to_all_objects"] > 0.2
+    except KeyError:
+        return "both"
+    if rng is None:
+        left_first = (X.stable_seed(int(seed), str(sample.get(K.KEY, ""))) & 1) == 0
+    else:
+        left_first = bool(rng.random() < 0.5)
+    for side, skip in ((("left", left), ("right", right)) if left_first else (("right", right), ("left", left))):
+        if skip:
+            return "right" if side == "left" else "left"
+    return "both"
+
+
+def _call_surface(fn, raw: dict, gripper_filter: str):
+    import inspect
+
+    try:
+        params = inspect.signature(fn).parameters
+    except (TypeError, ValueError):
+        params = {}
+    if "gripper_filter" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return fn(raw, gripper_filter=gripper_filter)
+    return fn(raw)
+
+
 # ----------------------------------------------------------------------------- cameras
 def select_cameras(sample: dict, *, lo: int, hi: int, rs) -> list[str]:
     """Pick between ``lo`` and ``hi`` cameras of the sample (``rs.randint`` then ``rs.choice``
@@ -243,7 +281,8 @@ def prepare_sample(
             (robot 17, scene 42 features) are used.
         robot_surface: optional ``(points, normals)``, each (T, Nr, 3) float32 in the world
             frame, instead of sampling 500 points on `pwkit.robot.franka_robotiq_2f85`; or a
-            callable ``raw -> (points, normals)``.
+            callable ``raw -> (points, normals)`` (given ``gripper_filter="both"|"left"|"right"``
+            too when it takes that keyword: BEHAVIOR clips may keep one gripper only).
         config: pipeline knobs (default: the released values).
         domain: the sample's domain (default: ``raw["__domain__"]`` or detected).
         return_record: also return intermediate values (``out["__record__"]``) for debugging.
@@ -278,9 +317,17 @@ def prepare_sample(
         rng = None
         rs_cam = np.random.RandomState(X.stable_seed(int(seed), key, "cam"))
 
+    gripper_filter = "both"
+    if dom == "behavior":
+        gripper_filter = behavior_gripper_filter(s, seed=seed, rng=rng)
+        for k in [k for k in s if k.startswith(f"{'right' if gripper_filter == 'left' else 'left'}_gripper")]:
+            if gripper_filter != "both":
+                del s[k]
+    rec["gripper_filter"] = gripper_filter
+
     # --- robot points (world frame) ---
     if callable(robot_surface):
-        robot_surface = robot_surface(raw)
+        robot_surface = _call_surface(robot_surface, raw, gripper_filter)
     if robot_surface is not None:
         rp, rn = (np.array(a, dtype=np.float32, copy=True) for a in robot_surface)
         if rp.ndim != 3 or rp.shape[-1] != 3 or rp.shape != rn.shape:

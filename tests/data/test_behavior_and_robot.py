@@ -104,3 +104,28 @@ def test_embodiment_robot_points(golden_pipeline, golden_raw):
         assert np.median(d) < 0.01 and d.max() < 0.03, (t, np.median(d), d.max())
     out = prepare_sample(golden_raw, train=False, seed=42, domains=["droid"])
     assert 100 < out["robot_flows"].shape[1] <= 500 and out["robot_features"].shape[-1] == 16
+
+
+def test_behavior_gripper_filter():
+    from pwkit.data._pipeline import behavior_gripper_filter
+
+    s = behavior_clip()
+    far = {"has_left_gripper_finger_collision": False, "left_min_distance_to_all_objects": 0.5,
+           "has_right_gripper_finger_collision": True, "right_min_distance_to_all_objects": 0.01}  # fmt: skip
+    s["clip_attributes"] = far
+    assert behavior_gripper_filter(s, seed=0, rng=None) == "right"
+    seen = []
+
+    def surface(raw, gripper_filter):
+        seen.append(gripper_filter)
+        T = 11
+        return np.full((T, 10, 3), 0.5, np.float32) + np.arange(10, dtype=np.float32)[None, :, None] * 0.02, np.ones((T, 10, 3), np.float32)
+
+    out = prepare_sample(s, train=False, seed=0, domains=["droid", "behavior"], robot_surface=surface, return_record=True)
+    assert seen == ["right"] and out["__record__"]["gripper_filter"] == "right"
+    # the dropped left gripper reads as closed (0) with an identity pose
+    assert torch.all(out["robot_features"][..., 10] == 0) and torch.all(out["robot_features"][..., 9] == 1)
+    np.testing.assert_array_equal(out["left_gripper_pose"][:, 3:].numpy(), np.tile([0, 0, 0, 1], (11, 1)))
+    s["clip_attributes"] = {**far, "has_right_gripper_finger_collision": False, "right_min_distance_to_all_objects": 0.5}
+    picks = {behavior_gripper_filter({**s, "__key__": f"k{i}"}, seed=0, rng=None) for i in range(20)}
+    assert picks == {"left", "right"}  # both far: the coin decides which one is dropped
