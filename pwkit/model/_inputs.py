@@ -143,11 +143,12 @@ def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.T
     (B, T) open flags -> (B, 1, Ns, 9 + 2T) DROID scene features."""
     b, ns, _ = points0.shape
     t = robot_points.shape[1]
-    d = torch.cdist(points0.unsqueeze(1).expand(b, t, ns, 3).reshape(b * t, ns, 3),
-                    robot_points.reshape(b * t, -1, 3))  # (B*T, Ns, Nr)
-    if robot_exists is not None:
-        d = d.masked_fill(~robot_exists.reshape(b * t, 1, -1), float("inf"))
-    dist = d.min(-1).values.view(b, t, ns).transpose(1, 2)  # (B, Ns, T)
+    dist = points0.new_empty(b, ns, t)
+    for k in range(t):  # one step at a time bounds the (B, Ns, Nr) distance buffer
+        d = torch.cdist(points0, robot_points[:, k])
+        if robot_exists is not None:
+            d = d.masked_fill(~robot_exists[:, k].unsqueeze(1), float("inf"))
+        dist[:, :, k] = d.min(-1).values
     g = gripper_open.to(points0.dtype)[:, None, :].expand(b, ns, t)
     feat = torch.cat([points0, colors.expand(b, ns, 3), normals.expand(b, ns, 3), g, dist], -1)
     return feat.unsqueeze(1)

@@ -113,3 +113,18 @@ def test_from_checkpoint_and_bf16(golden, world_model, tmp_path):
     flows16 = wm16.predict(sample, None).flows[0]
     assert torch.isfinite(flows16).all()
     assert (flows16 - ref).abs().max() < 0.05  # bf16 autocast: about 1e-2 m, as the README measures
+
+
+def test_feature_builders_match_the_release_layout(golden):
+    """Scene (31) and robot (16) features rebuilt from points equal the official pipeline's."""
+    from pwkit.model._inputs import robot_features, scene_features
+
+    b = golden[0]["batch"]
+    for i in range(2):
+        ns, nr = int(b["scene_exists"][i, 0].sum()), int(b["robot_exists"][i, 0].sum())
+        rp, rf = b["robot_flows"][i : i + 1, :, :nr], b["robot_features"][i : i + 1, :, :nr]
+        go = rf[:, :, 0, 9] > 0.5
+        sf = scene_features(b["scene_flows"][i : i + 1, 0, :ns], b["scene_features"][i, 0, :ns, 3:6][None],
+                            b["scene_features"][i, 0, :ns, 6:9][None], rp, go)
+        assert_close(sf, b["scene_features"][i : i + 1, :, :ns], 1e-6, "scene_features")
+        assert_close(robot_features(rp, rf[..., 6:9], go), rf, 1e-6, "robot_features")

@@ -119,3 +119,15 @@ def test_release_presets_resolve():
         resolve_ptv3_config("huge", 128)
     with pytest.raises(ConfigError):
         resolve_ptv3_config("small", 256)
+
+
+@pytest.mark.gpu
+def test_ptv3_tiny_parity_on_cuda(tiny):
+    torch.backends.cuda.matmul.allow_tf32 = False
+    v = tiny["variants"]["observability_init"]
+    model = PointTransformerV3(**tiny["config"]).eval().cuda()
+    model.load_state_dict(v["state_dict"])
+    inp = {k: v_.cuda() for k, v_ in tiny["input"].items()}
+    with torch.no_grad():
+        out = model(inp).feat.cpu()
+    assert_close(out, v["output_feat"], 1e-4, "output_feat (cuda)")
