@@ -51,6 +51,10 @@ def _write_group(f, sample: dict, uuid: str, *, jpeg_quality: int) -> None:
     for k, v in sample.items():
         if k.startswith("__"):
             continue
+        if k == K.CLIP_ATTRIBUTES and isinstance(v, dict):  # BEHAVIOR: attributes of the clip group
+            for name, val in v.items():
+                g.attrs[name] = val
+            continue
         cam = next((c for c in cams if k.startswith(c + "_")), None)
         parent = cam_groups[cam] if cam else g
         name = k[len(cam) + 1 :] if cam else k
@@ -166,6 +170,12 @@ def _read_group(g, uuid: str, where: str, decode_rgb: bool) -> dict:
 
     clip_key = g.name.lstrip("/")
     sample: dict[str, Any] = {K.KEY: f"{uuid}-{clip_key}"}
+    if any(a in g.attrs for a in K.BEHAVIOR_CLIP_ATTRIBUTE_KEYS if a != "clip_complete"):
+        sample[K.CLIP_ATTRIBUTES] = {
+            a: (g.attrs[a].item() if hasattr(g.attrs[a], "item") else g.attrs[a])
+            for a in K.BEHAVIOR_CLIP_ATTRIBUTE_KEYS
+            if a in g.attrs
+        }
     for name, item in g.items():
         if isinstance(item, h5py.Group) and name.startswith(K.CAMERA_PREFIX):
             for mod, sub in item.items():

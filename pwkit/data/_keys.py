@@ -70,6 +70,16 @@ RIGHT_GRIPPER_POSE = "right_gripper_pose"
 JOINT_NAMES = "joint_names"
 BASE_POSE = "base_pose"
 CLIP_ATTRIBUTES = "clip_attributes"
+BEHAVIOR_CLIP_ATTRIBUTE_KEYS = (
+    "clip_key", "num_frames", "num_scene_points", "has_transition", "any_object_moving",
+    "gripper_moving", "has_gripper_state_change", "robot_nonbase_moving", "has_trunk_arm_collision",
+    "has_left_gripper_finger_collision", "has_right_gripper_finger_collision",
+    "max_object_pos_movement", "max_object_rot_movement", "max_gripper_pos_movement",
+    "max_gripper_rot_movement", "max_joint_movement", "left_min_distance_to_moving_objects",
+    "left_min_distance_to_all_objects", "right_min_distance_to_moving_objects",
+    "right_min_distance_to_all_objects", "clip_complete",
+)  # fmt: skip
+"""BEHAVIOR clip attributes: H5 attributes of the clip group; ``clip_attributes.pyd`` in WDS."""
 BEHAVIOR_CLIP_KEYS = (
     LEFT_GRIPPER_OPEN,
     LEFT_GRIPPER_POSE,

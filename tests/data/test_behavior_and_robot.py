@@ -129,3 +129,22 @@ def test_behavior_gripper_filter():
     s["clip_attributes"] = {**far, "has_right_gripper_finger_collision": False, "right_min_distance_to_all_objects": 0.5}
     picks = {behavior_gripper_filter({**s, "__key__": f"k{i}"}, seed=0, rng=None) for i in range(20)}
     assert picks == {"left", "right"}  # both far: the coin decides which one is dropped
+
+
+def test_behavior_h5_roundtrip_with_clip_attributes(tmp_path):
+    from pwkit.data import read_clip_h5, write_clip_h5
+
+    s = behavior_clip()
+    s["clip_attributes"] = {"has_left_gripper_finger_collision": False, "left_min_distance_to_all_objects": 0.5,
+                            "has_right_gripper_finger_collision": True, "right_min_distance_to_all_objects": 0.01}  # fmt: skip
+    p = write_clip_h5(s, tmp_path / "task-0001_episode_00000001.h5")
+    back = read_clip_h5(p)
+    assert back["__key__"] == s["__key__"]
+    assert back["clip_attributes"]["has_right_gripper_finger_collision"] is True or back["clip_attributes"]["has_right_gripper_finger_collision"] == 1
+    assert back["clip_attributes"]["left_min_distance_to_all_objects"] == pytest.approx(0.5)
+    np.testing.assert_array_equal(back["camera_0_local_scene_points"]["cup"], s["camera_0_local_scene_points"]["cup"])
+    assert back["joint_names"] == s["joint_names"]
+    import h5py
+
+    with h5py.File(p) as f:
+        assert "has_left_gripper_finger_collision" in f["0:11"].attrs
