@@ -9,7 +9,7 @@ notebook embeds it as an IFrame. In the view:
 - **shift + drag** a rectangle: the points inside it become a new group;
 - **drag the gizmo** of a group (or type its "goal offset" in the panel) to place the group's goal;
 - buttons **Plan** (calls your ``planner``; the predicted rollout is drawn), **Execute** (runs the
-  plan on your ``driver`` or ``executor``) and **Reset**.
+  plan on your ``driver`` or ``executor``), **Stop** (the driver's ``stop()``) and **Reset**.
 
 Everything is readable and settable from Python (``value``, ``add_group``, ``set_goal``,
 ``plan()``, ``execute()``), so SMOKE runs and tests drive it without a mouse. The picking math
@@ -305,20 +305,31 @@ class GoalPicker:
             fn(report)
         return report
 
+    def stop(self) -> None:
+        """Stop a running execution (the driver's ``stop()``; works while Execute runs)."""
+        if self.driver is not None:
+            self.driver.stop()
+            self._status("stopped")
+
     def _guarded(self, fn: Callable[[], Any]) -> None:
-        """Run a button's action in the GUI thread, keeping errors for Python to read."""
+        """Run a button's action in a worker thread (so Stop and the view stay responsive),
+        one at a time, keeping its error for Python to read (``last_error``)."""
         if self._busy.is_set():
-            self._status("busy: wait for the running action")
+            self._status("busy: wait for the running action (or press Stop)")
             return
         self._busy.set()
-        try:
-            self.last_error = None
-            fn()
-        except Exception as e:  # shown in the page and kept in last_error
-            self.last_error = e
-            self._status(f"error: {e}")
-        finally:
-            self._busy.clear()
+        self.last_error = None
+
+        def run() -> None:
+            try:
+                fn()
+            except Exception as e:  # shown in the page and kept in last_error
+                self.last_error = e
+                self._status(f"error: {e}")
+            finally:
+                self._busy.clear()
+
+        threading.Thread(target=run, daemon=True, name="goal-picker-action").start()
 
     # -- viser events ------------------------------------------------------------------------
     def _on_click(self, event) -> None:
@@ -432,12 +443,14 @@ class GoalPicker:
             "offset": gui.add_vector3("goal offset (m)", initial_value=(0.0, 0.0, 0.0), step=0.01),
             "plan": gui.add_button("Plan"),
             "execute": gui.add_button("Execute"),
+            "stop": gui.add_button("Stop", color="red"),
             "reset": gui.add_button("Reset"),
             "status": gui.add_markdown("status: ready"),
         }
         self._gui["plan"].on_click(lambda _: self._guarded(self.plan))
         self._gui["execute"].on_click(lambda _: self._guarded(self.execute))
         self._gui["reset"].on_click(lambda _: self._guarded(self.reset))
+        self._gui["stop"].on_click(lambda _: self.stop())
 
         def offset_changed(_) -> None:
             if self._updating_gui or not self._groups:

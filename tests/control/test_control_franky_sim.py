@@ -117,3 +117,20 @@ def test_cannot_connect_is_an_error(franky_sim_disposable):
     franky_sim_disposable.kill()
     with pytest.raises(ConnectionLostError, match="cannot connect"):
         FrankyFranka(franky_sim_disposable.host, realtime="ignore").connect()
+
+
+def test_kinematics_agree_with_the_robots_own_pose(robot):
+    """pwkit's flange FK equals libfranka's O_T_EE with the hand's F_T_EE removed."""
+    from pwkit.control import forward_kinematics
+
+    s = robot._robot.state
+    O_T_EE, F_T_EE = np.asarray(s.O_T_EE.matrix), np.asarray(s.F_T_EE.matrix)
+    np.testing.assert_allclose(forward_kinematics(robot.state().q, ee_frame="link8"),
+                               O_T_EE @ np.linalg.inv(F_T_EE), atol=1e-4)  # fmt: skip
+
+
+def test_gripper_moves_the_franka_hand(robot):
+    robot.gripper_move(0.4)  # half closed: 4 cm
+    assert abs(robot._hand.width - 0.04) < 0.005
+    robot.gripper_open()
+    assert robot._hand.width > 0.07 and robot.state().gripper == 0.0

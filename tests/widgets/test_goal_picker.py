@@ -91,3 +91,13 @@ def test_rect_event_selects_points_in_the_rectangle(picker):
     ev = SimpleNamespace(client=SimpleNamespace(camera=cam), screen_min=(0.45, 0.45), screen_max=(0.55, 0.55))
     picker._on_rect(ev)
     assert set(picker.value[0].indices) <= set(range(400, 460)) and len(picker.value[0].indices) > 30
+
+
+def test_page_buttons_run_in_a_worker_and_keep_errors(picker):
+    import time
+
+    picker._guarded(picker.plan)  # nothing selected: the error is kept, not raised into viser
+    t0 = time.monotonic()
+    while picker._busy.is_set() and time.monotonic() - t0 < 5:
+        time.sleep(0.01)
+    assert "nothing selected" in str(picker.last_error)
