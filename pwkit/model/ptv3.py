@@ -84,6 +84,23 @@ class _Stage:
             self._rulebook = Rulebook(idx)
         return self._rulebook
 
+    def varlen(self, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The reference's flash-attn varlen layout for patch size ``k``.
+
+        Returns:
+            pad: (sum n_pad,) serialized positions of the padded sequence;
+            unpad: (N,) index into the padded sequence of each serialized position;
+            cu_seqlens: (P + 1,) int32 patch boundaries.
+        """
+        key = ("varlen", k)
+        if key not in self._patches:
+            seq, slot, key_mask = self.patches(k)
+            valid = torch.ones_like(seq, dtype=torch.bool) if key_mask is None else key_mask[:, 0, 0]
+            flat = torch.cumsum(valid.flatten().long(), 0) - 1
+            cu = torch.nn.functional.pad(torch.cumsum(valid.sum(1), 0), (1, 0)).to(torch.int32)
+            self._patches[key] = (seq[valid], flat[slot], cu)
+        return self._patches[key]
+
     def patches(self, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Patch gather indices for patch size ``k``.
 
@@ -181,10 +198,13 @@ class SerializedAttention(nn.Module):
         self.qkv = nn.Linear(channels, channels * 3, bias=qkv_bias)
         self.proj = nn.Linear(channels, channels)
         self.proj_drop = nn.Dropout(proj_drop)
+        self.use_flash_attn = False  # opt-in: PointTransformerV3.set_flash_attn(True)
 
     def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         if _REFERENCE_PATH["attention"]:
             return self._forward_per_patch(feat, stage)
+        if self.use_flash_attn and feat.is_cuda:
+            return self._forward_varlen(feat, stage)
         h, c, k = self.num_heads, self.channels, self.patch_size
         seq, slot, key_mask = stage.patches(k)
         order = stage.order[self.order_index]
@@ -202,6 +222,18 @@ class SerializedAttention(nn.Module):
         return self.proj_drop(self.proj(out))
 
 
+    def _forward_varlen(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
+        """flash-attn varlen over the reference's padded sequence (half precision, CUDA)."""
+        h, c = self.num_heads, self.channels
+        pad, unpad, cu = stage.varlen(self.patch_size)
+        order = stage.order[self.order_index]
+        qkv = self.qkv(feat[order[pad]]).view(-1, 3, h, c // h)
+        dt = qkv.dtype if qkv.dtype in (torch.float16, torch.bfloat16) else torch.bfloat16
+        out = _flash_varlen()(qkv.to(dt), cu.to(qkv.device), max_seqlen=self.patch_size,
+                              dropout_p=self.attn_drop if self.training else 0.0, softmax_scale=self.scale)
+        out = out.reshape(-1, c).to(qkv.dtype)
+        return self.proj_drop(self.proj(out[unpad[stage.inverse[self.order_index]]]))
+
     def _forward_per_patch(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         """Reference-style path (a Python loop over patches, as the CPU stand-in for flash-attn
         varlen does); used only as the benchmark baseline and in tests."""
@@ -218,6 +250,19 @@ class SerializedAttention(nn.Module):
             out[p, :n] = a.transpose(0, 1).reshape(n, c)
         out = out.reshape(-1, c)[slot[stage.inverse[self.order_index]]]
         return self.proj_drop(self.proj(out))
+
+
+def _flash_varlen():
+    """``flash_attn_varlen_qkvpacked_func`` (optional dependency)."""
+    try:
+        from flash_attn import flash_attn_varlen_qkvpacked_func
+    except ImportError as e:
+        from pwkit.errors import OptionalDependencyError
+
+        raise OptionalDependencyError(
+            "use_flash_attn=True needs the flash-attn package on CUDA: pip install flash-attn "
+            "(or call PointTransformerV3.set_flash_attn(False) to use torch SDPA)") from e
+    return flash_attn_varlen_qkvpacked_func
 
 
 #: Switches to reference-style (slow) code paths, for the in-process benchmark baseline.
@@ -422,6 +467,18 @@ class PointTransformerV3(nn.Module):
                 p.requires_grad = False
         if not any(p.is_meta for p in self.parameters()):
             self.apply(self._init_weights)
+
+    def set_flash_attn(self, enabled: bool = True) -> None:
+        """Use flash-attn varlen (bf16/fp16, as the release does on CUDA) for CUDA inputs.
+
+        Off by default: torch SDPA in the input dtype is exact in float32 (the parity setting)
+        and also fast on GPUs. Needs the optional ``flash-attn`` package.
+        """
+        if enabled:
+            _flash_varlen()
+        for m in self.modules():
+            if isinstance(m, SerializedAttention):
+                m.use_flash_attn = bool(enabled)
 
     @staticmethod
     def _init_weights(module: nn.Module) -> None:

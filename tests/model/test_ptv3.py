@@ -131,3 +131,34 @@ def test_ptv3_tiny_parity_on_cuda(tiny):
     with torch.no_grad():
         out = model(inp).feat.cpu()
     assert_close(out, v["output_feat"], 1e-4, "output_feat (cuda)")
+
+
+def test_varlen_layout_with_a_stand_in_kernel(tiny, monkeypatch):
+    """The flash-attn varlen path's layout, checked on CPU with an exact stand-in kernel."""
+    from pwkit.model import ptv3
+
+    def stand_in(qkv, cu, max_seqlen, dropout_p, softmax_scale):
+        out = torch.empty_like(qkv[:, 0])
+        for a, b in zip(cu[:-1].tolist(), cu[1:].tolist(), strict=True):
+            q, k, v = qkv[a:b].float().permute(1, 2, 0, 3).unbind(0)  # (H, n, D)
+            att = torch.softmax(q @ k.transpose(-1, -2) * softmax_scale, -1) @ v
+            out[a:b] = att.transpose(0, 1).to(out.dtype)
+        return out
+
+    monkeypatch.setattr(ptv3, "_flash_varlen", lambda: stand_in)
+    v = tiny["variants"]["observability_init"]
+    model = PointTransformerV3(**tiny["config"]).eval()
+    model.load_state_dict(v["state_dict"])
+    model.set_flash_attn(True)
+    with torch.no_grad():
+        out = model(tiny["input"], return_stages=True)
+        stage = out.stages[0]
+        x = torch.randn(stage.grid_coord.shape[0], 32)
+        attn = model.enc["enc0"]["block0"].attn
+        ref = attn(x, stage)  # CPU input: the SDPA path
+        vl = attn._forward_varlen(x, stage).float()
+    assert (ref - vl).abs().max() < 0.05  # bf16 qkv, as the release on CUDA
+    pad, unpad, cu = stage.varlen(32)
+    ref_s = tiny["structure"]["enc0"]
+    assert torch.equal(pad, ref_s["pad"]) and torch.equal(unpad, ref_s["unpad"])
+    assert torch.equal(cu.long(), ref_s["cu_seqlens"])
