@@ -147,7 +147,7 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
             if not starts:
                 continue
             split = "test" if test_every and scene_i % test_every == 0 else "train"
-            uid = _uuid_from(srng)
+            uid = _uuid_from(np.random.default_rng([scene_seed, 7]))  # stable across code changes
             for s in build_clips(rec, starts, uuid=uid, rng=srng, voxel=config.voxel,
                                  max_points=config.max_points, cameras=config.clip_cameras):
                 made += 1
@@ -245,7 +245,7 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
         finger = rec.q[:, 7]
         g = np.clip(finger / DROID_GRIPPER_TO_FINGER_JOINT, 0.0, 1.0)
         ts = (1_700_000_000_000 + int(seed) * 1000 + np.rint(rec.times * 1000)).astype(np.int64)
-        uid = _uuid_from(rng)
+        uid = _uuid_from(np.random.default_rng([seed, 7]))
         date = datetime.date(2026, 1, 1) + datetime.timedelta(days=int(seed) % 365)
         ep = DroidEpisode(
             uuid=uid,
