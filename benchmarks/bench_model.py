@@ -63,16 +63,6 @@ def build(size: str):
     return PointTransformerV3(**cfg).eval()
 
 
-def timed(fn, repeats: int) -> tuple[float, float]:
-    fn()  # warm-up (also builds nothing persistent: the structure is rebuilt per call)
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times)), float(np.min(times))
-
-
 def peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
@@ -100,22 +90,36 @@ def main(argv: list[str] | None = None) -> None:
                 with torch.inference_mode():
                     return model(data).feat
 
-            rss0 = peak_rss_mib()
-            med, best = timed(run, args.repeats)
-            rss1 = peak_rss_mib()
-            result = {"bench": "ptv3_forward_cpu", "size": size, "batch": batch, "threads": args.threads,
-                      "points": int(data["coord"].shape[0]), "median_s": round(med, 4), "min_s": round(best, 4),
-                      "peak_rss_mib": round(rss1, 1), "peak_rss_growth_mib": round(rss1 - rss0, 1)}
-            if not args.skip_baseline:
-                out = run()
+            def run_naive(run=run):
                 ptv3._REFERENCE_PATH.update(attention=True, conv=True)
                 try:
-                    ref_out = run()
-                    bmed, bbest = timed(run, max(1, args.repeats - 1))
+                    return run()
                 finally:
                     ptv3._REFERENCE_PATH.update(attention=False, conv=False)
-                result.update(baseline="naive: per-patch loop attention, dense 27-neighbour gather conv (unique voxels)",
+
+            rss0 = peak_rss_mib()
+            out = run()  # warm-up
+            times, base_times = [], []
+            ref_out = None if args.skip_baseline else run_naive()
+            for _ in range(args.repeats):  # interleaved, so load changes hit both paths alike
+                t0 = time.perf_counter()
+                run()
+                times.append(time.perf_counter() - t0)
+                if not args.skip_baseline:
+                    t0 = time.perf_counter()
+                    run_naive()
+                    base_times.append(time.perf_counter() - t0)
+            rss1 = peak_rss_mib()
+            med = float(np.median(times))
+            result = {"bench": "ptv3_forward_cpu", "size": size, "batch": batch, "threads": args.threads,
+                      "points": int(data["coord"].shape[0]), "median_s": round(med, 4),
+                      "min_s": round(min(times), 4), "peak_rss_mib": round(rss1, 1),
+                      "peak_rss_growth_mib": round(rss1 - rss0, 1)}
+            if not args.skip_baseline:
+                bmed = float(np.median(base_times))
+                result.update(baseline="naive: per-patch loop attention, dense 27-neighbour gather conv",
                               baseline_median_s=round(bmed, 4), speedup=round(bmed / med, 2),
+                              speedup_min=round(min(base_times) / min(times), 2),
                               max_abs_diff_vs_baseline=float((out - ref_out).abs().max()))
             print(json.dumps(result), flush=True)
             if args.profile:
