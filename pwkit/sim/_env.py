@@ -148,6 +148,36 @@ class TabletopEnv:
         mujoco.mj_forward(self.model, d)
         self._target = q.copy()
 
+    def get_state(self) -> np.ndarray:
+        """The full physics state (1-D float64, MuJoCo ``mjSTATE_FULLPHYSICS``) plus targets."""
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        st = np.empty(mujoco.mj_stateSize(self.model, spec))
+        mujoco.mj_getState(self.model, self.data, st, spec)
+        return np.concatenate([st, self._target, [self.time_index]])
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state` (same scene), e.g. to branch rollouts."""
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        n = mujoco.mj_stateSize(self.model, spec)
+        state = np.asarray(state, dtype=np.float64)
+        if state.shape != (n + 9,):
+            raise ShapeError(f"state: expected shape ({n + 9},) from get_state() of this scene, got {state.shape}")
+        mujoco.mj_setState(self.model, self.data, state[:n], spec)
+        mujoco.mj_forward(self.model, self.data)
+        self._target = state[n:n + 8].copy()
+        self.time_index = int(state[-1])
+
+    def robot_state(self) -> dict[str, np.ndarray]:
+        """``joint_positions`` (7,), ``gripper_position`` (finger_joint rad), ``T_world_link8``
+        (4, 4) and ``tcp_pose`` (4, 4)."""
+        q = self.joint_positions()
+        return {"joint_positions": q[:7], "gripper_position": np.float64(q[7]),
+                "T_world_link8": self.link8_pose(), "tcp_pose": self.tcp_pose()}
+
     def close(self) -> None:
         """Free the renderers (GL contexts)."""
         self._close_renderers()

@@ -82,3 +82,20 @@ def test_ik_reaches_target(fresh_env):
     assert err < 1e-3
     env.step(np.r_[q, 0.0], n_frames=20)
     assert np.linalg.norm(env.tcp_pose()[:3, 3] - T[:3, 3]) < 0.005
+
+
+def test_state_round_trip_branches_rollouts(fresh_env):
+    env = fresh_env
+    st = env.get_state()
+    q = env.joint_positions()
+    q_goal = q + np.r_[0.2, 0.1, 0, 0, 0, 0, 0, 0]
+    env.step(q_goal, n_frames=5)
+    a = env.joint_positions()
+    env.set_state(st)
+    np.testing.assert_array_equal(env.joint_positions(), q)
+    env.step(q_goal, n_frames=5)
+    np.testing.assert_allclose(env.joint_positions(), a, atol=1e-12)
+    rs = env.robot_state()
+    assert rs["joint_positions"].shape == (7,) and rs["T_world_link8"].shape == (4, 4)
+    with pytest.raises(ShapeError, match="get_state"):
+        env.set_state(st[:-1])
