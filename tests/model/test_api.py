@@ -99,7 +99,7 @@ def test_rgbd_cameras_and_joint_trajectory(golden, world_model):
         world_model.predict(cams, q[..., :7])
 
 
-def test_from_checkpoint_and_bf16(golden, world_model, tmp_path):
+def test_from_checkpoint(golden, world_model, tmp_path):
     from pwkit.model import checkpoint
 
     pw, _ = golden
@@ -109,6 +109,13 @@ def test_from_checkpoint_and_bf16(golden, world_model, tmp_path):
     sample, ns = prepared_sample(pw["batch"], 1)
     ref = pw["outputs"]["scene_flows"][1, :, :ns] - pw["batch"]["__shift_amount__"][1]
     assert_close(wm.predict(sample, None).flows[0], ref, 1e-4, "from_checkpoint")
+
+
+@pytest.mark.slow
+def test_bf16_autocast(golden, world_model):
+    pw, _ = golden
+    sample, ns = prepared_sample(pw["batch"], 1)
+    ref = pw["outputs"]["scene_flows"][1, :, :ns] - pw["batch"]["__shift_amount__"][1]
     wm16 = WorldModel(world_model.model, dtype=torch.bfloat16)
     flows16 = wm16.predict(sample, None).flows[0]
     assert torch.isfinite(flows16).all()
