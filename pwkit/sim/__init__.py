@@ -28,6 +28,8 @@ _LAZY = {
     "build_model": "_scene",
     "HOME_Q": "_scene",
     "TabletopEnv": "_env",
+    "make_env": "_env",
+    "PRESETS": "_env",
     "SimConfig": "_env",
     "CameraObservation": "_env",
     "intrinsic_matrix": "_env",

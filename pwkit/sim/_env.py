@@ -421,4 +421,25 @@ class TabletopEnv:
         return solve_ik(self, np.asarray(T_world_tcp, dtype=np.float64), q_init=q_init, iters=iters, tol=tol)
 
 
-__all__ = ["CameraObservation", "SimConfig", "TabletopEnv", "intrinsic_matrix", "as_rng"]
+#: Named simulation presets (``make_env`` accepts these names).
+PRESETS: dict[str, SimConfig] = {
+    "tabletop": SimConfig(),
+    "tabletop_few_objects": SimConfig(scene=SceneConfig(min_objects=1, max_objects=2, drawer_prob=0.0)),
+    "tabletop_drawer": SimConfig(scene=SceneConfig(drawer_prob=1.0)),
+}
+
+
+def make_env(
+    config: str | SimConfig = "tabletop", *, seed: int | None = None, scene: SceneSpec | None = None
+) -> TabletopEnv:
+    """A :class:`TabletopEnv` from a preset name in :data:`PRESETS` or a :class:`SimConfig`."""
+    if isinstance(config, str):
+        if config not in PRESETS:
+            raise UnknownNameError(f"unknown sim preset {config!r}; choose from {sorted(PRESETS)}")
+        config = PRESETS[config]
+    return TabletopEnv(scene, seed=seed, config=config)
+
+
+__all__ = [
+    "PRESETS",
+    "make_env","CameraObservation", "SimConfig", "TabletopEnv", "intrinsic_matrix", "as_rng"]

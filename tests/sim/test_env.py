@@ -99,3 +99,13 @@ def test_state_round_trip_branches_rollouts(fresh_env):
     assert rs["joint_positions"].shape == (7,) and rs["T_world_link8"].shape == (4, 4)
     with pytest.raises(ShapeError, match="get_state"):
         env.set_state(st[:-1])
+
+
+def test_make_env_presets():
+    from pwkit.sim import PRESETS, make_env
+
+    assert "tabletop" in PRESETS
+    with pytest.raises(UnknownNameError, match="'nope'.*tabletop"):
+        make_env("nope")
+    with make_env("tabletop_drawer", seed=1) as e:
+        assert e.drawer_opening() is not None
