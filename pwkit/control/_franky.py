@@ -2,8 +2,9 @@
 
 Conventions: as :mod:`pwkit.control._driver`. Execution streams the dense joint reference into
 franky's joint-impedance tracking controller (client-side joint impedance at 1 kHz with a
-reference updated at the stream rate, velocity feed-forward), the Deoxys-style control the
-PointWorld paper used. The Franka Hand (if present) stands in for the Robotiq: its width is
+reference updated at the stream rate, at least 20 Hz, with velocity feed-forward), the
+Deoxys-style control the PointWorld paper used. The stream is paced by the robot's own clock
+(``RobotState.time``), which on a real arm is real time. The Franka Hand (if present) stands in for the Robotiq: its width is
 mapped linearly from ``finger_joint`` (0 rad = 0.08 m open, 0.8 rad = closed).
 """
 
@@ -24,6 +25,11 @@ from pwkit.errors import ConfigError
 #: libfranka's joint impedance example gains (Nm/rad): stiff shoulder, soft wrist.
 DEFAULT_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
 HAND_MAX_WIDTH = 0.08
+
+
+def _seconds(t) -> float:
+    """libfranka's state time (a franky ``Duration``) in seconds."""
+    return float(t.to_sec()) if hasattr(t, "to_sec") else float(t)
 
 
 class FrankyFranka(FrankaDriver):
@@ -112,32 +118,49 @@ class FrankyFranka(FrankaDriver):
         step = 0
         try:
             tracker = franky.JointImpedanceTracker(
-                robot, stiffness=self.stiffness, period=traj.dt,
+                robot, stiffness=self.stiffness,
                 lower_joint_limits=np.asarray(self.limits.lower), upper_joint_limits=np.asarray(self.limits.upper),
             )  # fmt: skip
+            t0 = _seconds(robot.state.time)
         except Exception as e:
             raise self._lost("execute", e) from e
+
+        def wait_until(t_rel: float):
+            """Block until the robot's clock reaches ``t_rel`` s after the start (the reference is
+            paced by the robot's clock: on a real arm that is the wall clock, and a simulator
+            that runs slower than real time is followed, not outrun)."""
+            last, t_wall = None, time.monotonic()
+            while True:
+                if not robot.is_in_control:
+                    raise RuntimeError("the joint impedance controller stopped (robot error or connection lost)")
+                st = robot.state
+                now = _seconds(st.time) - t0
+                if now >= t_rel - 1e-4:
+                    return st
+                if now != last:
+                    last, t_wall = now, time.monotonic()
+                elif time.monotonic() - t_wall > 2.0:
+                    raise RuntimeError("no robot state for 2 s")
+                time.sleep(min(0.5 * (t_rel - now), 0.004))
+
         g_sent = self._finger
         err: BaseException | None = None
         try:
+            tracker.set_target(traj.q[0], traj.dq[0])
             for k in range(len(traj)):
                 step = k
-                if tracker.tick() is None:
-                    raise RuntimeError("the joint impedance controller stopped (robot error or connection lost)")
-                tracker.set_target(traj.q[k], traj.dq[k])
-                g = float(traj.gripper[k])
-                if self._hand is not None and abs(g - g_sent) > 0.05:
-                    self._hand.move_async(HAND_MAX_WIDTH * (1 - g / FINGER_CLOSED), 0.05)
-                    g_sent = self._finger = g
-                if not measured(k, np.asarray(robot.current_joint_positions, float)):
+                st = wait_until(float(traj.times[k]))
+                if not measured(k, np.asarray(st.q, float)):  # reference k should be reached now
                     break
+                if k + 1 < len(traj):
+                    tracker.set_target(traj.q[k + 1], traj.dq[k + 1])
+                    g = float(traj.gripper[k + 1])
+                    if self._hand is not None and abs(g - g_sent) > 0.05:
+                        self._hand.move_async(HAND_MAX_WIDTH * (1 - g / FINGER_CLOSED), 0.05)
+                        g_sent = self._finger = g
             else:
-                # hold the final reference for a moment so the arm settles on it
-                t_end = time.perf_counter() + self.settle_s
-                while time.perf_counter() < t_end:
-                    if tracker.tick() is None:
-                        raise RuntimeError("the joint impedance controller stopped while settling")
-                    tracker.set_target(traj.q[-1])
+                tracker.set_target(traj.q[-1])  # hold the final reference while the arm settles
+                wait_until(float(traj.times[-1]) + self.settle_s)
         except Exception as e:
             err = e
         try:

@@ -7,6 +7,7 @@ The tracking errors measured here are printed as JSON (run with ``-s`` to see th
 from __future__ import annotations
 
 import json
+import threading
 import time
 
 import numpy as np
@@ -27,7 +28,7 @@ HOME = np.array([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785])
 
 @pytest.fixture(scope="module")
 def robot(franky_sim):
-    with FrankyFranka(franky_sim.host, realtime="ignore") as r:
+    with FrankyFranka(franky_sim.host, realtime="ignore", settle_s=0.15) as r:
         yield r
 
 
@@ -55,22 +56,22 @@ def test_reach_a_configuration(robot):
 
 def test_follow_a_20hz_plan_with_bounded_tracking_error(robot):
     robot.move_to_joints(HOME)
-    plan = _wave(robot.state().q)
+    plan = _wave(robot.state().q, steps=30)
     rep = robot.execute_joint_plan(plan, plan_dt=0.05)  # one target every 50 ms
     print(json.dumps({"franky_sim_20hz_joint_plan": rep.summary()}))
     assert rep.n_sent == rep.n_references
     assert 1 / rep.stream_dt >= 20
-    assert rep.max_joint_error < 0.12, rep.summary()
-    assert rep.max_ee_error < 0.05 and rep.final_joint_error < 0.03
+    assert rep.max_joint_error < 0.03, rep.summary()
+    assert rep.max_ee_error < 0.01 and rep.final_joint_error < 0.01
 
     # the same through the end-effector path (IK per interpolated pose)
     T0 = robot.state().ee_pose
-    ee = np.repeat(T0[None], 20, 0)
-    ee[:, 1, 3] += np.linspace(0.005, 0.1, 20)
+    ee = np.repeat(T0[None], 12, 0)
+    ee[:, 1, 3] += np.linspace(0.005, 0.06, 12)
     rep = robot.execute_ee_plan(ee, plan_dt=0.05)
     print(json.dumps({"franky_sim_20hz_ee_plan": rep.summary()}))
-    assert rep.max_ee_error < 0.05 and rep.final_ee_error < 0.01
-    np.testing.assert_allclose(robot.state().ee_pose[:3, 3], ee[-1, :3, 3], atol=0.01)
+    assert rep.max_ee_error < 0.01 and rep.final_ee_error < 0.005
+    np.testing.assert_allclose(robot.state().ee_pose[:3, 3], ee[-1, :3, 3], atol=0.005)
 
 
 def test_out_of_workspace_plan_refused_and_nothing_moves(robot):
@@ -88,8 +89,9 @@ def test_stop_mid_motion(robot):
     robot.move_to_joints(HOME)
     q0 = robot.state().q
     plan = q0 + np.outer(np.linspace(0, 0.6, 41)[1:], [1.0, 0, 0, 0, 0, 0, 0])  # 4 s
-    h = robot.execute_joint_plan(plan, wait=False)
-    time.sleep(1.0)
+    midway = threading.Event()
+    h = robot.execute_joint_plan(plan, wait=False, on_step=lambda k, q: k >= 8 and midway.set())
+    assert midway.wait(timeout=30)
     t = time.perf_counter()
     robot.stop()
     rep = h.wait(timeout=10)
@@ -104,8 +106,9 @@ def test_stop_mid_motion(robot):
 def test_lost_connection_is_an_error(franky_sim_disposable):
     r = FrankyFranka(franky_sim_disposable.host, realtime="ignore").connect()
     q0 = r.state().q
-    h = r.execute_joint_plan(_wave(q0, steps=60), plan_dt=0.05, wait=False)
-    time.sleep(0.5)
+    midway = threading.Event()
+    h = r.execute_joint_plan(_wave(q0, steps=60), plan_dt=0.05, wait=False, on_step=lambda k, q: k >= 5 and midway.set())
+    assert midway.wait(timeout=30)
     franky_sim_disposable.kill()
     with pytest.raises(ConnectionLostError, match="lost the robot at"):
         h.wait(timeout=20)
