@@ -57,7 +57,8 @@ def main() -> None:
         print(json.dumps({"bench": "sim_render", "mode": mode, "camera_frames_per_s": round(f, 1),
                           "baseline_camera_frames_per_s": round(b, 1), "speedup": round(f / b, 2), **res}))
     f = _fps(env, "ext1_left", max(5, args.frames // 3), width=640, height=360, rgb=True, depth=False)
-    print(json.dumps({"bench": "sim_render", "mode": "rgb_640x360", "camera_frames_per_s": round(f, 1), **res}))
+    print(json.dumps({"bench": "sim_render", "mode": "rgb", "camera_frames_per_s": round(f, 1),
+                      "backend": res["backend"], "size": [640, 360]}))
     q = env.joint_positions()
     t = time.perf_counter()
     for _ in range(30):

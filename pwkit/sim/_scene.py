@@ -31,12 +31,13 @@ ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT = "right_driver_joint"
 #: DROID-style home configuration (rad).
 HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-#: Gripper base (Menagerie ``base``) placement in ``panda_link8``: no offset, yaw -pi/2 of the
-#: mount, so that the Robotiq ``base`` frame coincides with the URDF ``base_link`` convention.
+#: Placement of the Menagerie ``base_mount`` in ``panda_link8``: 10.8 mm down and yawed -pi/2,
+#: so that the Menagerie ``base`` body sits exactly at the URDF ``base_link`` origin with the
+#: orientation of URDF ``base_link_inertia`` (tested against pwkit.robot).
 GRIPPER_MOUNT_Z = -0.0108
 GRIPPER_MOUNT_YAW = -math.pi / 2
 #: Tool centre point (Menagerie ``pinch`` site) offset along panda_link8 z, m.
-TCP_OFFSET_Z = 0.145 + 0.0108 + GRIPPER_MOUNT_Z
+TCP_OFFSET_Z = 0.145
 FINGER_CLOSED = 0.8
 
 _ARM_KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
@@ -330,14 +331,7 @@ class ModelInfo:
     cameras: dict[str, int] = field(default_factory=dict)
 
 
-def _mj_quat_of_cv(q_xyzw) -> list[float]:
-    from pwkit.sim._math import quat_wxyz_to_matrix
-
-    R_cv = quat_wxyz_to_matrix(np.array([q_xyzw[3], *q_xyzw[:3]]))
-    return list(matrix_to_quat_wxyz(R_cv @ R_CV_MJ))
-
-
-def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0), seed: int = 0):
+def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0)):
     import mujoco
 
     tex = spec.add_texture()
@@ -523,8 +517,8 @@ def build_spec(
         a.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
 
     # Objects.
-    for k, o in enumerate(scene.objects):
-        mat = _add_speckle_material(spec, o.name, o.rgba, cube=True, seed=k)
+    for o in scene.objects:
+        mat = _add_speckle_material(spec, o.name, o.rgba, cube=True)
         if o.kind == "drawer":
             _add_drawer(spec, world, o, mat)
             continue
