@@ -23,6 +23,7 @@ converted here only.
 from __future__ import annotations
 
 import html as _html
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -30,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from pwkit.control._goals import (
+from pwkit.control import (
     GoalGroup,
     camera_matrix_from_viser,
     grow_region,
@@ -43,6 +44,12 @@ GROUP_COLORS = np.array(
     [[255, 200, 0], [0, 200, 255], [120, 255, 80], [255, 90, 200], [255, 140, 40], [160, 120, 255]], np.uint8
 )
 ROLLOUT_COLOR = (255, 60, 60)
+
+
+def _free_port(host: str) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
 
 
 def _get(result: Any, name: str):
@@ -106,8 +113,6 @@ class GoalPicker:
     ) -> None:
         import viser
 
-        from pwkit.viz._viser import free_port
-
         if driver is not None and executor is not None:
             raise ConfigError("GoalPicker: pass driver or executor, not both")
         self._lock = threading.RLock()
@@ -125,7 +130,7 @@ class GoalPicker:
         self.timings: dict[str, float] = {}
         self._busy = threading.Event()
         self.host = host
-        self.port = int(port or free_port(host))
+        self.port = int(port or _free_port(host))
         self.server = viser.ViserServer(host=host, port=self.port, verbose=False)
         self.server.scene.set_up_direction("+z")
         if camera is not None:

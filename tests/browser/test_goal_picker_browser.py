@@ -77,7 +77,7 @@ def scene():
 
 
 def test_click_object_set_goal_plan_execute_in_browser(browser_page, scene):
-    from pwkit.control._goals import camera_matrix_from_viser, project_points
+    from pwkit.control import camera_matrix_from_viser, project_points
 
     robot, picker, bodies = scene
     page = browser_page

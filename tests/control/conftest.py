@@ -3,6 +3,7 @@ loopback address, started as a subprocess and always stopped in teardown."""
 
 from __future__ import annotations
 
+import atexit
 import os
 import random
 import socket
@@ -88,6 +89,7 @@ class FrankySimServer:
 @pytest.fixture(scope="module")
 def franky_sim():
     server = FrankySimServer()
+    atexit.register(server.stop)  # even if pytest is interrupted
     try:
         yield server
     finally:
@@ -98,6 +100,7 @@ def franky_sim():
 def franky_sim_disposable():
     """A server of its own, for tests that kill it."""
     server = FrankySimServer()
+    atexit.register(server.stop)
     try:
         yield server
     finally:

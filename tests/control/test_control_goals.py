@@ -4,8 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from pwkit.control import GoalGroup, goal_points, grow_region, nearest_point_to_ray, points_in_rect
-from pwkit.control._goals import camera_matrix_from_viser, project_points
+from pwkit.control import (
+    GoalGroup,
+    camera_matrix_from_viser,
+    goal_points,
+    grow_region,
+    nearest_point_to_ray,
+    points_in_rect,
+    project_points,
+)
 
 
 def test_nearest_point_to_ray_prefers_the_front_surface():
