@@ -127,20 +127,37 @@ def flow_derivatives(x: torch.Tensor, dim: int = -3) -> tuple[torch.Tensor, torc
     return v, d(v)
 
 
-def robot_features(points: torch.Tensor, normals: torch.Tensor, gripper_open: torch.Tensor) -> torch.Tensor:
-    """(B, T, Nr, 3) points / normals (centred frame), (B, T) open flags -> (B, T, Nr, 16)."""
+def _grippers(gripper_open: torch.Tensor, num_grippers: int) -> torch.Tensor:
+    """(B, T) or (B, T, G) open flags -> (B, T, num_grippers) float; missing (left) grippers = 0."""
+    g = gripper_open.float()
+    if g.ndim == 2:
+        g = g.unsqueeze(-1)
+    if g.shape[-1] < num_grippers:
+        g = torch.cat([g, g.new_zeros(*g.shape[:2], num_grippers - g.shape[-1])], -1)
+    return g[..., :num_grippers]
+
+
+def robot_features(points: torch.Tensor, normals: torch.Tensor, gripper_open: torch.Tensor,
+                   *, num_grippers: int = 1) -> torch.Tensor:
+    """(B, T, Nr, 3) points / normals (centred frame), (B, T[, G]) open flags -> (B, T, Nr, 15 + G).
+
+    Layout: xyz, (1, 0, 1), normal, gripper open (right[, left]), velocity, acceleration.
+    """
     b, t, nr, _ = points.shape
     vel, acc = flow_derivatives(points, dim=1)
     magenta = points.new_tensor([1.0, 0.0, 1.0]).expand(b, t, nr, 3)
-    g = gripper_open.to(points.dtype)[:, :, None, None].expand(b, t, nr, 1)
+    g = _grippers(gripper_open, num_grippers).to(points.dtype)[:, :, None, :].expand(b, t, nr, num_grippers)
     return torch.cat([points, magenta, normals, g, vel, acc], -1)
 
 
 def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.Tensor,
                    robot_points: torch.Tensor, gripper_open: torch.Tensor,
-                   robot_exists: torch.Tensor | None = None) -> torch.Tensor:
+                   robot_exists: torch.Tensor | None = None, *, num_grippers: int = 1) -> torch.Tensor:
     """(B, Ns, 3) centred t=0 points, (Ns, 3) colours / normals, (B, T, Nr, 3) robot points,
-    (B, T) open flags -> (B, 1, Ns, 9 + 2T) DROID scene features."""
+    (B, T[, G]) open flags -> (B, 1, Ns, 9 + (G + 1) T) scene features.
+
+    Layout: xyz, rgb in [0, 1], normal, gripper open per step (t-major, right then left),
+    distance to the nearest robot point of each step."""
     b, ns, _ = points0.shape
     t = robot_points.shape[1]
     dist = points0.new_empty(b, ns, t)
@@ -149,7 +166,8 @@ def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.T
         if robot_exists is not None:
             d = d.masked_fill(~robot_exists[:, k].unsqueeze(1), float("inf"))
         dist[:, :, k] = d.min(-1).values
-    g = gripper_open.to(points0.dtype)[:, None, :].expand(b, ns, t)
+    g = _grippers(gripper_open, num_grippers).to(points0.dtype).reshape(b, 1, t * num_grippers).expand(
+        b, ns, t * num_grippers)
     feat = torch.cat([points0, colors.expand(b, ns, 3), normals.expand(b, ns, 3), g, dist], -1)
     return feat.unsqueeze(1)
 

@@ -75,6 +75,12 @@ class WorldModel:
         self.seed = int(seed)
         self.grid_size = float(model.config.get("grid_size", 0.015))
         self.max_scene_points = int(self.contract.get("model_contract", {}).get("max_scene_points", 12000))
+        #: grippers in the feature layouts: 1 (DROID, robot 16 / scene 31) or 2 (droid+behavior
+        #: models, 17 / 42; a single-arm robot's left gripper reads as closed = 0)
+        self.num_grippers = int(model.config["robot_features_dim"]) - 15
+        if self.num_grippers not in (1, 2) or int(model.config["scene_features_dim"]) != 9 + 11 * (self.num_grippers + 1):
+            raise ConfigError(f"unsupported feature layout: robot {model.config['robot_features_dim']}, "
+                              f"scene {model.config['scene_features_dim']} (expected 16/31 or 17/42)")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -143,7 +149,8 @@ class WorldModel:
                 sample: its own robot points are used.
             max_batch: candidates per model call.
             robot_points: optional ``(points, normals)`` (B, T, Nr, 3) world frame instead of FK.
-            gripper_open: optional (B, T) bool, instead of ``finger_joint < 0.1``.
+            gripper_open: optional (B, T) (or (B, T, G) right / left) bool, instead of
+                ``finger_joint < 0.1``.
 
         Returns:
             :class:`Prediction`.
@@ -160,7 +167,7 @@ class WorldModel:
                                    robot_features=_t(observation["robot_features"])[:, keep])
             rp = _t(observation["robot_flows"])[None] - shift
             rn = _t(observation["robot_features"])[None, ..., 6:9]
-            go = _t(observation["robot_features"])[None, :, 0, 9] > 0.5
+            go = _t(observation["robot_features"])[None, :, 0, 9: 9 + self.num_grippers] > 0.5
         elif robot_points is not None:
             rp, rn = (_t(a) for a in robot_points)
             if rp.ndim == 3:
@@ -181,7 +188,8 @@ class WorldModel:
         b, t_total = rp.shape[:2]
         if (t_total - 1) % (NUM_STEPS - 1) or t_total < NUM_STEPS:
             raise ShapeError(f"trajectory length T={t_total}; expected 1 + 10 k frames (11, 21, ...)")
-        return self._rollout(scene, rp, rn, go.expand(b, t_total), max_batch=max_batch)
+        go = go.unsqueeze(-1) if go.ndim == 2 else go
+        return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch)
 
     def _rollout(self, scene: SceneSet, rp, rn, go, *, max_batch: int) -> Prediction:
         dev = self.device
@@ -249,13 +257,14 @@ class WorldModel:
         n, ns, _ = p0.shape
         t = rp.shape[1]
         nr = rp.shape[2]
-        feats = scene_features(p0, colors[None], normals[None], rp, go)
+        g = self.num_grippers
+        feats = scene_features(p0, colors[None], normals[None], rp, go, num_grippers=g)
         batch: dict[str, Any] = {
             "scene_flows": p0[:, None].expand(n, t, ns, 3),
             "scene_features": feats,
             "scene_exists": torch.ones(n, t, ns, dtype=torch.bool),
             "robot_flows": rp,
-            "robot_features": robot_features(rp, rn, go),
+            "robot_features": robot_features(rp, rn, go, num_grippers=g),
             "robot_exists": torch.ones(n, t, nr, dtype=torch.bool),
             "__domain__": [self.domain] * n,
         }

@@ -135,3 +135,25 @@ def test_feature_builders_match_the_release_layout(golden):
                             b["scene_features"][i, 0, :ns, 6:9][None], rp, go)
         assert_close(sf, b["scene_features"][i : i + 1, :, :ns], 1e-6, "scene_features")
         assert_close(robot_features(rp, rf[..., 6:9], go), rf, 1e-6, "robot_features")
+
+
+def test_two_gripper_layout_for_droid_behavior_models(golden):
+    """A droid+behavior model (scene 42 / robot 17 features) predicts on a DROID observation."""
+    from pwkit.model import build_model
+    from pwkit.model._inputs import robot_features, scene_features
+
+    torch.manual_seed(0)
+    wm = WorldModel(build_model("tiny", 32, "droid,behavior", shuffle_orders=False).eval())
+    assert wm.num_grippers == 2
+    pw, _ = golden
+    sample, ns = prepared_sample(pw["batch"], 1)
+    rp = sample["robot_flows"] - sample["__shift_amount__"]
+    rn = sample["robot_features"][..., 6:9]
+    go = sample["robot_features"][:, 0, 9] > 0.5
+    pred = wm.predict(sample, None, robot_points=(rp, rn), gripper_open=go)
+    assert pred.flows.shape == (1, 11, ns, 3) and torch.isfinite(pred.flows).all()
+    sf = scene_features(rp[None, 0, :5] * 0, torch.zeros(5, 3)[None], torch.zeros(5, 3)[None], rp[None],
+                        go[None], num_grippers=2)
+    assert sf.shape == (1, 1, 5, 42)
+    assert torch.equal(sf[0, 0, 0, 9:31:2], go.float()) and not sf[0, 0, 0, 10:31:2].any()
+    assert robot_features(rp[None], rn[None], go[None], num_grippers=2).shape[-1] == 17
