@@ -51,7 +51,7 @@ def test_reach_a_configuration(robot):
     q = robot.state().q
     print(json.dumps({"franky_sim_move_to_joints": rep.summary()}))
     assert rep.n_sent == rep.n_references and not rep.stopped
-    assert np.abs(q - HOME).max() < 0.03
+    assert np.abs(q - HOME).max() < 0.01
 
 
 def test_follow_a_20hz_plan_with_bounded_tracking_error(robot):

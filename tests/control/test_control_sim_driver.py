@@ -62,6 +62,23 @@ def test_stop_mid_motion(robot):
     finally:
         robot.realtime = False
     assert rep.stopped and 0 < rep.n_sent < rep.n_references
+    robot.stop()  # idle: harmless
     q = robot.state().q
     assert 0.02 < q[0] - q0[0] < 0.45  # moved, but not to the end
     assert np.abs(robot.state().dq).max() < 0.05  # and holds still
+
+
+def test_one_motion_at_a_time(robot):
+    from pwkit.control import RobotBusyError
+
+    q0 = robot.state().q
+    plan = q0 + np.outer(np.linspace(0, 0.2, 11)[1:], [0, 0, 0, 0, 0, 0, 1.0])
+    robot.realtime = True
+    try:
+        h = robot.execute_joint_plan(plan, wait=False)
+        with pytest.raises(RobotBusyError, match="already running"):
+            robot.execute_joint_plan(plan)
+        h.wait(timeout=10)
+    finally:
+        robot.realtime = False
+    np.testing.assert_allclose(robot.state().q[6], plan[-1, 6], atol=0.01)
