@@ -70,9 +70,14 @@ def test_round_trip_is_exact(saved, model, golden):
 def test_legacy_contract_gets_camera_defaults(saved, tmp_path):
     raw = torch.load(saved, weights_only=False)
     raw["model_contract"] = {k: raw["model_contract"][k] for k in list(raw["model_contract"])[:8]}
+    # what the release's arguments.parse_args leaves in args: a nested copy and a set
+    raw["args"].og_args = argparse.Namespace(**vars(raw["args"]))
+    raw["args"]._explicit_cli_dests = {"ptv3_size", "domains"}
     p = tmp_path / "legacy.pt"
     torch.save(raw, p)
-    mc = ckpt.load(p).model_contract
+    ck = ckpt.load(p)
+    assert ck.args["_explicit_cli_dests"] == {"ptv3_size", "domains"}
+    mc = ck.model_contract
     assert (mc["train_min_num_cameras"], mc["train_max_num_cameras"]) == (1, 3)
     assert (mc["eval_min_num_cameras"], mc["eval_max_num_cameras"]) == (2, 2)
 
