@@ -61,10 +61,11 @@ def run(args: argparse.Namespace) -> int:
     model, ck_args = load_model(args.checkpoint, device=device)
     domains = list(model.domains)
     max_points = args.max_scene_points or int(ck_args.get("max_scene_points", 12000) or 12000)
+    robot_points = int(ck_args.get("max_robot_points", 500) or 500)
     from pwkit.data import PipelineConfig
 
     src = WdsBatches([args.data], args.split, domains, batch_size=args.batch_size, train=False, seed=args.seed,
-                     cache=True, pipeline_config=PipelineConfig(max_scene_points=max_points))
+                     cache=True, pipeline_config=PipelineConfig(max_scene_points=max_points, max_robot_points=robot_points))
 
     def predict(b):
         return model(b, training=False)

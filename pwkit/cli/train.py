@@ -2,7 +2,7 @@
 
 Usage:
     pwkit train --data data/samples/wds --preset tiny --out runs/tiny --steps 300
-    torchrun --nproc_per_node 2 -m pwkit.cli train --data ... --preset tiny --out runs/ddp
+    torchrun --nproc_per_node 2 .venv/bin/pwkit train --data ... --preset tiny --out runs/ddp
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weight-decay", type=float, default=1e-2)
     p.add_argument("--grad-clip", type=float, default=5.0)
     p.add_argument("--max-scene-points", type=int, default=None, help="scene point cap (default: the preset's)")
+    p.add_argument("--max-robot-points", type=int, default=500, help="robot surface samples per step (release: 500)")
     p.add_argument("--max-samples", type=int, default=None, help="use at most N training samples per epoch")
     p.add_argument("--cache", action="store_true",
                    help="prepare the training samples once and keep them (and memoise the frozen DINOv3 tokens)")
@@ -83,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     max_points = args.max_scene_points or preset.max_scene_points
     from pwkit.data import PipelineConfig
 
-    pcfg = PipelineConfig(max_scene_points=max_points)
+    pcfg = PipelineConfig(max_scene_points=max_points, max_robot_points=args.max_robot_points)
     stats = _norm_stats(args, domains, pcfg, out) if ddp.is_main_process() else None
     if ddp.is_distributed():
         box = [stats]
@@ -118,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
                       progress=not args.no_progress, tensorboard=args.tensorboard)
     trainer = Trainer(model, cfg, device=device, eval_fn=eval_fn,
                       args={"preset": preset.name, "max_scene_points": max_points, "batch_size": bs,
+                            "max_robot_points": args.max_robot_points,
                             "data_dirs": [str(d) for d in args.data], "seed": args.seed})
     resume = args.resume
     if resume == "auto":
