@@ -321,12 +321,22 @@ def prepare_joint_plan(plan, *, q_start, gripper_start: float, plan_dt: float,
         a = float(np.linalg.norm(rotation_error(ee_knots[i + 1, :3, :3], ee_knots[i, :3, :3])))
         aj = float(np.abs(knots[i + 1] - knots[i]).max())
         n = max(n, _substeps(cfg, plan_dt, d, max(a, aj)))
-    s = np.arange(1, n + 1) / n
-    q = np.concatenate([knots[i] + s[:, None] * (knots[i + 1] - knots[i]) for i in range(len(q_plan))])
     g_knots = np.concatenate([[gripper_start], g_plan])
+    ee0 = ee_knots[0]
+    for _ in range(4):  # joint-linear paths are curved in Cartesian space: refine until they fit
+        s = np.arange(1, n + 1) / n
+        q = np.concatenate([knots[i] + s[:, None] * (knots[i + 1] - knots[i]) for i in range(len(q_plan))])
+        ee = forward_kinematics(q, ee_frame=cfg.ee_frame)
+        e = np.concatenate([ee0[None], ee])
+        d = np.linalg.norm(np.diff(e[:, :3, 3], axis=0), axis=1).max()
+        a = max(float(np.linalg.norm(rotation_error(e[i + 1, :3, :3], e[i, :3, :3]))) for i in range(len(ee)))
+        ratio = max(d / cfg.max_step_m, a / cfg.max_step_rad)
+        if ratio <= 1.0 + 1e-6:
+            break
+        n = int(math.ceil(n * ratio * 1.05))
+    n = len(s)  # the subdivision q was built with
     g = np.concatenate([g_knots[i] + s * (g_knots[i + 1] - g_knots[i]) for i in range(len(q_plan))])
     idx = np.repeat(np.arange(len(q_plan)), n)
-    ee = forward_kinematics(q, ee_frame=cfg.ee_frame)
     _check_workspace(ee, cfg, idx)
     dt = plan_dt / n
     check_joint_trajectory(q, dt, limits, cfg, q_start=q_start, plan_index=idx)

@@ -102,6 +102,17 @@ def test_joint_plan_refusals_name_step_joint_and_limit():
         prepare_joint_plan(low6, q_start=low6[0], gripper_start=0.0, plan_dt=0.1, limits=FR3_LIMITS, config=CFG)
 
 
+def test_joint_plan_dense_steps_within_5mm_and_1deg():
+    q = np.tile(HOME, (5, 1))
+    q[:, 0] += np.linspace(0.1, 0.5, 5)  # a base swing: a curved Cartesian path
+    q[:, 3] += np.linspace(0.05, 0.25, 5)
+    tr = prepare_joint_plan(q, q_start=HOME, gripper_start=0.0, plan_dt=0.4, limits=PANDA_LIMITS, config=CFG)
+    ee = np.concatenate([forward_kinematics(HOME)[None], tr.ee])
+    assert np.linalg.norm(np.diff(ee[:, :3, 3], axis=0), axis=1).max() <= 0.005 + 1e-6
+    assert np.abs(np.diff(np.concatenate([HOME[None], tr.q]), axis=0)).max() <= math.radians(1) + 1e-9
+    np.testing.assert_allclose(tr.q[-1], q[-1])
+
+
 def test_joint_plan_leaving_the_workspace_is_refused():
     q = np.tile(HOME, (20, 1))
     q[:, 3] += np.linspace(0.05, 1.0, 20)  # elbow stretches: the gripper rises above the box top
