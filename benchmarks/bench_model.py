@@ -2,7 +2,7 @@
 
 Usage:
     .venv/bin/python benchmarks/bench_model.py [--sizes tiny,small] [--batches 1,16] [--threads 1]
-        [--scene-points 12000] [--robot-points 190] [--repeats 3] [--profile]
+        [--scene-points 12000] [--robot-points 190] [--repeats 3] [--bf16] [--profile]
 
 Input: per sample 12000 scene points (unique 1.5 cm voxels on a table-top layout) plus 11 x 190
 robot points, predictor dim C (tiny 32, small 128), eval mode, fp32, order shuffling off.
@@ -78,6 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--robot-points", type=int, default=190)
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--skip-baseline", action="store_true")
+    p.add_argument("--bf16", action="store_true", help="also time bf16 autocast against fp32 (not parity)")
     p.add_argument("--profile", action="store_true", help="print a torch.profiler table per run")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -122,6 +123,26 @@ def main(argv: list[str] | None = None) -> None:
                               speedup_min=round(min(base_times) / min(times), 2),
                               max_abs_diff_vs_baseline=float((out - ref_out).abs().max()))
             print(json.dumps(result), flush=True)
+            if args.bf16:
+                def run_bf16(run=run):
+                    with torch.autocast("cpu", dtype=torch.bfloat16):
+                        return run()
+
+                out16 = run_bf16()
+                t32, t16 = [], []
+                for _ in range(args.repeats):
+                    t0 = time.perf_counter()
+                    run()
+                    t32.append(time.perf_counter() - t0)
+                    t0 = time.perf_counter()
+                    run_bf16()
+                    t16.append(time.perf_counter() - t0)
+                print(json.dumps({"bench": "ptv3_forward_cpu_bf16_autocast", "size": size, "batch": batch,
+                                  "threads": args.threads, "median_s": round(float(np.median(t16)), 4),
+                                  "fp32_median_s": round(float(np.median(t32)), 4),
+                                  "speedup_vs_fp32": round(float(np.median(t32) / np.median(t16)), 2),
+                                  "max_abs_diff_vs_fp32": float((out16.float() - out).abs().max()),
+                                  "max_abs_fp32": float(out.abs().max())}), flush=True)
             if args.profile:
                 from torch.profiler import ProfilerActivity, profile
 
