@@ -1,0 +1,334 @@
+"""Stereo depth: OpenCV StereoSGBM with a left-right check (default), FoundationStereo adapter.
+
+Conventions: rectified pairs, right eye at +x of the left one; disparity in pixels of the left
+image; depth ``fx * baseline / disparity`` in metres, 0 = invalid. Depth outside
+``(0, max_depth]`` (4.0 m, the release's lifting range) is set to 0.
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from pwkit.errors import ConfigError, FormatError, OptionalDependencyError, ShapeError
+
+#: The release lifts depth in (0, 4.0] m and refines extrinsics on depth in [0.3, 2.0] m.
+MAX_DEPTH_M = 4.0
+TRUSTED_DEPTH_M = (0.3, 2.0)
+
+
+class DepthEstimator(Protocol):
+    """``estimator(left, right, K, baseline) -> depth (H, W) float32 m, 0 = invalid``."""
+
+    name: str
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray: ...
+
+
+def disparity_to_depth(disp: np.ndarray, fx: float, baseline: float, *, max_depth: float = MAX_DEPTH_M) -> np.ndarray:
+    """Disparity (H, W) px -> depth (H, W) float32 m; 0 where the disparity is <= 0, where the
+    matching pixel falls off the right image (``x - d < 0``), or beyond ``max_depth``."""
+    d = np.asarray(disp, dtype=np.float32)
+    if d.ndim != 2:
+        raise ShapeError(f"disp: expected shape (H, W), got {d.shape}")
+    xs = np.arange(d.shape[1], dtype=np.float32)[None, :]
+    ok = np.isfinite(d) & (d > 0) & (xs - d >= 0)
+    z = np.zeros_like(d)
+    z[ok] = float(fx) * float(baseline) / d[ok]
+    z[(z > max_depth)] = 0.0
+    return z
+
+
+def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
+    if left.ndim != 3 or left.shape[-1] != 3 or left.shape != right.shape:
+        raise ShapeError(f"left/right: expected two (H, W, 3) images of one shape, got {left.shape} and {right.shape}")
+
+
+@dataclass(frozen=True)
+class SGBMConfig:
+    """Classical stereo settings (OpenCV StereoSGBM)."""
+
+    min_depth: float = TRUSTED_DEPTH_M[0]
+    """Nearest depth to search, m; sets the number of disparities."""
+    block_size: int = 5
+    """Matching block size (odd)."""
+    lr_tolerance: float = 1.0
+    """Left-right consistency: max |d_left(x) - d_right(x - d_left(x))| in px (<= 0 turns it off)."""
+    uniqueness: int = 5
+    """StereoSGBM uniquenessRatio (%)."""
+    max_depth: float = MAX_DEPTH_M
+    """Depth beyond this is invalid, m."""
+
+    def __post_init__(self) -> None:
+        if self.block_size < 1 or self.block_size % 2 == 0:
+            raise ConfigError(f"SGBMConfig.block_size: expected a positive odd int, got {self.block_size!r}")
+        if not self.min_depth > 0:
+            raise ConfigError(f"SGBMConfig.min_depth: expected > 0, got {self.min_depth!r}")
+
+
+class SGBMDepth:
+    """OpenCV StereoSGBM (3-way) with a left-right consistency check; needs no weights."""
+
+    name = "sgbm"
+
+    def __init__(self, config: SGBMConfig | None = None) -> None:
+        self.config = config or SGBMConfig()
+        self._cache: dict[int, Any] = {}
+
+    def _matcher(self, num_disp: int, min_disp: int = 0):
+        import cv2
+
+        key = (num_disp, min_disp)
+        if key not in self._cache:
+            bs = self.config.block_size
+            self._cache[key] = cv2.StereoSGBM_create(
+                minDisparity=min_disp, numDisparities=num_disp, blockSize=bs,
+                P1=8 * 3 * bs * bs, P2=32 * 3 * bs * bs, disp12MaxDiff=-1,
+                uniquenessRatio=self.config.uniqueness, speckleWindowSize=100, speckleRange=2,
+                preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+            )
+        return self._cache[key]
+
+    def disparity(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray:
+        """Left disparity (H, W) float32 px, NaN where invalid or inconsistent."""
+        import cv2
+
+        _check_pair(left, right)
+        fx = float(K[0, 0])
+        max_d = fx * float(baseline) / self.config.min_depth
+        num = int(np.ceil(max_d / 16.0) * 16)
+        num = max(16, min(num, (left.shape[1] // 16) * 16))
+        gl = cv2.cvtColor(np.ascontiguousarray(left), cv2.COLOR_RGB2GRAY)
+        gr = cv2.cvtColor(np.ascontiguousarray(right), cv2.COLOR_RGB2GRAY)
+        m = self._matcher(num)
+        W0 = gl.shape[1]
+
+        def run(a, b):  # pad on the left so SGBM also scores the first `num` columns
+            a = cv2.copyMakeBorder(a, 0, 0, num, 0, cv2.BORDER_REPLICATE)
+            b = cv2.copyMakeBorder(b, 0, 0, num, 0, cv2.BORDER_REPLICATE)
+            return m.compute(a, b)[:, num : num + W0].astype(np.float32) / 16.0
+
+        dl = run(gl, gr)
+        dl[dl <= 0] = np.nan
+        if self.config.lr_tolerance > 0:
+            # right-view disparity via the mirrored problem: flip both, swap roles
+            dr = run(np.ascontiguousarray(gr[:, ::-1]), np.ascontiguousarray(gl[:, ::-1]))[:, ::-1]
+            dr[dr <= 0] = np.nan
+            H, W = dl.shape
+            xs = np.arange(W, dtype=np.float32)[None, :].repeat(H, 0)
+            xr = np.rint(xs - np.nan_to_num(dl, nan=0.0)).astype(np.int64)
+            inside = (xr >= 0) & (xr < W) & np.isfinite(dl)
+            rows = np.arange(H)[:, None].repeat(W, 1)
+            d_back = np.full_like(dl, np.nan)
+            d_back[inside] = dr[rows[inside], xr[inside]]
+            bad = ~(np.abs(dl - d_back) <= self.config.lr_tolerance)
+            dl[bad] = np.nan
+        return dl
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray:
+        d = self.disparity(left, right, K, baseline)
+        return disparity_to_depth(d, float(K[0, 0]), baseline, max_depth=self.config.max_depth)
+
+
+# ---------------------------------------------------------------------------------------------
+# FoundationStereo
+
+
+class _AttrDict(dict):
+    """A dict whose keys read as attributes (stands in for OmegaConf when it is absent)."""
+
+    def __getattr__(self, k):
+        try:
+            v = self[k]
+        except KeyError as e:
+            raise AttributeError(k) from e
+        return _AttrDict(v) if isinstance(v, dict) else v
+
+    def __setattr__(self, k, v):
+        self[k] = v
+
+
+def resolve_foundation_stereo_checkpoint(path: str | os.PathLike, cfg_path: str | os.PathLike | None = None) -> tuple[Path, Path]:
+    """Locate ``(checkpoint .pth, cfg.yaml)`` as the release does.
+
+    ``path`` is either a ``.pth`` file with ``cfg.yaml`` beside it, or a folder holding exactly
+    one sub-folder with ``cfg.yaml`` and a ``.pth`` (``model_best*.pth`` preferred).
+
+    Raises:
+        FormatError: the file or folder does not hold what is expected (named in the message).
+    """
+    p = Path(path)
+    if cfg_path is not None:
+        c = Path(cfg_path)
+        if not c.is_file():
+            raise FormatError(f"FoundationStereo cfg {c}: file not found")
+        if not p.is_file():
+            raise FormatError(f"FoundationStereo checkpoint {p}: expected a .pth file when cfg_path is given")
+        return p, c
+    if p.is_dir():
+        found = []
+        for sub in sorted(q for q in p.iterdir() if q.is_dir()):
+            cfg = sub / "cfg.yaml"
+            pths = sorted(glob.glob(str(sub / "*.pth")))
+            if cfg.is_file() and pths:
+                best = [x for x in pths if Path(x).name.startswith("model_best")]
+                found.append((Path(best[0] if best else pths[0]), cfg))
+        if len(found) != 1:
+            raise FormatError(
+                f"FoundationStereo checkpoint folder {p}: expected exactly one sub-folder with cfg.yaml "
+                f"and a .pth, found {len(found)}"
+            )
+        return found[0]
+    if not p.is_file():
+        raise FormatError(f"FoundationStereo checkpoint {p}: file not found")
+    cfg = p.parent / "cfg.yaml"
+    if not cfg.is_file():
+        raise FormatError(f"FoundationStereo checkpoint {p}: cfg.yaml expected beside it ({cfg})")
+    return p, cfg
+
+
+def _import_object(spec: str, *, hint: str):
+    import importlib
+
+    mod, _, attr = spec.partition(":")
+    if not attr:
+        raise ConfigError(f"model_factory {spec!r}: expected 'module.path:Name'")
+    try:
+        m = importlib.import_module(mod)
+    except ImportError as e:
+        raise OptionalDependencyError(f"cannot import {mod!r} for {spec!r} ({e}); {hint}") from e
+    try:
+        return getattr(m, attr)
+    except AttributeError as e:
+        raise OptionalDependencyError(f"{mod!r} has no {attr!r}; {hint}") from e
+
+
+def load_torch_checkpoint(path: Path, *, what: str) -> dict:
+    """``torch.load`` a local checkpoint (weights only), with a clear error on a bad file."""
+    import torch
+
+    try:
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - torch raises many kinds on corrupt files
+        raise FormatError(f"{what} checkpoint {path}: not a readable torch checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(ck, dict):
+        raise FormatError(f"{what} checkpoint {path}: expected a dict, got {type(ck).__name__}")
+    return ck
+
+
+@dataclass(frozen=True)
+class FoundationStereoConfig:
+    """Where the FoundationStereo code and weights live (nothing is downloaded)."""
+
+    checkpoint: str
+    """A ``.pth`` with ``cfg.yaml`` beside it, or a folder with one run sub-folder (release layout)."""
+    cfg_path: str | None = None
+    """Explicit ``cfg.yaml`` (then ``checkpoint`` must be a file)."""
+    repo_dir: str | None = None
+    """A FoundationStereo checkout to put on ``sys.path`` (provides ``core.foundation_stereo``)."""
+    model_factory: str = "core.foundation_stereo:FoundationStereo"
+    """``module:Name`` called with the cfg to build the network."""
+    iters: int = 32
+    """Refinement iterations of the network."""
+    device: str = "cpu"
+    max_depth: float = MAX_DEPTH_M
+
+
+class FoundationStereoDepth:
+    """FoundationStereo through its own code and a local checkpoint (``{'model': state_dict}``).
+
+    The network is called as ``model(left, right, iters=..., test_mode=True)`` on (1, 3, H, W)
+    float 0-255 images padded to a multiple of 32, returning (1, 1, H, W) disparity.
+    """
+
+    name = "foundation_stereo"
+
+    def __init__(self, config: FoundationStereoConfig) -> None:
+        import sys
+
+        import torch
+        import yaml
+
+        self.config = config
+        ckpt, cfg_path = resolve_foundation_stereo_checkpoint(config.checkpoint, config.cfg_path)
+        try:
+            cfg = yaml.safe_load(cfg_path.read_text()) or {}
+        except (OSError, yaml.YAMLError) as e:
+            raise FormatError(f"FoundationStereo cfg {cfg_path}: unreadable YAML ({e})") from e
+        if not isinstance(cfg, dict) or "vit_size" not in cfg:
+            raise FormatError(f"FoundationStereo cfg {cfg_path}: key 'vit_size' missing (e.g. vit_size: vitl)")
+        if config.repo_dir:
+            if not Path(config.repo_dir).is_dir():
+                raise ConfigError(f"FoundationStereoConfig.repo_dir {config.repo_dir!r}: not a folder")
+            if config.repo_dir not in sys.path:
+                sys.path.insert(0, config.repo_dir)
+        factory = _import_object(config.model_factory, hint="set FoundationStereoConfig.repo_dir to a FoundationStereo checkout")
+        try:
+            from omegaconf import OmegaConf  # the release's cfg type, when available
+
+            args = OmegaConf.create(cfg)
+        except ImportError:
+            args = _AttrDict(cfg)
+        self.model = factory(args)
+        state = load_torch_checkpoint(ckpt, what="FoundationStereo")
+        if "model" not in state:
+            raise FormatError(f"FoundationStereo checkpoint {ckpt}: key 'model' (the state dict) missing")
+        try:
+            self.model.load_state_dict(state["model"])
+        except RuntimeError as e:
+            raise FormatError(f"FoundationStereo checkpoint {ckpt}: weights do not fit the model ({e})") from e
+        self.model.to(config.device).eval()
+        self.checkpoint = ckpt
+        self.step = state.get("global_step")
+        self._torch = torch
+
+    def disparity(self, left: np.ndarray, right: np.ndarray) -> np.ndarray:
+        torch = self._torch
+        _check_pair(left, right)
+        H, W = left.shape[:2]
+        ph, pw = (-H) % 32, (-W) % 32
+        pads = (pw // 2, pw - pw // 2, ph // 2, ph - ph // 2)
+
+        def prep(img):
+            t = torch.as_tensor(np.ascontiguousarray(img)).float().permute(2, 0, 1)[None].to(self.config.device)
+            return torch.nn.functional.pad(t, pads, mode="replicate")
+
+        with torch.inference_mode():
+            d = self.model(prep(left), prep(right), iters=self.config.iters, test_mode=True)
+        d = d.float().reshape(d.shape[-2], d.shape[-1])
+        d = d[pads[2] : pads[2] + H, pads[0] : pads[0] + W]
+        return d.cpu().numpy()
+
+    def __call__(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray:
+        return disparity_to_depth(self.disparity(left, right), float(K[0, 0]), baseline, max_depth=self.config.max_depth)
+
+
+def make_depth_estimator(kind: str = "sgbm", **options) -> DepthEstimator:
+    """``"sgbm"`` (default, :class:`SGBMConfig` options) or ``"foundation_stereo"``
+    (:class:`FoundationStereoConfig` options, ``checkpoint=`` required)."""
+    if kind == "sgbm":
+        return SGBMDepth(SGBMConfig(**options))
+    if kind == "foundation_stereo":
+        if "checkpoint" not in options:
+            raise ConfigError("depth 'foundation_stereo' needs checkpoint=<.pth or run folder>")
+        return FoundationStereoDepth(FoundationStereoConfig(**options))
+    raise ConfigError(f"unknown depth estimator {kind!r}; choose from ['foundation_stereo', 'sgbm']")
+
+
+__all__ = [
+    "MAX_DEPTH_M",
+    "TRUSTED_DEPTH_M",
+    "DepthEstimator",
+    "FoundationStereoConfig",
+    "FoundationStereoDepth",
+    "SGBMConfig",
+    "SGBMDepth",
+    "disparity_to_depth",
+    "make_depth_estimator",
+    "resolve_foundation_stereo_checkpoint",
+]

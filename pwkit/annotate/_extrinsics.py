@@ -1,0 +1,629 @@
+"""External-camera extrinsics: initialisation (metadata or VGGT) and robot-depth refinement.
+
+Refinement moves every external camera by a small SE(3) correction applied in its camera frame
+(``E = exp(delta) @ E_init``, E world-to-camera) and minimises, over a few frames spread across
+the episode, the mean L1 gap between the observed stereo depth and the depth of robot surface
+points projected through the current extrinsics. Only robot points that are the front surface
+in a coarse z-buffer count (self-occlusion), only observed depth within the trusted range
+0.3-2.0 m counts, and camera-frames with fewer than ``min_robot_points`` such points are left
+out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
+is 0.10 m or more are rejected, as the release does.
+
+Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from pwkit.errors import ConfigError, FormatError, ShapeError
+
+from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
+
+REJECT_LOSS_M = 0.10
+
+
+@dataclass(frozen=True)
+class RefineConfig:
+    """Settings of the robot-depth extrinsics refinement."""
+
+    num_frames: int = 10
+    """Frames used, spread evenly over the episode (the release uses 10)."""
+    iterations: int = 150
+    """Optimiser steps."""
+    lr: float = 0.03
+    """Adam learning rate in scaled units (1 = 1 cm / 1 degree), cosine-decayed to 0."""
+    trans_scale: float = 0.01
+    """Metres per unit of the translation parameters."""
+    rot_scale_deg: float = 1.0
+    """Degrees per unit of the rotation parameters."""
+    trusted_depth: tuple[float, float] = TRUSTED_DEPTH_M
+    """Observed depth range that counts, m."""
+    min_robot_points: int = 150
+    """Camera-frames with fewer visible robot points with trusted depth are left out."""
+    robot_points: int = 6000
+    """Surface samples on the whole robot."""
+    zbuffer_cell: int = 4
+    """Z-buffer cell size in pixels (robot samples are sparse; a cell collects several)."""
+    zbuffer_tolerance: float = 0.015
+    """A point is visible when within this distance of its cell's nearest point, m."""
+    zbuffer_every: int = 20
+    """Recompute visibility every this many steps."""
+    occluder_margin: float | None = 0.05
+    """Leave out points whose observed depth is this much in front of them (scene occluders)."""
+    icp_iterations: int = 15
+    """Trimmed point-to-point ICP steps (robot front surface vs observed points) before the L1
+    stage, widening the basin for lateral offsets (0 turns it off; not in the release)."""
+    icp_radius: tuple[float, float] = (0.08, 0.01)
+    """ICP inlier radius, shrinking geometrically from the first to the second value, m."""
+    icp_static_tolerance: float | None = None
+    """ICP targets leave out pixels within this of their temporal median depth (static scene), m."""
+    reject_loss: float = REJECT_LOSS_M
+    """Reject the episode when the final loss is at or above this, m."""
+    seed: int = 0
+    threads: int = 1
+    """Torch threads while optimising (small tensors: more threads only spin on shared cores)."""
+
+    def __post_init__(self) -> None:
+        if self.num_frames < 1 or self.iterations < 0:
+            raise ConfigError(f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}")
+        lo, hi = self.trusted_depth
+        if not 0 <= lo < hi:
+            raise ConfigError(f"RefineConfig.trusted_depth: expected (lo, hi) with 0 <= lo < hi, got {self.trusted_depth!r}")
+
+
+@dataclass
+class RefinementResult:
+    """Outcome of :func:`refine_extrinsics`.
+
+    extrinsics: serial -> (4, 4) refined world-to-camera. initial_loss / final_loss: mean L1
+    robot-depth gap, m. per_camera_loss: serial -> (initial, final). points: serial -> visible
+    robot points per used frame at the end. accepted: final_loss < reject_loss.
+    """
+
+    extrinsics: dict[str, np.ndarray]
+    initial: dict[str, np.ndarray]
+    initial_loss: float
+    final_loss: float
+    per_camera_loss: dict[str, tuple[float, float]]
+    points: dict[str, list[int]]
+    frames: list[int]
+    accepted: bool
+    history: list[float] = field(default_factory=list)
+    skipped: dict[str, list[int]] = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        return {
+            "initial_loss_m": self.initial_loss,
+            "final_loss_m": self.final_loss,
+            "accepted": self.accepted,
+            "frames": self.frames,
+            "per_camera": {s: {"initial_loss_m": a, "final_loss_m": b, "robot_points": self.points.get(s, []),
+                               "frames_skipped": self.skipped.get(s, [])}
+                           for s, (a, b) in self.per_camera_loss.items()},
+        }
+
+
+def _so3_exp(w):
+    """(C, 3) rotation vectors -> (C, 3, 3) (torch, differentiable, safe at 0)."""
+    import torch
+
+    th2 = (w * w).sum(-1, keepdim=True)
+    th = torch.sqrt(th2 + 1e-20)
+    K = torch.zeros(w.shape[0], 3, 3, dtype=w.dtype)
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    small = th2 < 1e-12
+    a = torch.where(small, 1 - th2 / 6, torch.sin(th) / th)[..., None]
+    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / (th2 + 1e-20))[..., None]
+    eye = torch.eye(3, dtype=w.dtype).expand_as(K)
+    return eye + a * K + b * (K @ K)
+
+
+def pose_error(E_est: np.ndarray, E_true: np.ndarray) -> tuple[float, float]:
+    """Camera-centre distance (m) and rotation angle (deg) between two world-to-camera extrinsics."""
+    E_est = np.asarray(E_est, dtype=np.float64)
+    E_true = np.asarray(E_true, dtype=np.float64)
+    c1 = -E_est[:3, :3].T @ E_est[:3, 3]
+    c2 = -E_true[:3, :3].T @ E_true[:3, 3]
+    R = E_est[:3, :3] @ E_true[:3, :3].T
+    ang = math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    return float(np.linalg.norm(c1 - c2)), ang
+
+
+def perturb_extrinsic(E: np.ndarray, *, translation_m: float, rotation_deg: float, rng) -> np.ndarray:
+    """``E`` (world-to-camera) with its camera centre moved by exactly ``translation_m`` and its
+    orientation turned by exactly ``rotation_deg``, both in random directions."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(rng)
+    E = np.asarray(E, dtype=np.float64)
+    axis = rng.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    dirn = rng.normal(size=3)
+    dirn /= np.linalg.norm(dirn)
+    R_wc = E[:3, :3].T
+    c = -R_wc @ E[:3, 3]
+    R_wc2 = Rotation.from_rotvec(axis * math.radians(rotation_deg)).as_matrix() @ R_wc
+    c2 = c + dirn * translation_m
+    out = np.eye(4)
+    out[:3, :3] = R_wc2.T
+    out[:3, 3] = -R_wc2.T @ c2
+    return out
+
+
+def robot_points_world(q: np.ndarray, *, n: int = 6000, seed: int = 0) -> np.ndarray:
+    """Surface samples of the whole DROID robot at joint configurations.
+
+    Args:
+        q: (F, 8) joint vectors (7 arm + finger_joint), rad.
+
+    Returns:
+        (F, n, 3) float32 points, m, world (robot base) frame.
+    """
+    from pwkit.robot import franka_robotiq_2f85
+
+    robot = franka_robotiq_2f85()
+    samples = _surface(robot, n, seed)
+    pts, _ = robot.robot_flows(np.asarray(q, dtype=np.float64), samples=samples)
+    return np.asarray(pts, dtype=np.float32)
+
+
+_SURFACE_CACHE: dict = {}
+
+
+def _surface(robot, n: int, seed: int):
+    key = (robot.name, n, seed)
+    if key not in _SURFACE_CACHE:
+        _SURFACE_CACHE[key] = robot.sample_surface(n, gripper_only=False, seed=seed)
+    return _SURFACE_CACHE[key]
+
+
+def _sample_depth(depth_t, uv, H: int, W: int):
+    """Bilinear depth at pixel positions; valid only where all four neighbours are valid."""
+    import torch
+
+    gx = uv[..., 0] / (W - 1) * 2 - 1
+    gy = uv[..., 1] / (H - 1) * 2 - 1
+    grid = torch.stack([gx, gy], -1)[:, None]  # (B, 1, N, 2)
+    val = torch.nn.functional.grid_sample(depth_t, grid, mode="bilinear", align_corners=True)[:, 0, 0]
+    ok = torch.nn.functional.grid_sample((depth_t > 0).to(depth_t.dtype), grid, mode="bilinear",
+                                         align_corners=True)[:, 0, 0]
+    return val, ok > 0.999
+
+
+def _procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """Rigid 4x4 ``T`` minimising ``|T src - dst|^2`` (Kabsch)."""
+    ms, md = src.mean(0), dst.mean(0)
+    U, _, Vt = np.linalg.svd((dst - md).T @ (src - ms))
+    d = np.sign(np.linalg.det(U @ Vt))
+    R = U @ np.diag([1, 1, d]) @ Vt
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = md - R @ ms
+    return T
+
+
+def _front_points(pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float) -> np.ndarray:
+    """Mask (N,) of camera-frame points that are in view and in front in a coarse z-buffer."""
+    z = pc[:, 2]
+    zs = np.where(z > 1e-6, z, 1e-6)
+    u = K[0, 0] * pc[:, 0] / zs + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / zs + K[1, 2]
+    inside = (z > 0.05) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    gw = (W + cell - 1) // cell
+    c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (np.clip(u, 0, W - 1) // cell).astype(np.int64)
+    zb = np.full(gw * ((H + cell - 1) // cell), np.inf)
+    np.minimum.at(zb, c[inside], z[inside])
+    return inside & (z <= zb[c] + tol)
+
+
+def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.ndarray, *,
+                 config: RefineConfig) -> np.ndarray:
+    """Trimmed ICP of the robot's front surface onto the observed points of one camera.
+
+    Args:
+        E: (4, 4) initial world-to-camera. depth: (F, H, W) m. K: (3, 3). pts_world: (F, N, 3).
+
+    Returns:
+        (4, 4) corrected world-to-camera.
+    """
+    from scipy.spatial import cKDTree
+
+    cfg = config
+    F, H, W = depth.shape
+    lo, hi = cfg.trusted_depth
+    trees = []
+    vv, uu = np.mgrid[0:H:2, 0:W:2]
+    sub = depth[:, ::2, ::2]
+    # the robot moves, the background does not: drop pixels that match the temporal median
+    med = None
+    if F >= 3 and cfg.icp_static_tolerance is not None:
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(np.where(sub > 0, sub, np.nan), axis=0)
+    for f in range(F):
+        d = sub[f]
+        m = (d >= lo) & (d <= hi)
+        if med is not None:
+            m &= ~(np.abs(d - med) < cfg.icp_static_tolerance)
+        z = d[m]
+        P = np.stack([(uu[m] - K[0, 2]) / K[0, 0] * z, (vv[m] - K[1, 2]) / K[1, 1] * z, z], 1)
+        trees.append((cKDTree(P), P) if len(P) else None)
+    E = np.asarray(E, dtype=np.float64).copy()
+    n_it = cfg.icp_iterations
+    r0, r1 = cfg.icp_radius
+    for k in range(n_it):
+        tau = r0 * (r1 / r0) ** (k / max(1, n_it - 1))
+        src, dst = [], []
+        for f in range(F):
+            if trees[f] is None:
+                continue
+            pc = pts_world[f] @ E[:3, :3].T + E[:3, 3]
+            pc = pc[_front_points(pc, K, H, W, cfg.zbuffer_cell, cfg.zbuffer_tolerance)]
+            if len(pc) == 0:
+                continue
+            dist, idx = trees[f][0].query(pc, distance_upper_bound=tau)
+            ok = np.isfinite(dist)
+            src.append(pc[ok])
+            dst.append(trees[f][1][idx[ok]])
+        if not src or sum(len(a) for a in src) < 20:
+            break
+        E = _procrustes(np.concatenate(src), np.concatenate(dst)) @ E
+    return E
+
+
+def refine_extrinsics(
+    initial: dict[str, np.ndarray],
+    depth: dict[str, np.ndarray],
+    K: dict[str, np.ndarray],
+    q: np.ndarray,
+    *,
+    config: RefineConfig | None = None,
+) -> RefinementResult:
+    """Refine the external cameras jointly against robot depth.
+
+    Args:
+        initial: serial -> (4, 4) world-to-camera initial extrinsics.
+        depth: serial -> (F, H, W) observed depth, m, 0 = invalid, at the F refinement frames.
+        K: serial -> (3, 3) intrinsics at (W, H).
+        q: (F, 8) joint vectors at those frames.
+        config: :class:`RefineConfig`.
+
+    Returns:
+        :class:`RefinementResult`.
+
+    Raises:
+        ShapeError: inconsistent frame counts or shapes.
+    """
+    import torch
+
+    cfg = config or RefineConfig()
+    prev_threads = torch.get_num_threads()
+    torch.set_num_threads(max(1, cfg.threads))
+    try:
+        return _refine(initial, depth, K, q, cfg)
+    finally:
+        torch.set_num_threads(prev_threads)
+
+
+def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
+    import torch
+
+    serials = list(initial)
+    if not serials:
+        raise ConfigError("refine_extrinsics: no cameras given")
+    q = np.asarray(q, dtype=np.float64)
+    F = q.shape[0]
+    for s in serials:
+        if s not in depth or s not in K:
+            raise ConfigError(f"refine_extrinsics: camera {s!r} lacks depth or intrinsics")
+        if depth[s].ndim != 3 or depth[s].shape[0] != F:
+            raise ShapeError(f"depth[{s!r}]: expected shape ({F}, H, W), got {depth[s].shape}")
+    pts_np = robot_points_world(q, n=cfg.robot_points, seed=cfg.seed)
+    pts = torch.as_tensor(pts_np, dtype=torch.float32)  # (F, N, 3)
+    C = len(serials)
+    start = {s: np.asarray(initial[s], dtype=np.float64) for s in serials}
+    if cfg.icp_iterations > 0:
+        start = {s: icp_prealign(start[s], np.asarray(depth[s], dtype=np.float64), np.asarray(K[s], dtype=np.float64),
+                                 pts_np.astype(np.float64), config=cfg) for s in serials}
+    E0 = torch.as_tensor(np.stack([np.asarray(initial[s], dtype=np.float32) for s in serials]))
+    Ks = torch.as_tensor(np.stack([np.asarray(K[s], dtype=np.float32) for s in serials]))
+    D = {s: torch.as_tensor(np.asarray(depth[s], dtype=np.float32))[:, None] for s in serials}
+    params = torch.zeros(C, 6, dtype=torch.float32, requires_grad=True)
+    rot_scale = math.radians(cfg.rot_scale_deg)
+    lo, hi = cfg.trusted_depth
+
+    def extrinsics(p):
+        R = _so3_exp(p[:, 3:] * rot_scale)
+        t = p[:, :3] * cfg.trans_scale
+        dR = torch.zeros(C, 4, 4, dtype=p.dtype)
+        dR[:, :3, :3] = R
+        dR[:, :3, 3] = t
+        dR[:, 3, 3] = 1
+        return dR @ E0
+
+    def project(E, ci):
+        pc = pts @ E[ci, :3, :3].T + E[ci, :3, 3]  # (F, N, 3)
+        z = pc[..., 2]
+        uv = (pc @ Ks[ci].T)[..., :2] / z.clamp_min(1e-6)[..., None]
+        return uv, z
+
+    def visibility(E):
+        """Per camera: indices (flat over F*N) of the front-surface robot points in view."""
+        vis = []
+        with torch.no_grad():
+            for ci, s in enumerate(serials):
+                H, W = D[s].shape[-2:]
+                uv, z = project(E, ci)
+                inside = (z > 0.05) & (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
+                cs = cfg.zbuffer_cell
+                gw, gh = (W + cs - 1) // cs, (H + cs - 1) // cs
+                cell = (uv[..., 1].clamp(0, H - 1) // cs).long() * gw + (uv[..., 0].clamp(0, W - 1) // cs).long()
+                zb = torch.full((F, gw * gh), float("inf"), dtype=z.dtype)
+                zz = torch.where(inside, z, torch.full_like(z, float("inf")))
+                zb.scatter_reduce_(1, cell, zz, reduce="amin")
+                front = zz <= torch.gather(zb, 1, cell) + cfg.zbuffer_tolerance
+                vis.append(torch.nonzero((inside & front).reshape(-1)).squeeze(1))
+        return vis
+
+    flat_pts = pts.reshape(-1, 3)
+    frame_of = torch.arange(F).repeat_interleave(pts.shape[1])
+    flat_D = {s: D[s].reshape(-1) for s in serials}
+
+    def loss_terms(E, vis):
+        per_cam, counts, terms = [], [], []
+        for ci, s in enumerate(serials):
+            H, W = D[s].shape[-2:]
+            sel = vis[ci]
+            f = frame_of[sel]
+            pc = flat_pts[sel] @ E[ci, :3, :3].T + E[ci, :3, 3]
+            z = pc[:, 2]
+            uvw = pc @ Ks[ci].T
+            u = (uvw[:, 0] / z.clamp_min(1e-6)).clamp(0, W - 1.001)
+            v = (uvw[:, 1] / z.clamp_min(1e-6)).clamp(0, H - 1.001)
+            x0, y0 = u.detach().floor(), v.detach().floor()
+            wx, wy = u - x0, v - y0
+            base = f * (H * W) + y0.long() * W + x0.long()
+            d00, d01 = flat_D[s][base], flat_D[s][base + 1]
+            d10, d11 = flat_D[s][base + W], flat_D[s][base + W + 1]
+            d_obs = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
+            ok = (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
+            m = ok & (d_obs >= lo) & (d_obs <= hi)
+            if cfg.occluder_margin is not None:
+                m = m & ~(d_obs < z.detach() - cfg.occluder_margin)
+            mf = m.to(z.dtype)
+            n = torch.zeros(F, dtype=z.dtype).index_add_(0, f, mf)
+            tot = torch.zeros(F, dtype=z.dtype).index_add_(0, f, (z - d_obs).abs() * mf)
+            per_frame = tot / n.clamp_min(1)
+            use = n >= cfg.min_robot_points
+            counts.append([int(v) for v in n])
+            per_cam.append(per_frame[use].mean() if bool(use.any()) else None)
+            if bool(use.any()):
+                terms.append(per_frame[use])
+        total = torch.cat(terms).mean() if terms else None
+        return total, per_cam, counts
+
+    with torch.no_grad():
+        E = extrinsics(params)
+        loss0, per0, _ = loss_terms(E, visibility(E))
+    E0 = torch.as_tensor(np.stack([start[s].astype(np.float32) for s in serials]))
+    vis = visibility(extrinsics(params.detach()))
+    if loss0 is None:
+        raise FormatError(
+            f"extrinsics refinement: no camera-frame shows >= {cfg.min_robot_points} robot points with "
+            f"trusted depth {cfg.trusted_depth} m (check the depth and the initial extrinsics)"
+        )
+    opt = torch.optim.Adam([params], lr=cfg.lr, eps=1e-6)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations))))
+    history = [float(loss0.detach())]
+    for it in range(cfg.iterations):
+        if it % cfg.zbuffer_every == 0 and it > 0:
+            vis = visibility(extrinsics(params.detach()))
+        opt.zero_grad()
+        loss, _, _ = loss_terms(extrinsics(params), vis)
+        if loss is None or not torch.isfinite(loss):
+            break
+        loss.backward()
+        opt.step()
+        sched.step()
+        history.append(float(loss.detach()))
+    with torch.no_grad():
+        E = extrinsics(params)
+        vis = visibility(E)
+        lossF, perF, counts = loss_terms(E, vis)
+    final = float(lossF) if lossF is not None else float("inf")
+    out = {s: E[ci].numpy().astype(np.float64) for ci, s in enumerate(serials)}
+    per_camera = {s: (float(per0[ci]) if per0[ci] is not None else float("nan"),
+                      float(perF[ci]) if perF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}
+    skipped = {s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points] for ci, s in enumerate(serials)}
+    return RefinementResult(
+        extrinsics=out, initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
+        initial_loss=float(loss0), final_loss=final, per_camera_loss=per_camera,
+        points={s: counts[ci] for ci, s in enumerate(serials)}, frames=list(range(F)),
+        accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped,
+    )
+
+
+def refinement_frames(n_frames: int, num: int) -> np.ndarray:
+    """``num`` frame indices spread evenly over ``n_frames`` (all when fewer)."""
+    if n_frames <= num:
+        return np.arange(n_frames)
+    return np.unique(np.linspace(0, n_frames - 1, num).round().astype(int))
+
+
+# ---------------------------------------------------------------------------------------------
+# VGGT initialiser
+
+
+def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64)).as_matrix()
+
+
+def decode_vggt_pose_encoding(pose_enc: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """VGGT's ``absT_quaR_FoV`` pose encoding (S, 9) -> extrinsics (S, 4, 4) world-to-camera in the
+    first camera's frame, and intrinsics (S, 3, 3) at ``image_hw``.
+
+    Layout per row: translation (3), rotation quaternion xyzw (4), field of view height, width (rad).
+    """
+    pe = np.asarray(pose_enc, dtype=np.float64)
+    if pe.ndim != 2 or pe.shape[1] != 9:
+        raise ShapeError(f"pose_enc: expected shape (S, 9), got {pe.shape}")
+    H, W = image_hw
+    S = pe.shape[0]
+    E = np.tile(np.eye(4), (S, 1, 1))
+    E[:, :3, :3] = _quat_xyzw_to_matrix(pe[:, 3:7])
+    E[:, :3, 3] = pe[:, :3]
+    Kmat = np.tile(np.eye(3), (S, 1, 1))
+    Kmat[:, 1, 1] = (H / 2) / np.tan(pe[:, 7] / 2)
+    Kmat[:, 0, 0] = (W / 2) / np.tan(pe[:, 8] / 2)
+    Kmat[:, 0, 2], Kmat[:, 1, 2] = W / 2, H / 2
+    return E, Kmat
+
+
+def _umeyama(src: np.ndarray, dst: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity ``dst ~ s R src + t`` (least squares)."""
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    a, b = src - mu_s, dst - mu_d
+    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
+    d = np.sign(np.linalg.det(U @ Vt))
+    D = np.diag([1, 1, d])
+    R = U @ D @ Vt
+    var = (a * a).sum() / len(src)
+    s = float((S * np.diag(D)).sum() / var) if var > 0 else 1.0
+    return s, R, mu_d - s * R @ mu_s
+
+
+@dataclass(frozen=True)
+class VGGTConfig:
+    """Where the VGGT code and weights live (nothing is downloaded)."""
+
+    weights: str
+    """A local ``model.pt`` state dict (the release loads ``torch.load`` into ``VGGT()``)."""
+    model_factory: str = "vggt.models.vggt:VGGT"
+    """``module:Name`` called without arguments to build the network."""
+    image_size: tuple[int, int] = (294, 518)
+    """(H, W) the images are resized to (VGGT takes multiples of 14)."""
+    device: str = "cpu"
+
+
+class VGGTInitializer:
+    """Initial external extrinsics from VGGT: images of the first external camera, the wrist
+    camera (whose base-frame pose is known from the gripper) and the other external cameras go
+    through the network together; its camera poses, relative to the first image, are carried
+    into the robot base frame through the wrist poses (a similarity fit over the wrist camera
+    centres fixes the scale when the wrist moves, otherwise scale 1).
+
+    The network is called as ``model(images)`` with (S, 3, H, W) float images in [0, 1] and must
+    return a dict holding ``"pose_enc"`` (1, S, 9) (see :func:`decode_vggt_pose_encoding`).
+    """
+
+    name = "vggt"
+
+    def __init__(self, config: VGGTConfig, model=None) -> None:
+        import torch
+
+        self.config = config
+        p = Path(config.weights)
+        if not p.is_file():
+            raise FormatError(f"VGGT weights {p}: file not found (set VGGTConfig.weights to a local model.pt)")
+        if model is None:
+            factory = _import_object(config.model_factory, hint="install VGGT (github.com/facebookresearch/vggt) or set model_factory")
+            model = factory()
+        state = load_torch_checkpoint(p, what="VGGT")
+        try:
+            model.load_state_dict(state)
+        except RuntimeError as e:
+            raise FormatError(f"VGGT weights {p}: do not fit the model ({e})") from e
+        self.model = model.to(config.device).eval()
+        self._torch = torch
+
+    def __call__(
+        self,
+        ext_images: dict[str, np.ndarray],
+        wrist_images: np.ndarray,
+        T_world_wrist: np.ndarray,
+    ) -> dict[str, np.ndarray]:
+        """Extrinsics (serial -> (4, 4) world-to-camera) of the external cameras.
+
+        Args:
+            ext_images: serial -> (F, H, W, 3) uint8 frames (first serial is the anchor).
+            wrist_images: (F, H, W, 3) uint8 wrist frames at the same instants.
+            T_world_wrist: (F, 4, 4) wrist-camera-to-world poses (from FK and the mount).
+        """
+        import cv2
+
+        torch = self._torch
+        serials = list(ext_images)
+        order = [(serials[0], i) for i in range(len(ext_images[serials[0]]))]
+        order += [("wrist", i) for i in range(len(wrist_images))]
+        for s in serials[1:]:
+            order += [(s, i) for i in range(len(ext_images[s]))]
+        H, W = self.config.image_size
+        imgs = []
+        for s, i in order:
+            im = wrist_images[i] if s == "wrist" else ext_images[s][i]
+            imgs.append(cv2.resize(im, (W, H), interpolation=cv2.INTER_AREA))
+        x = torch.as_tensor(np.stack(imgs)).float().permute(0, 3, 1, 2) / 255.0
+        with torch.inference_mode():
+            out = self.model(x.to(self.config.device))
+        if not isinstance(out, dict) or "pose_enc" not in out:
+            raise FormatError("VGGT model output: expected a dict with 'pose_enc'")
+        pe = out["pose_enc"].detach().cpu().numpy().reshape(-1, 9)
+        if pe.shape[0] != len(order):
+            raise ShapeError(f"VGGT pose_enc: expected {len(order)} poses, got {pe.shape[0]}")
+        E, _ = decode_vggt_pose_encoding(pe, (H, W))  # world(=first image camera) -> camera
+        wi = [k for k, (s, _) in enumerate(order) if s == "wrist"]
+        T_ww = np.asarray(T_world_wrist, dtype=np.float64)
+        # wrist camera centres in the VGGT frame and in the base frame
+        c_v = np.stack([-E[k, :3, :3].T @ E[k, :3, 3] for k in wi])
+        c_b = T_ww[:, :3, 3]
+        scale = 1.0
+        if len(wi) >= 3 and np.linalg.norm(c_b - c_b.mean(0), axis=1).max() > 0.05:
+            scale, _, _ = _umeyama(c_v, c_b)
+        Es = E.copy()
+        Es[:, :3, 3] *= scale
+        # T_base<-vggt: for each wrist frame, (world-to-ext0) = E_wrist^-1 @ (world-to-wrist)
+        ests = []
+        for k, f in zip(wi, range(len(wi)), strict=True):
+            E_wrist_base = np.linalg.inv(T_ww[f])
+            ests.append(np.linalg.inv(Es[k]) @ E_wrist_base)
+        E_anchor = _average_poses(ests)
+        result = {serials[0]: E_anchor}
+        for s in serials[1:]:
+            ks = [k for k, (ss, _) in enumerate(order) if ss == s]
+            result[s] = _average_poses([Es[k] for k in ks]) @ E_anchor
+        return result
+
+
+def _average_poses(Ts: list[np.ndarray]) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    Ts = np.asarray(Ts, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_matrix(Ts[:, :3, :3]).mean().as_matrix()
+    out[:3, 3] = Ts[:, :3, 3].mean(0)
+    return out
+
+
+__all__ = [
+    "REJECT_LOSS_M",
+    "RefineConfig",
+    "RefinementResult",
+    "VGGTConfig",
+    "VGGTInitializer",
+    "decode_vggt_pose_encoding",
+    "perturb_extrinsic",
+    "pose_error",
+    "refine_extrinsics",
+    "refinement_frames",
+    "robot_points_world",
+]

@@ -1,0 +1,574 @@
+"""The annotation pipeline: one DROID episode -> PointWorld clips, and resumable batches.
+
+``annotate_episode(dir, out)`` runs the stages (load, clips, depth, extrinsics, tracking,
+lifting, clean-up, write, metrics), timing each, and writes ``<out>/<uuid>.h5`` (the released
+H5 layout, one group per kept clip, cameras ``camera_<serial>_ext`` with the refined
+``extrinsic``) plus ``<out>/episodes/<uuid>.json`` (status, timings, metrics).
+``annotate_batch(dirs, out)`` skips episodes already done, records a failing episode and goes on,
+and writes ``<out>/report.json`` (atomic writes throughout).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pwkit.errors import ConfigError, FormatError, PwkitError
+
+from ._clips import ClipConfig, slice_clips
+from ._depth import make_depth_estimator
+from ._extrinsics import (
+    RefineConfig,
+    perturb_extrinsic,
+    pose_error,
+    refine_extrinsics,
+    refinement_frames,
+)
+from ._io import AnnotationEpisode, load_episode, scale_intrinsics
+from ._lift import (
+    LiftConfig,
+    dbscan_outliers,
+    estimate_normals,
+    lift_tracks,
+    relaxed_workspace_keep,
+    robot_pixels,
+    workspace_mask,
+)
+from ._tracking import grid_queries, make_tracker
+
+OUT_SIZE = (320, 180)
+STATUS_DIR = "episodes"
+
+
+@dataclass(frozen=True)
+class AnnotateConfig:
+    """Everything the pipeline needs; every stage has a weight-free default."""
+
+    work_width: int = 640
+    """Working image width (DROID's 1280x720 is halved, as in the release)."""
+    depth: str = "sgbm"
+    """``"sgbm"`` or ``"foundation_stereo"`` (needs ``depth_options={"checkpoint": ...}``)."""
+    depth_options: dict = field(default_factory=dict)
+    extrinsics_init: str = "metadata"
+    """``"metadata"`` or ``"vggt"`` (needs ``vggt_options={"weights": ...}``)."""
+    vggt_options: dict = field(default_factory=dict)
+    refine: RefineConfig = field(default_factory=RefineConfig)
+    refine_enabled: bool = True
+    perturb_translation_m: float = 0.0
+    """Extra calibration error applied to the initial extrinsics (tests and targets), m."""
+    perturb_rotation_deg: float = 0.0
+    perturb_seed: int = 0
+    clips: ClipConfig = field(default_factory=ClipConfig)
+    max_clips: int | None = None
+    """Annotate at most this many kept clips per episode."""
+    tracker: str = "dis"
+    """``"dis"``, ``"lk"`` or ``"cotracker3"`` (needs ``tracker_options={"checkpoint": ...}``)."""
+    tracker_options: dict = field(default_factory=dict)
+    lift: LiftConfig = field(default_factory=LiftConfig)
+    write_rejected: bool = False
+    """Write clips even when the refinement is rejected (loss >= 0.10 m)."""
+    threads: int = 1
+    """Torch / OpenCV threads (small work items on shared cores: 1 is fastest)."""
+
+    def __post_init__(self) -> None:
+        if self.depth not in ("sgbm", "foundation_stereo"):
+            raise ConfigError(f"AnnotateConfig.depth: unknown {self.depth!r}; choose from ['foundation_stereo', 'sgbm']")
+        if self.extrinsics_init not in ("metadata", "vggt"):
+            raise ConfigError(f"AnnotateConfig.extrinsics_init: unknown {self.extrinsics_init!r}; choose from ['metadata', 'vggt']")
+        if self.tracker not in ("dis", "lk", "cotracker3"):
+            raise ConfigError(f"AnnotateConfig.tracker: unknown {self.tracker!r}; choose from ['cotracker3', 'dis', 'lk']")
+
+    def to_dict(self) -> dict:
+        return json.loads(json.dumps(asdict(self), default=str))
+
+
+class Timings:
+    """Wall-clock seconds per stage (summed over repeated entries)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+
+    @contextmanager
+    def __call__(self, stage: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - t
+
+    def as_dict(self) -> dict[str, float]:
+        d = {k: round(v, 3) for k, v in self.seconds.items()}
+        d["total"] = round(sum(self.seconds.values()), 3)
+        return d
+
+
+def _write_json(path: Path, obj: Any) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f, indent=2, default=_json_default)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    return str(o)
+
+
+def _nanmean(xs) -> float:
+    xs = [x for x in xs if x is not None and np.isfinite(x)]
+    return float(np.mean(xs)) if xs else float("nan")
+
+
+@dataclass
+class EpisodeResult:
+    """What :func:`annotate_episode` did: status ``"done"``, ``"rejected"`` or ``"failed"``."""
+
+    uuid: str
+    path: str
+    status: str
+    h5: str | None
+    clips: list[str]
+    timings: dict
+    metrics: dict
+    extrinsics: dict
+    error: str | None = None
+    samples: list[dict] | None = None  # in memory only (never serialised)
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k != "samples"}
+        return d
+
+
+class _DepthCache:
+    def __init__(self, ep: AnnotationEpisode, estimator) -> None:
+        self.ep, self.est, self.cache = ep, estimator, {}
+
+    def get(self, serial: str, i: int) -> np.ndarray:
+        key = (serial, int(i))
+        if key not in self.cache:
+            c = self.ep.cameras[serial]
+            self.cache[key] = self.est(c.left[i], c.right[i], c.K, c.baseline)
+        return self.cache[key]
+
+    def stack(self, serial: str, idx) -> np.ndarray:
+        return np.stack([self.get(serial, i) for i in idx])
+
+
+def _ee_poses(ep: AnnotationEpisode) -> np.ndarray:
+    from pwkit.data.droid import camera_T_world_cam
+
+    return camera_T_world_cam(ep.cartesian_position)  # the same 6-vector convention
+
+
+def _pose7(T: np.ndarray) -> np.ndarray:
+    from pwkit.geometry import matrix_to_pose7
+
+    return np.asarray(matrix_to_pose7(np.asarray(T, dtype=np.float64)), dtype=np.float32)
+
+
+def _initial_extrinsics(ep: AnnotationEpisode, cfg: AnnotateConfig) -> dict[str, np.ndarray]:
+    if cfg.extrinsics_init == "metadata":
+        init = {s: c.extrinsic_init.copy() for s, c in ep.cameras.items()}
+    else:
+        from ._extrinsics import VGGTConfig, VGGTInitializer
+
+        if ep.wrist is None:
+            raise FormatError(f"{ep.path}: the VGGT initialiser needs the wrist camera (video + calibration)")
+        vggt = VGGTInitializer(VGGTConfig(**cfg.vggt_options))
+        fr = refinement_frames(ep.n_frames, 4)
+        T_wrist = _wrist_poses(ep, fr)
+        init = vggt({s: c.left[fr] for s, c in ep.cameras.items()}, ep.wrist.left[fr], T_wrist)
+    if cfg.perturb_translation_m > 0 or cfg.perturb_rotation_deg > 0:
+        rng = np.random.default_rng(cfg.perturb_seed)
+        init = {s: perturb_extrinsic(E, translation_m=cfg.perturb_translation_m,
+                                     rotation_deg=cfg.perturb_rotation_deg, rng=rng) for s, E in init.items()}
+    return init
+
+
+def _wrist_poses(ep: AnnotationEpisode, fr) -> np.ndarray:
+    """(F, 4, 4) wrist-camera-to-world from the recorded wrist extrinsics (DROID stores them per step)."""
+    import h5py
+
+    from pwkit.data.droid import camera_T_world_cam
+
+    with h5py.File(ep.path / "trajectory.h5", "r") as f:
+        key = f"observation/camera_extrinsics/{ep.wrist.serial}_left"
+        if key not in f:
+            raise FormatError(f"{ep.path / 'trajectory.h5'}: key {key!r} missing (wrist camera poses)")
+        six = np.asarray(f[key])[ep.recording_index[fr]]
+    return camera_T_world_cam(six)
+
+
+def annotate_episode(
+    episode_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    config: AnnotateConfig | None = None,
+    ground_truth: bool = True,
+    keep_samples: bool = False,
+    progress: bool = False,
+    output_format: str = "h5",
+) -> EpisodeResult:
+    """Annotate one episode (see module docstring).
+
+    Args:
+        episode_dir: a DROID raw episode folder.
+        out_dir: where ``<uuid>.h5`` (or ``wds/``) and ``episodes/<uuid>.json`` go.
+        config: :class:`AnnotateConfig`.
+        ground_truth: compute errors against ``ground_truth.json`` / ``.npz`` when present.
+        keep_samples: also return the raw samples in memory (``EpisodeResult.samples``).
+        progress: show tqdm bars.
+        output_format: ``"h5"`` (one file per episode) or ``"wds"`` (shards under ``wds/train``).
+
+    Returns:
+        :class:`EpisodeResult` (``status`` "done" or "rejected"); errors propagate.
+    """
+    import cv2
+    import torch
+
+    cfg = config or AnnotateConfig()
+    if output_format not in ("h5", "wds"):
+        raise ConfigError(f"output_format: unknown {output_format!r}; choose from ['h5', 'wds']")
+    out = Path(out_dir)
+    tm = Timings()
+    prev_threads = torch.get_num_threads()
+    prev_cv = cv2.getNumThreads()
+    torch.set_num_threads(max(1, cfg.threads))
+    cv2.setNumThreads(max(1, cfg.threads))
+    try:
+        with tm("load"):
+            ep = load_episode(episode_dir, work_width=cfg.work_width, include_wrist=cfg.extrinsics_init == "vggt")
+        with tm("clips"):
+            specs = slice_clips(_ee_poses(ep), ep.finger_joint, config=cfg.clips)
+            kept = [c for c in specs if c.kept]
+            if cfg.max_clips is not None:
+                kept = kept[: cfg.max_clips]
+        est = make_depth_estimator(cfg.depth, **cfg.depth_options)
+        depth = _DepthCache(ep, est)
+        serials = list(ep.cameras)
+        with tm("extrinsics_init"):
+            init = _initial_extrinsics(ep, cfg)
+        fr = refinement_frames(ep.n_frames, cfg.refine.num_frames)
+        with tm("depth"):
+            for s in serials:
+                for i in fr:
+                    depth.get(s, i)
+        refine_summary: dict = {}
+        accepted = True
+        if cfg.refine_enabled:
+            with tm("extrinsics_refine"):
+                res = refine_extrinsics(init, {s: depth.stack(s, fr) for s in serials},
+                                        {s: ep.cameras[s].K for s in serials}, ep.q[fr], config=cfg.refine)
+            extr = res.extrinsics
+            refine_summary = res.summary()
+            accepted = res.accepted
+        else:
+            extr = init
+        status = "done" if accepted else "rejected"
+        tracker = make_tracker(cfg.tracker, **cfg.tracker_options)
+        samples, clip_meta = [], {}
+        if accepted or cfg.write_rejected:
+            bar = kept
+            if progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(kept, desc=f"{ep.uuid[:8]} clips", leave=False)
+            for spec in bar:
+                s_out, meta = _annotate_clip(ep, spec, extr, depth, tracker, cfg, tm)
+                samples.append(s_out)
+                clip_meta[spec.key] = meta
+        h5_path = None
+        with tm("write"):
+            if samples:
+                if output_format == "h5":
+                    from pwkit.data import write_h5_clips
+
+                    h5_path = str(write_h5_clips(samples, out / f"{ep.uuid}.h5", uuid=ep.uuid, domain="droid"))
+                else:
+                    from pwkit.data import write_wds_shards
+
+                    paths = write_wds_shards(samples, out / "wds" / ep.uuid, split="train", warn_small=False)
+                    h5_path = str(paths[0].parent) if paths else None
+        with tm("metrics"):
+            metrics = _episode_metrics(ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr)
+        metrics["clips"] = {"total": len(specs), "kept": len(kept),
+                            "reasons": {c.key: c.reason for c in specs}}
+        result = EpisodeResult(
+            uuid=ep.uuid, path=str(ep.path), status=status, h5=h5_path, clips=[c.key for c in kept] if samples else [],
+            timings=tm.as_dict(), metrics=metrics,
+            extrinsics={s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()} for s in serials},
+            samples=samples if keep_samples else None,
+        )
+        _write_json(out / STATUS_DIR / f"{ep.uuid}.json", result.to_dict())
+        return result
+    finally:
+        torch.set_num_threads(prev_threads)
+        cv2.setNumThreads(prev_cv)
+
+
+def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateConfig, tm: Timings):
+    import cv2
+
+    from pwkit.data import depth_to_mm, quantize_normals
+
+    lc = cfg.lift
+    fidx = spec.frames
+    s: dict = {"__key__": f"{ep.uuid}-{spec.key}"}
+    per_cam = {}
+    meta: dict = {"frames": fidx.tolist(), "cameras": {}}
+    q = ep.q[fidx]
+    for serial, cam in ep.cameras.items():
+        E = np.asarray(extr[serial], dtype=np.float64)
+        W, H = cam.size
+        with tm("depth"):
+            D = depth.stack(serial, fidx)
+        with tm("masks"):
+            ws = workspace_mask(cam.K, E, (W, H), bounds_min=lc.workspace_min, bounds_max=lc.workspace_max)
+            rm = robot_pixels(q[0], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=lc.robot_mask_dilate_px)
+            seeds = grid_queries((W, H), lc.grid_step, ws & ~rm)
+        with tm("tracking"):
+            tracks, vis = tracker(cam.left[fidx], seeds)
+        with tm("lifting"):
+            pts, dvalid, inside = lift_tracks(tracks, D, cam.K, E, max_depth=lc.max_depth)
+            vis = vis & inside
+            if lc.robot_occlusion:
+                for t in range(1, len(fidx)):
+                    rmt = robot_pixels(q[t], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=1, scene_depth=D[t])
+                    xi = np.clip(np.rint(tracks[t, :, 0]).astype(int), 0, W - 1)
+                    yi = np.clip(np.rint(tracks[t, :, 1]).astype(int), 0, H - 1)
+                    hit = rmt[yi, xi]
+                    vis[t:] &= ~hit[None]
+        with tm("normals"):
+            normals = estimate_normals(pts, E, radius=lc.normal_radius, max_nn=lc.normal_max_nn)
+        xi0 = np.clip(np.rint(seeds[:, 0]).astype(int), 0, W - 1)
+        yi0 = np.clip(np.rint(seeds[:, 1]).astype(int), 0, H - 1)
+        colors = cam.left[fidx[0]][yi0, xi0]
+        per_cam[serial] = dict(pts=pts, vis=vis, dv=dvalid, normals=normals, colors=colors, seeds=seeds, E=E)
+    with tm("cleanup"):
+        for d in per_cam.values():
+            d["keep"] = relaxed_workspace_keep(d["pts"], bounds_min=lc.workspace_min, bounds_max=lc.workspace_max,
+                                               margin=lc.relaxed_margin)
+        if lc.outlier_scope == "global":
+            order = list(per_cam)
+            cat = np.concatenate([per_cam[k]["pts"][:, per_cam[k]["keep"]] for k in order], 1)
+            valid = np.concatenate([(per_cam[k]["vis"] & per_cam[k]["dv"])[:, per_cam[k]["keep"]] for k in order], 1)
+            out = dbscan_outliers(cat, valid, eps=lc.dbscan_eps, min_points=lc.dbscan_min_points,
+                                  frames_ratio=lc.outlier_frames_ratio)
+            o = 0
+            for k in order:
+                idx = np.nonzero(per_cam[k]["keep"])[0]
+                per_cam[k]["keep"][idx[out[o : o + len(idx)]]] = False
+                o += len(idx)
+        elif lc.outlier_scope == "per_camera":
+            for d in per_cam.values():
+                idx = np.nonzero(d["keep"])[0]
+                out = dbscan_outliers(d["pts"][:, idx], (d["vis"] & d["dv"])[:, idx], eps=lc.dbscan_eps,
+                                      min_points=lc.dbscan_min_points, frames_ratio=lc.outlier_frames_ratio)
+                d["keep"][idx[out]] = False
+    for serial, d in per_cam.items():
+        cam = ep.cameras[serial]
+        k = d["keep"]
+        p = f"camera_{serial}_ext_"
+        T = len(fidx)
+        s[p + "scene_flows"] = d["pts"][:, k].astype(np.float16)
+        s[p + "scene_colors"] = np.ascontiguousarray(np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))).astype(np.uint8)
+        s[p + "scene_normals"] = quantize_normals(d["normals"][:, k])
+        s[p + "scene_visibility"] = d["vis"][:, k].astype(bool)
+        s[p + "scene_depth_valid_mask"] = d["dv"][:, k].astype(bool)
+        rgb0 = cam.left[fidx[0]]
+        s[p + "initial_rgb"] = cv2.resize(rgb0, OUT_SIZE, interpolation=cv2.INTER_AREA)
+        d0 = depth.get(serial, int(fidx[0]))
+        s[p + "initial_depth"] = depth_to_mm(cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST))
+        s[p + "intrinsic"] = scale_intrinsics(cam.K, cam.size, OUT_SIZE).astype(np.float32)
+        s[p + "extrinsic"] = d["E"].astype(np.float32)
+        meta["cameras"][serial] = {"seeds": int(len(k)), "kept": int(k.sum()), "_d": d}
+    s["joint_positions"] = ep.joint_positions[fidx].astype(np.float32)
+    s["gripper_positions"] = ep.finger_joint[fidx].astype(np.float32)
+    s["gripper_open"] = (ep.finger_joint[fidx] < cfg.clips.gripper_open_below)[:, None]
+    s["gripper_pose"] = _pose7(_ee_poses(ep)[fidx])
+    return s, meta
+
+
+def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summary, use_truth: bool, fr) -> dict:
+    from ._lift import WORKSPACE_BOUNDS_MAX, WORKSPACE_BOUNDS_MIN
+    from ._metrics import depth_abs_rel, track_errors_vs_truth, two_view_f1
+
+    m: dict = {"refinement": refine_summary}
+    if refine_summary:
+        m["robot_depth_l1_m"] = refine_summary["final_loss_m"]
+        m["robot_depth_l1_initial_m"] = refine_summary["initial_loss_m"]
+    serials = list(ep.cameras)
+    if len(serials) >= 2:
+        a, b = serials[:2]
+        f1s = []
+        for i in fr[:: max(1, len(fr) // 3)]:
+            f1s.append(two_view_f1(depth.get(a, i), ep.cameras[a].K, extr[a], depth.get(b, i), ep.cameras[b].K, extr[b],
+                                   bounds=(WORKSPACE_BOUNDS_MIN, WORKSPACE_BOUNDS_MAX)))
+        m["two_view_f1@5mm"] = _nanmean([f.get("f1@5mm") for f in f1s])
+        m["two_view_f1@20mm"] = _nanmean([f.get("f1@20mm") for f in f1s])
+    m["kept_points"] = {k: {s: v["kept"] for s, v in cm["cameras"].items()} for k, cm in clip_meta.items()}
+    gt_json = ep.path / "ground_truth.json"
+    if not (use_truth and gt_json.exists()):
+        return m
+    from pwkit.data.droid import read_droid_ground_truth
+
+    gt, arrays = read_droid_ground_truth(ep.path)
+    truth: dict = {"extrinsics": {}, "depth": {}, "tracks": {}}
+    for s in serials:
+        g = gt.get("cameras", {}).get(s)
+        if g is None:
+            continue
+        E_true = np.asarray(g["extrinsic"], dtype=np.float64)
+        ti, ri = pose_error(init[s], E_true)
+        tf, rf = pose_error(extr[s], E_true)
+        truth["extrinsics"][s] = {"initial_translation_m": ti, "initial_rotation_deg": ri,
+                                  "translation_m": tf, "rotation_deg": rf}
+        dk, kk = f"{s}_depth_mm", f"{s}_depth_intrinsic"
+        if dk in arrays and kk in arrays:
+            rel = [depth_abs_rel(depth.get(s, i), ep.cameras[s].K, arrays[dk][ep.recording_index[i]] / 1000.0, arrays[kk])
+                   for i in fr]
+            truth["depth"][s] = {"abs_rel": _nanmean([r["abs_rel"] for r in rel]),
+                                 "median_abs_m": _nanmean([r["median_abs_m"] for r in rel]),
+                                 "coverage": _nanmean([r["coverage"] for r in rel])}
+        pk, vk = f"{s}_track_points", f"{s}_track_visibility"
+        if pk in arrays and vk in arrays:
+            per_clip = {}
+            for key, cm in clip_meta.items():
+                d = cm["cameras"][s]["_d"]
+                rec = ep.recording_index[np.asarray(cm["frames"])]
+                per_clip[key] = track_errors_vs_truth(d["seeds"], d["pts"], d["vis"], d["dv"], d["keep"],
+                                                      arrays[pk][rec].astype(np.float64), arrays[vk][rec],
+                                                      ep.cameras[s].K, arrays[f"{s}_extrinsic"][rec[0]]
+                                                      if f"{s}_extrinsic" in arrays else E_true)
+            truth["tracks"][s] = per_clip
+    ex = list(truth["extrinsics"].values())
+    if ex:
+        truth["extrinsic_translation_m_max"] = max(e["translation_m"] for e in ex)
+        truth["extrinsic_rotation_deg_max"] = max(e["rotation_deg"] for e in ex)
+    if truth["depth"]:
+        truth["depth_abs_rel"] = _nanmean([d["abs_rel"] for d in truth["depth"].values()])
+    tr = [c for cams in truth["tracks"].values() for c in cams.values()]
+    if tr:
+        truth["epe_last_median_m"] = _nanmean([c["epe_last_median_m"] for c in tr])
+        w = np.array([c["moving_points"] for c in tr], float)
+        r = np.array([c["moving_recall"] if np.isfinite(c["moving_recall"]) else 0.0 for c in tr])
+        truth["moving_recall"] = float((w * r).sum() / w.sum()) if w.sum() > 0 else float("nan")
+    m["truth"] = truth
+    for cm in clip_meta.values():
+        for c in cm["cameras"].values():
+            c.pop("_d", None)
+    return m
+
+
+# ---------------------------------------------------------------------------------------------
+# batches
+
+
+def _episode_uuid(episode_dir: Path) -> str:
+    metas = sorted(episode_dir.glob("metadata_*.json"))
+    if len(metas) != 1:
+        raise FormatError(f"{episode_dir}: expected exactly one metadata_<uuid>.json, found {[m.name for m in metas]}")
+    try:
+        meta = json.loads(metas[0].read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise FormatError(f"{metas[0]}: not readable JSON ({e})") from e
+    return str(meta.get("uuid") or metas[0].stem[len("metadata_"):])
+
+
+def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
+    """The recorded status of an episode in ``out_dir`` (None when never finished)."""
+    p = Path(out_dir) / STATUS_DIR / f"{uuid}.json"
+    if not p.exists():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def annotate_batch(
+    episode_dirs: Iterable[str | os.PathLike],
+    out_dir: str | os.PathLike,
+    *,
+    config: AnnotateConfig | None = None,
+    resume: bool = True,
+    retry_failed: bool = True,
+    progress: bool = True,
+    output_format: str = "h5",
+    on_episode: Callable[[EpisodeResult], None] | None = None,
+) -> dict:
+    """Annotate many episodes; returns (and writes to ``<out>/report.json``) the batch report.
+
+    Episodes whose status file says ``done`` or ``rejected`` (and whose output exists) are
+    skipped when ``resume``; a failing episode is recorded with its error and the batch goes on.
+    """
+    cfg = config or AnnotateConfig()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    dirs = [Path(d) for d in episode_dirs]
+    report: dict = {"config": cfg.to_dict(), "episodes": {}, "summary": {}}
+    t0 = time.perf_counter()
+    it = dirs
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(dirs, desc="episodes")
+    for d in it:
+        try:
+            uuid = _episode_uuid(d)
+        except PwkitError as e:
+            report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
+            continue
+        prev = episode_status(out, uuid) if resume else None
+        if prev and prev.get("status") in ("done", "rejected") and (prev.get("h5") is None or Path(prev["h5"]).exists()):
+            prev["skipped"] = True
+            report["episodes"][uuid] = prev
+            continue
+        if prev and prev.get("status") == "failed" and not retry_failed:
+            report["episodes"][uuid] = prev
+            continue
+        try:
+            r = annotate_episode(d, out, config=cfg, progress=progress, output_format=output_format)
+            rd = r.to_dict()
+        except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
+            rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
+                  "traceback": traceback.format_exc(limit=5)}
+            _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
+            r = None
+        report["episodes"][uuid] = rd
+        if on_episode is not None and r is not None:
+            on_episode(r)
+    eps = report["episodes"].values()
+    report["summary"] = {
+        "episodes": len(report["episodes"]),
+        "done": sum(e.get("status") == "done" for e in eps),
+        "rejected": sum(e.get("status") == "rejected" for e in eps),
+        "failed": sum(e.get("status") == "failed" for e in eps),
+        "skipped": sum(bool(e.get("skipped")) for e in eps),
+        "clips": sum(len(e.get("clips", [])) for e in eps),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+    _write_json(out / "report.json", report)
+    return report
+
+
+__all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status"]

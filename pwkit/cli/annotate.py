@@ -1,0 +1,111 @@
+"""``pwkit annotate``: DROID raw episodes -> PointWorld clips (H5 or WebDataset) + report.json.
+
+Usage::
+
+    pwkit annotate data/samples/droid --out /tmp/annotated            # every episode below
+    pwkit annotate EPISODE_DIR --out OUT --perturb-m 0.03 --perturb-deg 3
+    pwkit annotate 'runs/*/success/*/*' --out OUT --format wds --tracker lk
+    pwkit annotate EP --out OUT --depth foundation_stereo --depth-checkpoint ckpt/23-51-11
+"""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "annotate"
+HELP = "annotate DROID episodes into PointWorld 3D point-flow clips (depth, extrinsics, tracks, lifting)"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("episodes", nargs="+", help="episode folders, folders holding episodes, or glob patterns")
+    parser.add_argument("--out", required=True, help="output folder (<uuid>.h5, episodes/<uuid>.json, report.json)")
+    parser.add_argument("--format", choices=["h5", "wds"], default="h5", help="clip output format (default h5)")
+    parser.add_argument("--depth", choices=["sgbm", "foundation_stereo"], default="sgbm", help="stereo depth stage")
+    parser.add_argument("--depth-checkpoint", default=None, help="FoundationStereo .pth (cfg.yaml beside) or run folder")
+    parser.add_argument("--depth-repo", default=None, help="FoundationStereo checkout to import the model from")
+    parser.add_argument("--extrinsics-init", choices=["metadata", "vggt"], default="metadata", help="initial extrinsics")
+    parser.add_argument("--vggt-weights", default=None, help="local VGGT model.pt")
+    parser.add_argument("--no-refine", action="store_true", help="skip the robot-depth refinement")
+    parser.add_argument("--perturb-m", type=float, default=0.0, help="add this calibration error to the initial extrinsics, m")
+    parser.add_argument("--perturb-deg", type=float, default=0.0, help="add this rotation error, degrees")
+    parser.add_argument("--tracker", choices=["dis", "lk", "cotracker3"], default="dis", help="2D tracker")
+    parser.add_argument("--tracker-checkpoint", default=None, help="CoTracker3 checkpoint (for --tracker cotracker3)")
+    parser.add_argument("--grid-step", type=int, default=2, help="seed a track every this many pixels (default 2)")
+    parser.add_argument("--max-clips", type=int, default=None, help="at most this many clips per episode")
+    parser.add_argument("--keep-all-clips", action="store_true", help="ignore the end-effector motion keep rules")
+    parser.add_argument("--write-rejected", action="store_true", help="write clips of episodes whose refinement is rejected")
+    parser.add_argument("--no-resume", action="store_true", help="redo episodes already annotated in --out")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars or summary")
+
+
+def _expand(items: list[str]):
+    import glob
+    from pathlib import Path
+
+    from pwkit.data.droid import find_droid_episodes
+    from pwkit.errors import FormatError
+
+    out = []
+    for it in items:
+        paths = [Path(p) for p in sorted(glob.glob(it))] if any(c in it for c in "*?[") else [Path(it)]
+        if not paths:
+            raise FormatError(f"{it!r}: the pattern matches nothing")
+        for p in paths:
+            if not p.exists():
+                raise FormatError(f"{p}: no such episode folder")
+            if list(p.glob("metadata_*.json")):
+                out.append(p)
+                continue
+            found = find_droid_episodes(p)
+            if not found:
+                raise FormatError(f"{p}: holds no DROID episode (no metadata_<uuid>.json below it)")
+            out += found
+    seen, uniq = set(), []
+    for p in out:
+        if p.resolve() not in seen:
+            seen.add(p.resolve())
+            uniq.append(p)
+    return uniq
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from pwkit.annotate import AnnotateConfig, ClipConfig, LiftConfig, annotate_batch
+    from pwkit.errors import ConfigError
+
+    dirs = _expand(args.episodes)
+    depth_opts = {}
+    if args.depth == "foundation_stereo":
+        if not args.depth_checkpoint:
+            raise ConfigError("--depth foundation_stereo needs --depth-checkpoint")
+        depth_opts = {"checkpoint": args.depth_checkpoint, "repo_dir": args.depth_repo}
+    vggt_opts = {}
+    if args.extrinsics_init == "vggt":
+        if not args.vggt_weights:
+            raise ConfigError("--extrinsics-init vggt needs --vggt-weights")
+        vggt_opts = {"weights": args.vggt_weights}
+    tr_opts = {}
+    if args.tracker == "cotracker3":
+        if not args.tracker_checkpoint:
+            raise ConfigError("--tracker cotracker3 needs --tracker-checkpoint")
+        tr_opts = {"checkpoint": args.tracker_checkpoint}
+    if args.grid_step < 1:
+        raise ConfigError(f"--grid-step: expected >= 1, got {args.grid_step}")
+    cfg = AnnotateConfig(
+        depth=args.depth, depth_options=depth_opts, extrinsics_init=args.extrinsics_init, vggt_options=vggt_opts,
+        refine_enabled=not args.no_refine, perturb_translation_m=args.perturb_m, perturb_rotation_deg=args.perturb_deg,
+        tracker=args.tracker, tracker_options=tr_opts, max_clips=args.max_clips,
+        clips=dataclasses.replace(ClipConfig(), keep_all=args.keep_all_clips),
+        lift=dataclasses.replace(LiftConfig(), grid_step=args.grid_step), write_rejected=args.write_rejected,
+    )
+    rep = annotate_batch(dirs, args.out, config=cfg, resume=not args.no_resume, progress=not args.quiet,
+                         output_format=args.format)
+    s = rep["summary"]
+    if not args.quiet:
+        print(f"pwkit annotate: {s['episodes']} episodes ({s['done']} done, {s['rejected']} rejected, "
+              f"{s['failed']} failed, {s['skipped']} skipped), {s['clips']} clips in {s['seconds']} s -> {args.out}")
+        for uuid, e in rep["episodes"].items():
+            if e.get("status") == "failed":
+                print(f"  {uuid}: FAILED {e.get('error')}")
+    return 0 if s["failed"] == 0 else 1
