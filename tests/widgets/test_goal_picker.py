@@ -101,3 +101,17 @@ def test_page_buttons_run_in_a_worker_and_keep_errors(picker):
     while picker._busy.is_set() and time.monotonic() - t0 < 5:
         time.sleep(0.01)
     assert "nothing selected" in str(picker.last_error)
+
+
+def test_dragging_a_gizmo_moves_the_groups_goal(picker):
+    seen = []
+    picker.on_change(seen.append)
+    g = picker.add_group(np.arange(400, 460))
+    c = picker.points[400:460].mean(0)
+    # what viser passes on a drag: the handle (event.target) with its new position / orientation
+    handle = SimpleNamespace(position=c + [0.0, -0.07, 0.0], wxyz=np.array([np.cos(0.2), 0.0, 0.0, np.sin(0.2)]))
+    picker._make_gizmo_cb(g)(SimpleNamespace(target=handle))
+    grp = picker.value[g]
+    np.testing.assert_allclose(grp.translation, [0.0, -0.07, 0.0], atol=1e-6)
+    np.testing.assert_allclose(grp.rotation[:2, :2], [[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]], atol=1e-6)
+    assert len(seen) == 2
