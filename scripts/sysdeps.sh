@@ -3,9 +3,12 @@
 #   libusb-1.0-0  open3d (CPU build) loads it at import
 #   libegl1, libgl1  MuJoCo headless rendering through EGL (MUJOCO_GL=egl)
 #   libosmesa6    MuJoCo software rendering fallback (MUJOCO_GL=osmesa)
+#   chromium      the headless browser the UI tests drive (PWKIT_SYSDEPS_MINIMAL=1 skips it)
 set -u
+pkgs=(libusb-1.0-0 libegl1 libgl1 libosmesa6)
+[ "${PWKIT_SYSDEPS_MINIMAL:-0}" = "1" ] || pkgs+=(chromium)
 need=()
-for pkg in libusb-1.0-0 libegl1 libgl1 libosmesa6; do
+for pkg in "${pkgs[@]}"; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 [ ${#need[@]} -eq 0 ] && exit 0

@@ -10,6 +10,7 @@ _LAZY = {
     "RolloutViewer": ".clip_browser",
     "depth_to_rgb": ".clip_browser",
     "GoalPicker": ".goal_picker",
+    "mppi_callback": ".goal_picker",
 }
 
 
