@@ -48,10 +48,11 @@ class TaskSpec:
 
 
 def _topdown(u: np.ndarray) -> np.ndarray:
-    """End-effector rotation pointing down with its x axis along the push direction u."""
+    """End-effector rotation pointing down with its y axis along the push direction u, so the
+    fingers (closing along x) sit side by side across the push: a wide, thin pusher."""
     z = np.array([0.0, 0.0, -1.0])
-    x = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
-    y = np.cross(z, x)
+    y = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
+    x = np.cross(y, z)
     return np.stack([x, y, z], 1)
 
 
@@ -130,7 +131,7 @@ def setup_env(env, task: TaskSpec, ik, *, rng=0) -> None:
                           f"({float(res.pos_err) * 1000:.1f} mm)")  # fmt: skip
     q = res.q.numpy().astype(np.float64)
     env.set_joint_positions(q)
-    env.step(q, n_frames=4)
+    env.step(q, n_frames=8)
 
 
 def object_position(env, task: TaskSpec) -> np.ndarray:
