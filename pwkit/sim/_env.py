@@ -149,10 +149,12 @@ class TabletopEnv:
         self._target = q.copy()
 
     def get_state(self) -> np.ndarray:
-        """The full physics state (1-D float64, MuJoCo ``mjSTATE_FULLPHYSICS``) plus targets."""
+        """The full integration state (1-D float64, MuJoCo ``mjSTATE_INTEGRATION``: time,
+        positions, velocities, controls, warm start) plus the servo targets; after
+        :meth:`set_state` the simulation continues as it did (to ~1e-6, not bit for bit)."""
         import mujoco
 
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
         st = np.empty(mujoco.mj_stateSize(self.model, spec))
         mujoco.mj_getState(self.model, self.data, st, spec)
         return np.concatenate([st, self._target, [self.time_index]])
@@ -161,7 +163,7 @@ class TabletopEnv:
         """Restore a state from :meth:`get_state` (same scene), e.g. to branch rollouts."""
         import mujoco
 
-        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
         n = mujoco.mj_stateSize(self.model, spec)
         state = np.asarray(state, dtype=np.float64)
         if state.shape != (n + 9,):

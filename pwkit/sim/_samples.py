@@ -176,6 +176,7 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
     with TabletopEnv(seed=int(rng.integers(2**31))) as env:
         q_all = []
         plans = []
+        start = env.get_state() if len(config.episode_skills) > 1 else None
         for skill in config.episode_skills:
             if skill == "open_drawer" and env.info.drawer_joint_qpos is None:
                 skill = "push"
@@ -184,7 +185,11 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
                 raise ConfigError(f"episode skill {skill!r} has no IK solution in scene seed {seed}")
             plans.append(plan)
             q_all.append(plan.q_targets)
-        q_targets = np.concatenate(q_all)  # planned from the same start; fine for one skill
+            if len(plans) < len(config.episode_skills):
+                env.apply_joint_targets(plan.q_targets)  # the next skill starts where this ends
+        if start is not None:
+            env.set_state(start)  # deterministic physics: the recording replays the planned motion
+        q_targets = np.concatenate(q_all)
         gt_cams = ("ext1_left", "ext2_left", "wrist_left")
         eyes = [f"{c}_{e}" for c in ("ext1", "ext2", "wrist") for e in ("left", "right")]
         rec = record_episode(env, q_targets, cameras=gt_cams, rgb_frames=[0], video_eyes=eyes,
