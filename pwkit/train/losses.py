@@ -274,7 +274,7 @@ def pointworld_loss(
             raise UnknownNameError(f"batch is missing {key!r}")
 
     batch_domains = [str(d) for d in batch["__domain__"]]
-    out_norm = outputs["scene_relative_norm"]
+    out_norm = outputs["scene_relative_norm"].float()  # bf16 under autocast: the loss runs in fp32
     device = out_norm.device
     if domain_indices is None:
         domain_indices = domain_indices_for(batch_domains, domains, device=device)
@@ -292,7 +292,7 @@ def pointworld_loss(
         batch["gt_scene_flows_relative"].to(device), domain_indices, norm_mean.to(device), norm_var.to(device)
     )
     pes = pred_exists_supervised_mask(batch).to(device)
-    log_var, const = prepare_log_var(outputs["log_var"], batch_domains, cfg)
+    log_var, const = prepare_log_var(outputs["log_var"].float(), batch_domains, cfg)
 
     huber = torch.nn.functional.huber_loss(out_norm, gt_norm, reduction="none", delta=cfg.huber_delta)
     with torch.autocast(device_type=device.type, enabled=False):
@@ -313,7 +313,7 @@ def pointworld_loss(
     }
     if with_metrics:
         with torch.no_grad():
-            flows = outputs["scene_flows"].detach()
+            flows = outputs["scene_flows"].detach().float()
             gt = batch["gt_scene_flows"].to(device)
             l2 = torch.linalg.vector_norm(flows - gt, dim=-1)
             result.terms["l2"] = l2
@@ -327,7 +327,7 @@ def pointworld_loss(
                 pred_exists_supervised=pes,
                 l2=l2,
                 log_var=log_var.detach(),
-                pred_norm=outputs["pred"].detach(),
+                pred_norm=outputs["pred"].detach().float(),
             )
             log = _metrics.collect_metrics(**args, config=cfg)
             keys = list(log)

@@ -158,3 +158,15 @@ def test_ddp_two_cpu_processes_match_single_process(tmp_path):
     diff = (got["params"] - want).abs().max().item()
     assert diff < 1e-6, f"DDP vs single process: max param diff {diff:.3g}"
     assert math.isfinite(got["l2"])
+
+
+def test_loss_accepts_bf16_outputs_and_runs_in_fp32():
+    model = TinyWorldModel()
+    batch = make_batch()
+    out = model(batch)
+    args = (batch, model.norm_stats_per_step_mean, model.norm_stats_per_step_var)
+    ref = pointworld_loss(out, *args, domains=model.domains)
+    low = {k: v.to(torch.bfloat16) for k, v in out.items()}
+    res = pointworld_loss(low, *args, domains=model.domains)
+    assert res.total_loss.dtype == torch.float32
+    assert res.total_loss.item() == pytest.approx(ref.total_loss.item(), rel=0.05)
