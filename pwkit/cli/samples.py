@@ -26,6 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"ground-truth tracks per camera and clip (default {d.max_points})")
     parser.add_argument("--clips-per-scene", type=int, default=d.clips_per_scene,
                         help=f"at most this many clips per simulated scene (default {d.clips_per_scene})")
+    parser.add_argument("--h5", action="store_true", help="also write the clips as H5 files under h5/")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
 
@@ -42,6 +43,7 @@ def run(args: argparse.Namespace) -> int:
     if args.max_points < 1:
         raise ConfigError(f"--max-points: expected >= 1, got {args.max_points}")
     cfg = dataclasses.replace(SampleConfig(), episodes=args.episodes, clips=args.clips,
-                              max_points=args.max_points, clips_per_scene=args.clips_per_scene)
+                              max_points=args.max_points, clips_per_scene=args.clips_per_scene,
+                              h5=args.h5)
     generate_samples(args.out, seed=args.seed, config=cfg, log=None if args.quiet else print)
     return 0

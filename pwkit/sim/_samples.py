@@ -7,6 +7,7 @@
   extrinsics with seeded calibration noise, ``ground_truth.json`` + ``ground_truth.npz``);
 - ``out/wds/{train,test}/``: M PointWorld training clips as WebDataset shards (released naming,
   ``metadata_rank0.json``), split by scene so no scene is in both;
+- ``out/h5/{train,test}/<uuid>.h5`` (with ``h5=True``): the same clips in the released H5 layout;
 - ``out/MANIFEST.json``: what was generated, from which seed, sizes and timings.
 """
 
@@ -57,6 +58,9 @@ class SampleConfig:
     """Clips per WDS tar."""
     episode_skills: tuple[str, ...] = ("grasp_lift",)
     """Skills run in sequence in each DROID episode (3-5 s each)."""
+    h5: bool = False
+    """Also write every clip as H5, one ``<uuid>.h5`` per scene under ``h5/{train,test}/``
+    (doubles the size; off for the committed set)."""
     clip_cameras: tuple[str, ...] = ("ext1_left", "ext2_left")
     """Cameras of each training clip, stored as camera_0, camera_1, ... (add "wrist_left" for a
     moving third camera; each camera adds ~300 KB per clip)."""
@@ -324,7 +328,7 @@ def generate_samples(
     """
     import shutil
 
-    from pwkit.data import write_wds_shards
+    from pwkit.data import write_h5_clips, write_wds_shards
     from pwkit.data.droid import write_droid_episode
     from pwkit.sim._backend import render_backend
 
@@ -336,7 +340,7 @@ def generate_samples(
                                   clips=cfg.clips if clips is None else clips)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    for sub in ("droid", "wds"):
+    for sub in ("droid", "wds", "h5"):
         if (out / sub).exists():
             shutil.rmtree(out / sub)
     t0 = time.perf_counter()
@@ -362,6 +366,12 @@ def generate_samples(
             paths = write_wds_shards(samples, out / "wds", samples_per_shard=cfg.samples_per_shard,
                                      rank=0, split=split)
             shards[split] = [str(p.relative_to(out)) for p in paths]
+            if cfg.h5:
+                by_uuid: dict[str, list[dict]] = {}
+                for smp in samples:
+                    by_uuid.setdefault(smp["__key__"].rsplit("-", 1)[0], []).append(smp)
+                for uid, group in by_uuid.items():
+                    write_h5_clips(group, out / "h5" / split / f"{uid}.h5", uuid=uid)
     t_clips = time.perf_counter() - t1
     manifest = {
         "generator": "pwkit samples",
@@ -371,8 +381,7 @@ def generate_samples(
         "droid_episodes": eps,
         "clips": {k: len(v) for k, v in by_split.items()},
         "shards": shards,
-        "bytes": {"droid": _dir_size(out / "droid") if (out / "droid").exists() else 0,
-                  "wds": _dir_size(out / "wds") if (out / "wds").exists() else 0},
+        "bytes": {k: _dir_size(out / k) for k in ("droid", "wds", "h5") if (out / k).exists()},
         "seconds": {"droid": round(t_eps, 1), "clips": round(t_clips, 1)},
     }
     tmp = out / ".MANIFEST.json.tmp"

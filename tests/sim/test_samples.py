@@ -71,7 +71,7 @@ def test_generation_is_reproducible(generated, tmp_path):
 
     out, _ = generated
     rc = main(["samples", "--out", str(tmp_path), "--seed", "3", "--episodes", "0", "--clips", "4",
-               "--max-points", "200", "--clips-per-scene", "2", "--quiet"])
+               "--max-points", "200", "--clips-per-scene", "2", "--h5", "--quiet"])
     assert rc == 0
     # Same seed: the clips equal those of the first run except for the config-dependent split
     # and shard layout, so compare sample by sample.
@@ -84,6 +84,15 @@ def test_generation_is_reproducible(generated, tmp_path):
         for name in a[k]:
             if isinstance(a[k][name], np.ndarray):
                 np.testing.assert_array_equal(a[k][name], b[k][name], err_msg=f"{k} {name}")
+    # --h5 wrote the same clips in the released H5 layout.
+    from pwkit.data import iter_h5_clips
+
+    h5 = {}
+    for path in sorted((tmp_path / "h5").rglob("*.h5")):
+        h5.update({s["__key__"]: s for s in iter_h5_clips(path)})
+    assert set(h5) == set(b)
+    for k in h5:
+        np.testing.assert_array_equal(h5[k]["camera_0_scene_flows"], b[k]["camera_0_scene_flows"])
 
 
 @pytest.mark.slow
