@@ -44,6 +44,7 @@ _LAZY = {
     "make_task": "_tasks",
     "run_episode": "_tasks",
     "EpisodeResult": "_tasks",
+    "plot_plan_topdown": "_plot",
 }
 
 __all__ = sorted(_LAZY)
