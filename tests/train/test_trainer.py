@@ -170,3 +170,22 @@ def test_loss_accepts_bf16_outputs_and_runs_in_fp32():
     res = pointworld_loss(low, *args, domains=model.domains)
     assert res.total_loss.dtype == torch.float32
     assert res.total_loss.item() == pytest.approx(ref.total_loss.item(), rel=0.05)
+
+
+def test_best_checkpoint_follows_the_eval_metric(tmp_path):
+    values = iter([0.5, 0.3, 0.4])
+    seen = []
+
+    def eval_fn(trainer):
+        v = next(values)
+        seen.append((trainer.batch_count, v))
+        return {"full_eval/test/l2_moved/mean": v, "full_eval/test/l2/mean": 1.0}
+
+    tr = Trainer(TinyWorldModel(), _cfg(max_steps=6, eval_every=2, out_dir=str(tmp_path)), eval_fn=eval_fn)
+    tr.fit([make_batch()])
+    assert [b for b, _ in seen] == [2, 4, 6]
+    best = torch.load(tmp_path / "model-best.pt", weights_only=False)
+    assert best["batch_count"] == 4 and tr.best_value == 0.3
+    assert best["pwkit_trainer"]["log_dict"]["full_eval/test/l2_moved/mean"] == 0.3
+    rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert any("full_eval/test/l2_moved/mean" in r for r in rows)
