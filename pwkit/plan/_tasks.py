@@ -141,7 +141,7 @@ def object_position(env, task: TaskSpec) -> np.ndarray:
 def task_distance(env, task: TaskSpec) -> float:
     """Distance to success: object centre to goal (m), or the drawer's remaining opening (m)."""
     if task.name == "close_drawer":
-        return float(env.drawer_opening())
+        return max(0.0, float(env.drawer_opening()))
     return float(np.linalg.norm(object_position(env, task) - task.goal_xyz))
 
 
@@ -207,7 +207,7 @@ def goal_for(task: TaskSpec, env, points: np.ndarray, body_ids: np.ndarray) -> P
     if idx.size == 0:
         raise ConfigError(f"task {task.name!r} seed {task.seed}: no visible point of {task.target!r}")
     if task.name == "close_drawer":
-        offset = -task_distance(env, task) * _pull_dir(env, task)
+        offset = -task_distance(env, task) * _pull_dir(env, task)  # push it back in by the opening
     else:
         offset = task.goal_xyz - object_position(env, task)
         offset[2] = 0.0
