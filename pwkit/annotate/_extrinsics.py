@@ -53,6 +53,10 @@ class RefineConfig:
     """A point is visible when within this distance of its cell's nearest point, m."""
     zbuffer_every: int = 20
     """Recompute visibility every this many steps."""
+    truncation: float | None = 0.05
+    """The optimised objective truncates each point's L1 at this and charges it to points without
+    trusted depth (robust to silhouettes and missing stereo; the reported loss stays the plain
+    mean L1 over trusted points, as in the release), m. None: optimise the plain loss."""
     occluder_margin: float | None = 0.05
     """Leave out points whose observed depth is this much in front of them (scene occluders)."""
     icp_iterations: int = 15
@@ -377,7 +381,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     frame_of = torch.arange(F).repeat_interleave(pts.shape[1])
     flat_D = {s: D[s].reshape(-1) for s in serials}
 
-    def loss_terms(E, vis):
+    def loss_terms(E, vis, robust=False):
         per_cam, counts, terms = [], [], []
         for ci, s in enumerate(serials):
             H, W = D[s].shape[-2:]
@@ -399,10 +403,19 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
             if cfg.occluder_margin is not None:
                 m = m & ~(d_obs < z.detach() - cfg.occluder_margin)
             mf = m.to(z.dtype)
+            res = (z - d_obs).abs()
             n = torch.zeros(F, dtype=z.dtype).index_add_(0, f, mf)
-            tot = torch.zeros(F, dtype=z.dtype).index_add_(0, f, (z - d_obs).abs() * mf)
-            per_frame = tot / n.clamp_min(1)
+            tot = torch.zeros(F, dtype=z.dtype).index_add_(0, f, res * mf)
+            per_frame = tot / n.clamp_min(1)  # the release's loss: mean L1 over trusted points
             use = n >= cfg.min_robot_points
+            if robust and cfg.truncation is not None:
+                # optimised objective: every visible point costs min(L1, tau), tau where no trusted
+                # depth is seen, so the optimiser gains nothing by pushing points off the data
+                occl = torch.zeros_like(m) if cfg.occluder_margin is None else (ok & (d_obs < z.detach() - cfg.occluder_margin))
+                cost = torch.where(m, res.clamp(max=cfg.truncation), torch.full_like(res, cfg.truncation))
+                cost = torch.where(occl, torch.zeros_like(cost), cost)
+                cnt = torch.zeros(F, dtype=z.dtype).index_add_(0, f, (~occl).to(z.dtype))
+                per_frame = torch.zeros(F, dtype=z.dtype).index_add_(0, f, cost) / cnt.clamp_min(1)
             counts.append([int(v) for v in n])
             per_cam.append(per_frame[use].mean() if bool(use.any()) else None)
             if bool(use.any()):
@@ -427,7 +440,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         if it % cfg.zbuffer_every == 0 and it > 0:
             vis = visibility(extrinsics(params.detach()))
         opt.zero_grad()
-        loss, _, _ = loss_terms(extrinsics(params), vis)
+        loss, _, _ = loss_terms(extrinsics(params), vis, robust=True)
         if loss is None or not torch.isfinite(loss):
             break
         loss.backward()

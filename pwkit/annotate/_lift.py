@@ -54,6 +54,8 @@ class LiftConfig:
     """Robot mask growth at the first frame, px at the working resolution."""
     robot_mask_points: int = 20000
     """Robot surface samples splatted for the masks."""
+    robot_occlusion_points: int = 8000
+    """Robot surface samples splatted per frame for the occlusion test."""
     robot_occlusion: bool = True
     """Tracks turn invisible once they land on robot pixels (robot in front) - a pwkit addition."""
 
@@ -163,26 +165,48 @@ def relaxed_workspace_keep(points: np.ndarray, *, bounds_min=WORKSPACE_BOUNDS_MI
     return inb.all(axis=0)
 
 
+def dbscan_noise(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """(N,) bool: DBSCAN noise of (N, 3) points, exactly as DBSCAN defines it (a core point has
+    at least ``min_points`` points, itself included, within ``eps``; noise is neither core nor
+    within ``eps`` of a core point), computed with k-nearest-neighbour queries instead of full
+    neighbourhoods (cheap for the small ``min_points`` used here)."""
+    from scipy.spatial import cKDTree
+
+    P = np.asarray(points, dtype=np.float64)
+    n = len(P)
+    if n == 0:
+        return np.zeros(0, bool)
+    if n < min_points:
+        return np.ones(n, bool)
+    tree = cKDTree(P)
+    d, _ = tree.query(P, k=min_points)
+    core = d[:, -1] <= eps
+    noise = ~core
+    if noise.any() and core.any():
+        dc, _ = cKDTree(P[core]).query(P[noise], k=1, distance_upper_bound=eps * (1 + 1e-9))
+        idx = np.nonzero(noise)[0]
+        noise[idx[np.isfinite(dc)]] = False
+    return noise
+
+
 def dbscan_outliers(flows: np.ndarray, valid: np.ndarray, *, eps=(0.02, 0.05), min_points: int = 5,
                     frames_ratio: float = 0.2) -> np.ndarray:
-    """(N,) bool: tracks that DBSCAN calls noise in at least ``frames_ratio`` of their valid frames.
+    """(N,) bool: tracks that DBSCAN calls noise (at any of the ``eps`` scales) in at least
+    ``frames_ratio`` of their valid frames.
 
     Args:
         flows: (T, N, 3) m. valid: (T, N) bool (visible and depth-valid).
     """
-    import open3d as o3d
-
     T, N, _ = flows.shape
     count = np.zeros(N, np.int64)
     for t in range(T):
         idx = np.nonzero(valid[t])[0]
         if idx.size == 0:
             continue
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(flows[t, idx], dtype=np.float64)))
+        P = np.asarray(flows[t, idx], dtype=np.float64)
         noise = np.zeros(idx.size, bool)
         for e in eps:
-            labels = np.asarray(pcd.cluster_dbscan(eps=float(e), min_points=int(min_points), print_progress=False))
-            noise |= labels < 0
+            noise |= dbscan_noise(P, float(e), int(min_points))
         count[idx[noise]] += 1
     frames = np.maximum(valid.sum(0), 1)
     return count / frames >= frames_ratio
@@ -194,6 +218,7 @@ __all__ = [
     "WORKSPACE_BOUNDS_MIN",
     "WORKSPACE_BOUNDS_MIN_RELAXED",
     "LiftConfig",
+    "dbscan_noise",
     "dbscan_outliers",
     "estimate_normals",
     "lift_tracks",

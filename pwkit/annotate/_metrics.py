@@ -9,11 +9,12 @@ import numpy as np
 
 
 def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: np.ndarray, K_b: np.ndarray,
-                E_b: np.ndarray, *, thresholds=(0.005, 0.02), stride: int = 2, bounds=None,
-                max_points: int = 40000, seed: int = 0) -> dict:
+                E_b: np.ndarray, *, thresholds=(0.005, 0.02), stride: int = 1, bounds=None,
+                max_points: int = 20000, seed: int = 0) -> dict:
     """Agreement of two cameras' clouds at one instant: precision (A's points near B's), recall,
     F1 per threshold. Only points inside ``bounds`` (min, max) and seen by the other camera
-    (projecting inside its image with valid depth) count.
+    (projecting inside its image with valid depth) count; distances are measured against the
+    other camera's full cloud (``stride`` 1 keeps every pixel, as 5 mm needs).
 
     Returns:
         ``{"f1@5mm": ..., "precision@5mm": ..., "recall@5mm": ..., ...}``.
@@ -32,8 +33,6 @@ def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: 
         pw = (pc - E[:3, 3]) @ E[:3, :3]
         if bounds is not None:
             pw = pw[np.all((pw >= bounds[0]) & (pw <= bounds[1]), 1)]
-        if len(pw) > max_points:
-            pw = pw[rng.choice(len(pw), max_points, replace=False)]
         return pw
 
     def seen_by(p, d, K, E):
@@ -57,8 +56,11 @@ def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: 
         for t in thresholds:
             out[f"f1@{t * 1000:g}mm"] = float("nan")
         return out
-    da, _ = cKDTree(B).query(A)
-    db, _ = cKDTree(A).query(B)
+    def sub(p):  # query with at most max_points; the trees keep every point
+        return p[rng.choice(len(p), max_points, replace=False)] if len(p) > max_points else p
+
+    da, _ = cKDTree(B).query(sub(A))
+    db, _ = cKDTree(A).query(sub(B))
     for t in thresholds:
         p = float(np.mean(da < t))
         r = float(np.mean(db < t))

@@ -351,8 +351,11 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
             pts, dvalid, inside = lift_tracks(tracks, D, cam.K, E, max_depth=lc.max_depth)
             vis = vis & inside
             if lc.robot_occlusion:
+                from pwkit.robot import robot_mask
+
+                rp = robot_points_world(q, n=lc.robot_occlusion_points, seed=1)
                 for t in range(1, len(fidx)):
-                    rmt = robot_pixels(q[t], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=1, scene_depth=D[t])
+                    rmt = robot_mask(rp[t], cam.K, E, (H, W), dilate_px=1, scene_depth=D[t])
                     xi = np.clip(np.rint(tracks[t, :, 0]).astype(int), 0, W - 1)
                     yi = np.clip(np.rint(tracks[t, :, 1]).astype(int), 0, H - 1)
                     hit = rmt[yi, xi]

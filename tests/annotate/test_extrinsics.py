@@ -1,0 +1,139 @@
+"""Extrinsics: refinement recovers a known 3 cm / 3 degree error; VGGT adapter; helpers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from pwkit.annotate import RefineConfig, VGGTConfig, VGGTInitializer, perturb_extrinsic, pose_error, refine_extrinsics
+from pwkit.annotate._extrinsics import decode_vggt_pose_encoding, robot_points_world
+from pwkit.errors import FormatError
+
+from .conftest import look_at
+
+W, H = 320, 180
+K = np.array([[193.0, 0, 159.5], [0, 193.0, 89.5], [0, 0, 1]])
+
+
+def _poses(F):
+    from pwkit.robot import PANDA_HOME
+
+    rng = np.random.default_rng(3)
+    q = np.zeros((F, 8))
+    q[:, :7] = np.asarray(PANDA_HOME) + rng.uniform(-0.5, 0.5, (F, 7)) * [1, 0.5, 1, 0.5, 1, 0.5, 1]
+    return q
+
+
+def _observed_depth(E, q):
+    """Robot (dense splats, holes closed) in front of a table plane at z = 0."""
+    import cv2
+
+    from pwkit.robot import render_point_depth
+
+    pts = robot_points_world(q, n=100000, seed=5)
+    out = []
+    for f in range(len(q)):
+        d = render_point_depth(pts[f].astype(np.float64), K, E, (H, W))
+        d = np.where(d > 0, d, np.inf).astype(np.float32)
+        d = np.where(np.isfinite(d), d, cv2.erode(d, np.ones((3, 3), np.uint8)))  # fill splat gaps
+        v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+        R_wc = E[:3, :3].T
+        c = -R_wc @ E[:3, 3]
+        ray = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ R_wc.T
+        s = -c[2] / ray[..., 2]
+        plane = np.where(s > 0, s, np.inf)
+        dd = np.minimum(d, plane)
+        out.append(np.where(np.isfinite(dd), dd, 0).astype(np.float32))
+    return np.stack(out)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    q = _poses(6)
+    E1 = look_at((1.3, 0.7, 0.8), (0.35, 0.0, 0.35))
+    E2 = look_at((1.3, -0.7, 0.8), (0.35, 0.0, 0.35))
+    return q, {"a": E1, "b": E2}, {"a": _observed_depth(E1, q), "b": _observed_depth(E2, q)}
+
+
+def test_refinement_recovers_3cm_3deg(scene):
+    q, truth, depth = scene
+    rng = np.random.default_rng(0)
+    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
+    for s in truth:
+        t, r = pose_error(init[s], truth[s])
+        assert abs(t - 0.03) < 1e-9 and abs(r - 3.0) < 1e-6
+    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=RefineConfig(robot_points=4000, min_robot_points=50))
+    assert res.accepted and res.final_loss < res.initial_loss
+    for s in truth:
+        t, r = pose_error(res.extrinsics[s], truth[s])
+        assert t < 0.01 and r < 1.0, (s, t, r)
+    summ = res.summary()
+    assert set(summ["per_camera"]) == {"a", "b"} and summ["final_loss_m"] == res.final_loss
+
+
+def test_refinement_rejects_and_reports(scene):
+    q, truth, depth = scene
+    far = {s: perturb_extrinsic(E, translation_m=0.0, rotation_deg=0.0, rng=0) for s, E in truth.items()}
+    res = refine_extrinsics(far, depth, {"a": K, "b": K}, q,
+                            config=RefineConfig(iterations=0, icp_iterations=0, robot_points=2000, min_robot_points=50,
+                                                reject_loss=1e-6))
+    assert not res.accepted  # any loss is above a 1 micron threshold
+    with pytest.raises(FormatError, match="robot points"):
+        refine_extrinsics(far, {s: np.zeros_like(d) for s, d in depth.items()}, {"a": K, "b": K}, q,
+                          config=RefineConfig(iterations=1, robot_points=500))
+
+
+def test_vggt_pose_encoding_decodes():
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_euler("xyz", [0.1, -0.2, 0.3]).as_matrix()
+    qx = Rotation.from_matrix(R).as_quat()
+    pe = np.array([[0.1, 0.2, 0.3, *qx, 1.0, 1.5]])
+    E, Km = decode_vggt_pose_encoding(pe, (100, 200))
+    assert np.allclose(E[0, :3, :3], R) and np.allclose(E[0, :3, 3], [0.1, 0.2, 0.3])
+    assert np.isclose(Km[0, 0, 0], 100 / np.tan(0.75)) and np.isclose(Km[0, 1, 1], 50 / np.tan(0.5))
+
+
+class _StandInVGGT:
+    """Built by the adapter like the real model; its poses are a loaded buffer."""
+
+    def __new__(cls):
+        import torch
+
+        class M(torch.nn.Module):
+            def __init__(self):
+                super().__init__()
+                self.register_buffer("poses", torch.zeros(1, 2, 9))
+
+            def forward(self, images):
+                return {"pose_enc": self.poses[:, : images.shape[0]]}
+
+        return M()
+
+
+def test_vggt_adapter_through_loading_code(tmp_path):
+    import torch
+    from scipy.spatial.transform import Rotation
+
+    # truth: ext camera E_ext, wrist camera pose T_world_wrist; VGGT frame = ext camera
+    E_ext = look_at((1.0, 0.5, 0.6), (0.4, 0.0, 0.2))
+    T_ww = np.linalg.inv(look_at((0.5, 0.1, 0.5), (0.5, 0.0, 0.0)))
+    E_wrist_in_vggt = np.linalg.inv(T_ww) @ np.linalg.inv(E_ext)  # ext-camera frame -> wrist camera
+    rows = []
+    for E in (np.eye(4), E_wrist_in_vggt):
+        rows.append([*E[:3, 3], *Rotation.from_matrix(E[:3, :3]).as_quat(), 1.0, 1.2])
+    enc = torch.tensor([rows[0], rows[1]], dtype=torch.float32)[None]
+    model = _StandInVGGT()
+    w = tmp_path / "model.pt"
+    torch.save({"poses": enc}, w)
+    init = VGGTInitializer(VGGTConfig(weights=str(w)), model=_StandInVGGT())
+    img = np.zeros((1, 60, 80, 3), np.uint8)
+    out = init({"ext": img}, img, T_ww[None])
+    t, r = pose_error(out["ext"], E_ext)
+    assert t < 1e-4 and r < 1e-2
+    with pytest.raises(FormatError, match="file not found"):
+        VGGTInitializer(VGGTConfig(weights=str(tmp_path / "none.pt")), model=model)
+    bad = tmp_path / "bad.pt"
+    torch.save({"other": torch.zeros(2)}, bad)
+    with pytest.raises(FormatError, match="do not fit"):
+        VGGTInitializer(VGGTConfig(weights=str(bad)), model=_StandInVGGT())
