@@ -39,7 +39,7 @@ samples: setup
 lab: setup samples
 	@echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab"
 	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) --ServerApp.root_dir=notebooks \
-	  --ServerApp.token='' --ServerApp.password='' $(if $(filter 0,$(shell id -u)),--allow-root)
+	  --IdentityProvider.token='' --ServerApp.password='' $(if $(filter 0,$(shell id -u)),--allow-root)
 
 test: setup
 	$(VENV)/bin/pytest -q tests
