@@ -8,3 +8,19 @@ Conventions (see DESIGN.md): metres, radians, seconds; poses `[x, y, z, qx, qy, 
 from __future__ import annotations
 
 __version__ = "0.1.0"
+
+# Heavy entry points load on first use, so `import pwkit` stays light.
+_LAZY = {"WorldModel": "pwkit.model.api"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'pwkit' has no attribute {name!r}")
+
+
+__all__ = ["WorldModel", "__version__"]

@@ -21,14 +21,25 @@ from pwkit.robot._masks import robot_mask as robot_mask
 ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 #: The DROID "home" configuration of the Panda (7 arm joints).
 PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+#: DROID's tool centre point in the ``panda_link8`` (wrist) frame: 0.15 m along the wrist's z
+#: axis, same orientation. The released clips' ``gripper_pose`` is the wrist pose; the official
+#: decoder turns it into this TCP (``T_base_tcp = T_base_link8 @ DROID_T_LINK8_TCP``).
+DROID_T_LINK8_TCP = (
+    (1.0, 0.0, 0.0, 0.0),
+    (0.0, 1.0, 0.0, 0.0),
+    (0.0, 0.0, 1.0, 0.15),
+    (0.0, 0.0, 0.0, 1.0),
+)
 
 
 @functools.cache
 def franka_robotiq_2f85() -> Embodiment:
     """The DROID setup: Franka Panda with a Robotiq 2F-85 on ``panda_link8``.
 
-    Joint vector: ``panda_joint1..7`` then ``finger_joint`` (Robotiq, 0 open to ~0.8 closed;
-    DROID's ``gripper_position`` g maps to ``0.725 g``). The URDF is composed on first use from
+    Joint vector: ``panda_joint1..7`` then ``finger_joint`` (Robotiq, 0 open to ~0.8 closed).
+    DROID's raw ``trajectory.h5`` stores ``gripper_position`` g in [0, 1], which maps to
+    ``finger_joint = 0.725 g`` (:meth:`Embodiment.from_droid_gripper`); the released PointWorld
+    clips already store ``gripper_positions`` as ``finger_joint`` radians. The URDF is composed on first use from
     packaged assets (see ``pwkit.robot._assets``) and cached. The same object is returned on
     every call.
     """
@@ -46,6 +57,7 @@ def from_urdf(path, **kwargs) -> Embodiment:
 __all__ = [
     "ARM_JOINTS",
     "DROID_GRIPPER_TO_FINGER_JOINT",
+    "DROID_T_LINK8_TCP",
     "PANDA_HOME",
     "Embodiment",
     "Mimic",
