@@ -97,10 +97,17 @@ def test_smoke_closed_loop_push_with_the_oracle(ik):
     def on_plan(k, env, pts, res):
         seen.append((k, env.tcp_pose()[:3, 3].copy(), res.T_ee[10, :3, 3].numpy().copy(), res.flows.shape))
 
-    cfg = MPPIConfig(num_samples=8, num_iterations=2)
-    r = run_episode(make_task("push", 1), config=cfg, max_plans=2, execute_steps=10, nthread=1, ik=ik,
+    import pwkit.sim as S
+
+    task = make_task("push", 1)
+    env = S.TabletopEnv(scene=task.scene)
+    cfg = MPPIConfig(num_samples=6, num_iterations=2)
+    r = run_episode(task, config=cfg, max_plans=1, execute_steps=10, nthread=1, ik=ik, env=env,
                     on_plan=on_plan)
-    assert r.plans == len(seen) >= 1 and r.steps == 10 * r.plans
+    assert r.plans == len(seen) == 1 and r.steps == 10
+    # executing the first chunk brought the gripper to the plan's step-10 target (servo lag only)
+    assert np.linalg.norm(seen[0][2] - ik.fk(env.joint_positions())[:3, 3].numpy()) < 0.02
+    env.close()
     assert len(r.plan_seconds) == r.plans and all(s > 0 for s in r.plan_seconds)
     assert r.initial_distance == pytest.approx(0.10, abs=0.02)
     assert np.isfinite(r.final_distance)
