@@ -176,6 +176,15 @@ def load_episode(
         raise FormatError(f"{ep_dir}: episode folder does not exist")
     if work_width < 64:
         raise ConfigError(f"work_width: expected >= 64, got {work_width!r}")
+    h5 = ep_dir / "trajectory.h5"
+    if h5.exists():
+        import h5py
+
+        try:
+            with h5py.File(h5, "r"):
+                pass
+        except OSError as e:
+            raise FormatError(f"{h5}: not a readable HDF5 file ({e}); expected DROID's trajectory.h5") from e
     try:
         ep = read_droid_episode(ep_dir, load_video=True, conf_dirs=conf_dirs)
     except OSError as e:  # h5py raises OSError on a truncated file

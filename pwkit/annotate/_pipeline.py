@@ -33,6 +33,7 @@ from ._extrinsics import (
     pose_error,
     refine_extrinsics,
     refinement_frames,
+    robot_points_world,
 )
 from ._io import AnnotationEpisode, load_episode, scale_intrinsics
 from ._lift import (

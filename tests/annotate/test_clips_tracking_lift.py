@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pwkit.annotate import ClipConfig, CoTrackerAdapter, CoTrackerConfig, FlowTracker, TrackConfig, slice_clips
+from pwkit.annotate import (
+    ClipConfig,
+    CoTrackerAdapter,
+    CoTrackerConfig,
+    FlowTracker,
+    TrackConfig,
+    slice_clips,
+)
 from pwkit.annotate._clips import clip_starts
 from pwkit.annotate._lift import (
     dbscan_noise,

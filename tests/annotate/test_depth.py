@@ -7,7 +7,13 @@ import textwrap
 import numpy as np
 import pytest
 
-from pwkit.annotate import FoundationStereoConfig, FoundationStereoDepth, SGBMConfig, SGBMDepth, disparity_to_depth
+from pwkit.annotate import (
+    FoundationStereoConfig,
+    FoundationStereoDepth,
+    SGBMConfig,
+    SGBMDepth,
+    disparity_to_depth,
+)
 from pwkit.errors import ConfigError, FormatError, OptionalDependencyError
 
 from .conftest import K_matrix, _texture, look_at, render_plane_views

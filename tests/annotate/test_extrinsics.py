@@ -5,7 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pwkit.annotate import RefineConfig, VGGTConfig, VGGTInitializer, perturb_extrinsic, pose_error, refine_extrinsics
+from pwkit.annotate import (
+    RefineConfig,
+    VGGTConfig,
+    VGGTInitializer,
+    perturb_extrinsic,
+    pose_error,
+    refine_extrinsics,
+)
 from pwkit.annotate._extrinsics import decode_vggt_pose_encoding, robot_points_world
 from pwkit.errors import FormatError
 
