@@ -33,9 +33,9 @@ class RefineConfig:
 
     num_frames: int = 10
     """Frames used, spread evenly over the episode (the release uses 10)."""
-    iterations: int = 150
+    iterations: int = 300
     """Optimiser steps."""
-    lr: float = 0.03
+    lr: float = 0.1
     """Adam learning rate in scaled units (1 = 1 cm / 1 degree), cosine-decayed to 0."""
     trans_scale: float = 0.01
     """Metres per unit of the translation parameters."""
@@ -54,12 +54,19 @@ class RefineConfig:
     zbuffer_every: int = 20
     """Recompute visibility every this many steps."""
     truncation: float | None = 0.05
+    truncation_start: float | None = 0.15
+    """When set, the truncation anneals geometrically from this to ``truncation`` (wider basin first), m."""
     """The optimised objective truncates each point's L1 at this and charges it to points without
     trusted depth (robust to silhouettes and missing stereo; the reported loss stays the plain
     mean L1 over trusted points, as in the release), m. None: optimise the plain loss."""
+    polish_iterations: int = 200
+    """A second Adam run from the result (fresh moments) with a tighter truncation and a lower rate."""
+    polish_lr: float = 0.03
+    polish_truncation: float = 0.03
+    """Truncation of the polishing stage, m."""
     occluder_margin: float | None = 0.05
     """Leave out points whose observed depth is this much in front of them (scene occluders)."""
-    icp_iterations: int = 15
+    icp_iterations: int = 0
     """Trimmed point-to-point ICP steps (robot front surface vs observed points) before the L1
     stage, widening the basin for lateral offsets (0 turns it off; not in the release)."""
     icp_radius: tuple[float, float] = (0.08, 0.01)
@@ -312,7 +319,18 @@ def refine_extrinsics(
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(max(1, cfg.threads))
     try:
-        return _refine(initial, depth, K, q, cfg)
+        res = _refine(initial, depth, K, q, cfg)
+        if cfg.polish_iterations > 0 and cfg.iterations > 0:
+            import dataclasses
+
+            pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
+                                     truncation=cfg.polish_truncation, icp_iterations=0)
+            res2 = _refine(res.extrinsics, depth, K, q, pc)
+            res2.initial, res2.initial_loss = res.initial, res.initial_loss
+            res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
+            res2.history = res.history + res2.history[1:]
+            res = res2
+        return res
     finally:
         torch.set_num_threads(prev_threads)
 
@@ -381,7 +399,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     frame_of = torch.arange(F).repeat_interleave(pts.shape[1])
     flat_D = {s: D[s].reshape(-1) for s in serials}
 
-    def loss_terms(E, vis, robust=False):
+    def loss_terms(E, vis, robust=False, tau=None):
         per_cam, counts, terms = [], [], []
         for ci, s in enumerate(serials):
             H, W = D[s].shape[-2:]
@@ -412,7 +430,8 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
                 # optimised objective: every visible point costs min(L1, tau), tau where no trusted
                 # depth is seen, so the optimiser gains nothing by pushing points off the data
                 occl = torch.zeros_like(m) if cfg.occluder_margin is None else (ok & (d_obs < z.detach() - cfg.occluder_margin))
-                cost = torch.where(m, res.clamp(max=cfg.truncation), torch.full_like(res, cfg.truncation))
+                tau = cfg.truncation if tau is None else tau
+                cost = torch.where(m, res.clamp(max=tau), torch.full_like(res, tau))
                 cost = torch.where(occl, torch.zeros_like(cost), cost)
                 cnt = torch.zeros(F, dtype=z.dtype).index_add_(0, f, (~occl).to(z.dtype))
                 per_frame = torch.zeros(F, dtype=z.dtype).index_add_(0, f, cost) / cnt.clamp_min(1)
@@ -440,7 +459,10 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         if it % cfg.zbuffer_every == 0 and it > 0:
             vis = visibility(extrinsics(params.detach()))
         opt.zero_grad()
-        loss, _, _ = loss_terms(extrinsics(params), vis, robust=True)
+        tau = None
+        if cfg.truncation_start is not None and cfg.truncation is not None:
+            tau = cfg.truncation_start * (cfg.truncation / cfg.truncation_start) ** min(1.0, it / max(1, 0.7 * cfg.iterations))
+        loss, _, _ = loss_terms(extrinsics(params), vis, robust=True, tau=tau)
         if loss is None or not torch.isfinite(loss):
             break
         loss.backward()

@@ -134,8 +134,14 @@ def lift_tracks(tracks: np.ndarray, depth: np.ndarray, K: np.ndarray, E: np.ndar
     return pw.astype(np.float32), valid, inside
 
 
-def estimate_normals(points: np.ndarray, E: np.ndarray, *, radius: float = 0.1, max_nn: int = 30) -> np.ndarray:
-    """Unit normals (T, N, 3) float32 per frame (Open3D hybrid search), facing the camera."""
+def estimate_normals(points: np.ndarray, E: np.ndarray, *, radius: float = 0.1, max_nn: int = 30,
+                     valid: np.ndarray | None = None) -> np.ndarray:
+    """Unit normals (T, N, 3) float32 per frame (Open3D hybrid search), facing the camera.
+
+    ``valid`` (T, N) limits each frame's estimate to those points (tracks without valid depth
+    all sit at the camera centre, which only slows the neighbour search down); the others get
+    zero normals.
+    """
     import open3d as o3d
 
     points = np.asarray(points, dtype=np.float64)
@@ -143,15 +149,17 @@ def estimate_normals(points: np.ndarray, E: np.ndarray, *, radius: float = 0.1, 
     cam = -E[:3, :3].T @ E[:3, 3]
     out = np.zeros((T, N, 3), np.float32)
     for t in range(T):
-        if N == 0:
+        idx = np.arange(N) if valid is None else np.nonzero(valid[t])[0]
+        if idx.size == 0:
             continue
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[t]))
+        P = points[t, idx]
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P))
         pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=radius, max_nn=max_nn))
         n = np.asarray(pcd.normals)
         n = np.where(np.isfinite(n), n, 0.0)
-        flip = ((cam - points[t]) * n).sum(1) < 0
+        flip = ((cam - P) * n).sum(1) < 0
         n[flip] *= -1
-        out[t] = n
+        out[t, idx] = n
     return out
 
 

@@ -362,7 +362,7 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
                     hit = rmt[yi, xi]
                     vis[t:] &= ~hit[None]
         with tm("normals"):
-            normals = estimate_normals(pts, E, radius=lc.normal_radius, max_nn=lc.normal_max_nn)
+            normals = estimate_normals(pts, E, radius=lc.normal_radius, max_nn=lc.normal_max_nn, valid=dvalid)
         xi0 = np.clip(np.rint(seeds[:, 0]).astype(int), 0, W - 1)
         yi0 = np.clip(np.rint(seeds[:, 1]).astype(int), 0, H - 1)
         colors = cam.left[fidx[0]][yi0, xi0]

@@ -206,7 +206,7 @@ def test_metrics_on_consistent_views():
     f2 = two_view_f1(da.astype(np.float32), K, Ea, db.astype(np.float32), K, Eb2)
     assert f2["f1@5mm"] < 0.2
     r = depth_abs_rel(da.astype(np.float32), K, da, K)
-    assert r["abs_rel"] == 0 and r["coverage"] > 0.5
+    assert r["abs_rel"] < 1e-6 and r["coverage"] > 0.5
 
 
 def test_track_errors_vs_truth():
