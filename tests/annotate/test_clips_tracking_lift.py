@@ -29,9 +29,9 @@ from pwkit.errors import ConfigError, FormatError
 from .conftest import K_matrix, _texture, look_at
 
 
-def _ee(T, step=np.zeros(3)):
+def _ee(T, step=(0.0, 0.0, 0.0)):
     P = np.tile(np.eye(4), (T, 1, 1))
-    P[:, :3, 3] = np.arange(T)[:, None] * step
+    P[:, :3, 3] = np.arange(T)[:, None] * np.asarray(step)
     return P
 
 
