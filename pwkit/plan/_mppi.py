@@ -8,7 +8,7 @@ The nominal starts at zero (stay put). Each iteration draws ``num_samples`` cand
 is the nominal itself) as nominal + spline noise with the scheduled scale, solves batched IK from
 the nominal's joints, rolls every candidate through the dynamics in one batch per chunk, scores
 them, and updates ``nominal <- ema * sum_i w_i u_i + (1 - ema) * nominal`` with
-``w = softmax(-J' / temperature)``, ``J' = (J - min J) / (max J - min J)``.
+``w = softmax(-J' / temperature)``, ``J' = (J - min J) / (median J - min J)`` (or the max).
 """
 
 from __future__ import annotations
@@ -46,7 +46,10 @@ class MPPIConfig:
     noise_schedule: Literal["geometric", "linear"] = "geometric"
     """How the scale decays between the two."""
     temperature: float = 0.05
-    """beta of the weights exp(-J' / beta) on min-max normalised costs J'."""
+    """beta of the weights exp(-J' / beta) on normalised costs J' (see ``normalize``)."""
+    normalize: Literal["median", "minmax"] = "median"
+    """Cost normalisation before the weights: ``J' = (J - min) / (s - min)`` with s the median
+    (robust: a few very bad samples do not flatten the weights of the rest) or the maximum."""
     ema: float = 0.9
     """Weight of the new weighted mean in the nominal update."""
     pos_scale: float = 0.1
@@ -76,6 +79,8 @@ class MPPIConfig:
             raise ConfigError(f"MPPIConfig.ema: expected in (0, 1], got {self.ema!r}")
         if not self.temperature > 0:
             raise ConfigError(f"MPPIConfig.temperature: expected > 0, got {self.temperature!r}")
+        if self.normalize not in ("median", "minmax"):
+            raise ConfigError(f"MPPIConfig.normalize: expected 'median' or 'minmax', got {self.normalize!r}")
         if len(self.action_mask) != 7:
             raise ConfigError(f"MPPIConfig.action_mask: expected 7 flags (x, y, z, rx, ry, rz, gripper), "
                               f"got {self.action_mask!r}")  # fmt: skip
@@ -237,7 +242,8 @@ class MPPIPlanner:
             cost = torch.nan_to_num(cost.double(), nan=float("inf"), posinf=float("inf"))
             finite = torch.isfinite(cost)
             lo = cost[finite].min()
-            span = (cost[finite].max() - lo).clamp(min=1e-12)
+            top = cost[finite].median() if c.normalize == "median" else cost[finite].max()
+            span = (top - lo).clamp(min=1e-12)
             jn = torch.where(finite, (cost - lo) / span, torch.full_like(cost, float("inf")))
             w = torch.softmax(-jn / c.temperature, 0)
             mean = (w[:, None, None] * u).sum(0)
