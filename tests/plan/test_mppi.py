@@ -85,6 +85,8 @@ def test_targets_roundtrip_and_warm_start_shift(ik, q_home, toy_scene):
 def test_config_and_input_errors(ik, q_home, toy_scene):
     with pytest.raises(ConfigError, match="ema"):
         MPPIConfig(ema=0.0)
+    with pytest.raises(ConfigError, match="normalize"):
+        MPPIConfig(normalize="zscore")
     with pytest.raises(ConfigError, match="action_mask"):
         MPPIConfig(action_mask=(True,) * 6)
     with pytest.raises(ConfigError, match="dynamics"):
