@@ -66,7 +66,7 @@ def cache_patch_tokens(model: torch.nn.Module, *, max_items: int = 4096) -> Patc
     first = None
     for mod in model.modules():
         fn = getattr(type(mod), "patch_tokens", None)
-        if fn is None or isinstance(getattr(mod, "patch_tokens"), PatchTokenCache):
+        if fn is None or isinstance(mod.patch_tokens, PatchTokenCache):
             continue
         cache = PatchTokenCache(mod.patch_tokens, max_items=max_items)
         mod.patch_tokens = cache
