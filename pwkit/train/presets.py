@@ -15,17 +15,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pwkit.errors import UnknownNameError
+from pwkit.model.ptv3 import PTV3_SIZES
 
 __all__ = ["PRESETS", "Preset", "get_preset", "make_model"]
 
+# The model's tiny blueprint (pwkit.model.ptv3.PTV3_SIZES["tiny"]) with the release's automatic
+# strides and patch sizes spelled out, as a checkpoint's pwkit_arch stores them.
 TINY_PTV3 = {
-    "channels_max": 128,
-    "enc_depths": [2, 1, 1, 4, 1],
-    "enc_channels": ["channels", "channels", 64, 64, 128],
-    "enc_num_head": [2, 2, 4, 4, 8],
-    "dec_depths": [2, 1, 1, 1],
-    "dec_channels": ["channels", "channels", 64, 64],
-    "dec_num_head": [2, 2, 4, 4],
+    **PTV3_SIZES["tiny"],
     "stride": "auto",
     "enc_patch_size": "auto",
     "dec_patch_size": "auto",
