@@ -22,6 +22,7 @@ import numpy as np
 
 from pwkit.control._kinematics import EEFrame, forward_kinematics, rotation_error, solve_ik
 from pwkit.errors import ConfigError, PwkitError, ShapeError
+from pwkit.geometry import pose7_to_matrix as _geometry_pose7_to_matrix
 
 FINGER_OPEN = 0.0
 #: ``finger_joint`` of the closed Robotiq 2F-85 (rad), as in ``pwkit.robot`` and ``pwkit.sim``.
@@ -164,24 +165,11 @@ class Trajectory:
 
 
 def pose7_to_matrix(p) -> np.ndarray:
-    """``[x, y, z, qx, qy, qz, qw]`` (..., 7) -> (..., 4, 4)."""
-    p = np.asarray(p, float)
-    x, y, z, w = p[..., 3], p[..., 4], p[..., 5], p[..., 6]
-    n = np.sqrt(x * x + y * y + z * z + w * w)
-    x, y, z, w = x / n, y / n, z / n, w / n
-    T = np.zeros(p.shape[:-1] + (4, 4))
-    T[..., 0, 0] = 1 - 2 * (y * y + z * z)
-    T[..., 0, 1] = 2 * (x * y - z * w)
-    T[..., 0, 2] = 2 * (x * z + y * w)
-    T[..., 1, 0] = 2 * (x * y + z * w)
-    T[..., 1, 1] = 1 - 2 * (x * x + z * z)
-    T[..., 1, 2] = 2 * (y * z - x * w)
-    T[..., 2, 0] = 2 * (x * z - y * w)
-    T[..., 2, 1] = 2 * (y * z + x * w)
-    T[..., 2, 2] = 1 - 2 * (x * x + y * y)
-    T[..., :3, 3] = p[..., :3]
-    T[..., 3, 3] = 1
-    return T
+    """``[x, y, z, qx, qy, qz, qw]`` (..., 7) -> (..., 4, 4) float64; lists accepted.
+
+    A thin wrapper over :func:`pwkit.geometry.pose7_to_matrix` for plan inputs.
+    """
+    return _geometry_pose7_to_matrix(np.asarray(p, float))
 
 
 def _as_ee_plan(plan) -> np.ndarray:
