@@ -10,17 +10,8 @@ from __future__ import annotations
 __version__ = "0.1.0"
 
 # Heavy entry points load on first use, so `import pwkit` stays light.
-_LAZY = {"WorldModel": "pwkit.model.api"}
+from pwkit._lazy import lazy_getattr  # noqa: E402
 
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        import importlib
-
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'pwkit' has no attribute {name!r}")
-
+__getattr__ = lazy_getattr(__name__, {"WorldModel": ".model.api"})
 
 __all__ = ["WorldModel", "__version__"]

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 _LAZY = {
     "ClipBrowser": ".clip_browser",
@@ -14,15 +14,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'widgets' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = list(_LAZY)

@@ -18,52 +18,45 @@ until ``connect()`` (or ``with``); the real-robot packages are imported only the
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 _LAZY = {
-    "FrankaDriver": "_driver",
-    "FrankaState": "_driver",
-    "ExecutionReport": "_driver",
-    "ExecutionHandle": "_driver",
-    "NotConnectedError": "_driver",
-    "ConnectionLostError": "_driver",
-    "RobotBusyError": "_driver",
-    "SimFranka": "_sim",
-    "FrankyFranka": "_franky",
-    "ExecutionConfig": "_safety",
-    "WorkspaceBox": "_safety",
-    "JointLimits": "_safety",
-    "PANDA_LIMITS": "_safety",
-    "FR3_LIMITS": "_safety",
-    "FINGER_CLOSED": "_safety",
-    "Trajectory": "_safety",
-    "UnsafePlanError": "_safety",
-    "prepare_ee_plan": "_safety",
-    "prepare_joint_plan": "_safety",
-    "pose7_to_matrix": "_safety",
-    "T_LINK8_TCP": "_kinematics",
-    "forward_kinematics": "_kinematics",
-    "solve_ik": "_kinematics",
-    "GoalGroup": "_goals",
-    "nearest_point_to_ray": "_goals",
-    "points_in_rect": "_goals",
-    "project_points": "_goals",
-    "goal_points": "_goals",
-    "grow_region": "_goals",
-    "camera_matrix_from_viser": "_goals",
-    "make_driver": "_registry",
-    "DRIVERS": "_registry",
+    "FrankaDriver": "._driver",
+    "FrankaState": "._driver",
+    "ExecutionReport": "._driver",
+    "ExecutionHandle": "._driver",
+    "NotConnectedError": "._driver",
+    "ConnectionLostError": "._driver",
+    "RobotBusyError": "._driver",
+    "SimFranka": "._sim",
+    "FrankyFranka": "._franky",
+    "ExecutionConfig": "._safety",
+    "WorkspaceBox": "._safety",
+    "JointLimits": "._safety",
+    "PANDA_LIMITS": "._safety",
+    "FR3_LIMITS": "._safety",
+    "FINGER_CLOSED": "._safety",
+    "Trajectory": "._safety",
+    "UnsafePlanError": "._safety",
+    "prepare_ee_plan": "._safety",
+    "prepare_joint_plan": "._safety",
+    "pose7_to_matrix": "._safety",
+    "T_LINK8_TCP": "._kinematics",
+    "forward_kinematics": "._kinematics",
+    "solve_ik": "._kinematics",
+    "GoalGroup": "._goals",
+    "nearest_point_to_ray": "._goals",
+    "points_in_rect": "._goals",
+    "project_points": "._goals",
+    "goal_points": "._goals",
+    "grow_region": "._goals",
+    "camera_matrix_from_viser": "._goals",
+    "make_driver": "._registry",
+    "DRIVERS": "._registry",
 }
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'pwkit.control' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f"pwkit.control.{mod}"), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = sorted(_LAZY)

@@ -8,7 +8,7 @@ Heavy parts (torch) load on first use.
 
 from __future__ import annotations
 
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 from . import _keys as keys
 from ._integrity import IntegrityReport as IntegrityReport
@@ -46,15 +46,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'pwkit.data' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [

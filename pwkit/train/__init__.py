@@ -9,7 +9,7 @@ models return the release's output dict and carry per-domain ``norm_stats_per_st
 
 from __future__ import annotations
 
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 _LAZY = {
     "LossConfig": ".losses",
@@ -42,15 +42,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'pwkit.train' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = sorted(_LAZY)

@@ -9,7 +9,7 @@ first use.
 
 from __future__ import annotations
 
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 from ._content import CameraContent as CameraContent
 from ._content import SceneContent as SceneContent
@@ -32,15 +32,7 @@ _LAZY = {
 }
 
 
-def __getattr__(name: str) -> Any:
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'pwkit.viz' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(mod, __name__), name)
-    globals()[name] = value
-    return value
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [
