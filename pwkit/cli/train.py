@@ -31,6 +31,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=int, default=None, help="number of batches (default: the preset's)")
     p.add_argument("--batch-size", type=int, default=None, help="samples per batch and process")
     p.add_argument("--lr", type=float, default=None, help="AdamW learning rate (default: the preset's)")
+    p.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
+                   help="constant (release) or cosine decay with linear warm-up")
+    p.add_argument("--warmup", type=int, default=0, help="warm-up steps of the cosine schedule")
     p.add_argument("--weight-decay", type=float, default=1e-2)
     p.add_argument("--grad-clip", type=float, default=5.0)
     p.add_argument("--max-scene-points", type=int, default=None, help="scene point cap (default: the preset's)")
@@ -112,7 +115,8 @@ def run(args: argparse.Namespace) -> int:
                             norm_mean=trainer.norm_mean, norm_var=trainer.norm_var, device=trainer.device,
                             baselines=False, max_batches=args.eval_batches)
 
-    cfg = TrainConfig(lr=args.lr or preset.lr, weight_decay=args.weight_decay, grad_clip=args.grad_clip,
+    cfg = TrainConfig(lr=args.lr or preset.lr, lr_schedule=args.lr_schedule, warmup_steps=args.warmup,
+                      weight_decay=args.weight_decay, grad_clip=args.grad_clip,
                       max_steps=args.steps or preset.max_steps, amp=args.amp, seed=args.seed,
                       deterministic=args.deterministic, log_every=args.log_every, save_every=args.save_every,
                       eval_every=args.eval_every, out_dir=str(out), exp_name=out.name,

@@ -63,6 +63,14 @@ class TrainConfig:
     """Global gradient-norm clip (<= 0 disables clipping; the norm is still measured)."""
     max_steps: int = 1000
     """Stop after this many batches (``batch_count``)."""
+    lr_schedule: Literal["constant", "cosine"] = "constant"
+    """"constant" (the release's default) or "cosine": linear warm-up over ``warmup_steps``, then
+    cosine decay to ``lr * min_lr_ratio`` at ``max_steps``. The rate is a function of the
+    optimiser step only, so a resumed run follows the same schedule."""
+    warmup_steps: int = 0
+    """Linear warm-up steps of the cosine schedule."""
+    min_lr_ratio: float = 0.05
+    """Final rate of the cosine schedule as a fraction of ``lr``."""
     amp: Literal["auto", "bf16", "off"] = "auto"
     """bf16 autocast: "auto" and "bf16" use it on CUDA only; CPU always runs fp32."""
     max_consecutive_nonfinite: int = 100
@@ -101,6 +109,11 @@ class TrainConfig:
             raise ConfigError(f"TrainConfig.weight_decay must be >= 0, got {self.weight_decay!r}")
         if self.amp not in ("auto", "bf16", "off"):
             raise ConfigError(f"TrainConfig.amp must be one of ['auto', 'bf16', 'off'], got {self.amp!r}")
+        if self.lr_schedule not in ("constant", "cosine"):
+            raise ConfigError(f"TrainConfig.lr_schedule must be 'constant' or 'cosine', got {self.lr_schedule!r}")
+        if self.warmup_steps < 0 or not 0.0 <= self.min_lr_ratio <= 1.0:
+            raise ConfigError(f"TrainConfig: warmup_steps must be >= 0 and min_lr_ratio in [0, 1], got "
+                              f"{self.warmup_steps!r} / {self.min_lr_ratio!r}")
         if self.ddp_weighting not in ("global", "per_rank"):
             raise ConfigError(f"TrainConfig.ddp_weighting must be 'global' or 'per_rank', got {self.ddp_weighting!r}")
 
@@ -314,6 +327,17 @@ class Trainer:
                 f"last at batch_count {self.batch_count}"
             )
 
+    def lr_at(self, step: int) -> float:
+        """Learning rate of optimiser step ``step`` (0-based) under ``config.lr_schedule``."""
+        cfg = self.config
+        if cfg.lr_schedule == "constant":
+            return cfg.lr
+        if step < cfg.warmup_steps:
+            return cfg.lr * (step + 1) / cfg.warmup_steps
+        span = max(cfg.max_steps - cfg.warmup_steps, 1)
+        progress = min((step - cfg.warmup_steps) / span, 1.0)
+        return cfg.lr * (cfg.min_lr_ratio + (1 - cfg.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * progress)))
+
     def train_step(self, batch: Mapping, *, with_metrics: bool = False) -> dict:
         """One optimisation step on ``batch``.
 
@@ -351,6 +375,8 @@ class Trainer:
             out["skipped"] = True
             self._note_nonfinite("gradient norm")
             return out
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.lr_at(self.step)
         self.optimizer.step()
         self.step += 1
         self.consecutive_nonfinite = 0

@@ -189,3 +189,17 @@ def test_best_checkpoint_follows_the_eval_metric(tmp_path):
     assert best["pwkit_trainer"]["log_dict"]["full_eval/test/l2_moved/mean"] == 0.3
     rows = [json.loads(x) for x in (tmp_path / "metrics.jsonl").read_text().splitlines()]
     assert any("full_eval/test/l2_moved/mean" in r for r in rows)
+
+
+def test_cosine_schedule_warms_up_decays_and_is_applied():
+    tr = Trainer(TinyWorldModel(), _cfg(lr=1e-3, max_steps=110, lr_schedule="cosine", warmup_steps=10, min_lr_ratio=0.1))
+    lrs = [tr.lr_at(s) for s in range(110)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)  # linear warm-up
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:]))  # then monotone decay
+    assert lrs[60] == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))  # half-way down the cosine
+    assert tr.lr_at(110) == pytest.approx(1e-4) and tr.lr_at(500) == pytest.approx(1e-4)
+    tr.train_step(make_batch())
+    assert tr.optimizer.param_groups[0]["lr"] == pytest.approx(lrs[0])
+    assert Trainer(TinyWorldModel(), _cfg(lr=2e-3)).lr_at(7) == 2e-3  # constant: the release's default
+    with pytest.raises(Exception, match="lr_schedule"):
+        _cfg(lr_schedule="step")
