@@ -68,6 +68,14 @@ class Rulebook:
         found = self._sorted[pos] == q
         return torch.where(found, self._perm[pos], torch.full_like(pos, n))
 
+    def scatter_index(self, k: int) -> torch.Tensor:
+        """``cat(j, i)`` of offset ``k``: the destinations of both directions of its pairs."""
+        cache = self.__dict__.setdefault("_scatter", {})
+        if k not in cache:
+            j, i = self.pairs[k]
+            cache[k] = torch.cat([j, i])
+        return cache[k]
+
     @property
     def neighbours(self) -> torch.Tensor:
         if self._neighbours is None:
@@ -112,6 +120,24 @@ def submanifold_conv3d(
         for s in range(0, n, rows):
             nb = rulebook.neighbours[s : s + rows]
             out[s : s + rows] = padded[nb].reshape(nb.shape[0], 27 * c_in) @ w_flat
+    elif (feat.dtype == weight.dtype and not torch.is_autocast_enabled(feat.device.type)
+          and not (torch.is_grad_enabled() and (feat.requires_grad or weight.requires_grad))):
+        # inference: reuse one gather and one product buffer for every offset (``out=`` forms,
+        # no per-offset allocations), both directions of an offset in one scatter-add
+        out = feat @ w[:, _CENTRE].t() if bias is None else torch.addmm(bias, feat, w[:, _CENTRE].t())
+        rows = 2 * max((j.numel() for j, _ in rulebook.pairs.values()), default=0)
+        gbuf = feat.new_empty(rows, c_in)
+        pbuf = feat.new_empty(rows, c_out)
+        for k, (j, i) in rulebook.pairs.items():
+            m = j.numel()
+            if m == 0:
+                continue
+            torch.index_select(feat, 0, i, out=gbuf[:m])
+            torch.index_select(feat, 0, j, out=gbuf[m : 2 * m])
+            torch.mm(gbuf[:m], w[:, k].t(), out=pbuf[:m])
+            torch.mm(gbuf[m : 2 * m], w[:, 26 - k].t(), out=pbuf[m : 2 * m])
+            out.index_add_(0, rulebook.scatter_index(k), pbuf[: 2 * m])
+        return out
     else:
         out = feat @ w[:, _CENTRE].t()
         for k, (j, i) in rulebook.pairs.items():

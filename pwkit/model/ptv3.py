@@ -104,10 +104,14 @@ class _Stage:
     def patches(self, k: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Patch gather indices for patch size ``k``.
 
+        The patch width ``w`` is ``k``, or the largest sample's size when every sample has at
+        most ``k`` points (each such sample is one shorter patch; the width only sets how much
+        masked padding those patches carry, not the result).
+
         Returns:
-            seq: (P, k) int64 positions in the serialized sequence;
-            slot: (N,) int64 flat slot (``patch * k + s``) of each serialized position;
-            key_mask: (P, 1, 1, k) bool, True where a slot holds a point, or None if all do.
+            seq: (P, w) int64 positions in the serialized sequence;
+            slot: (N,) int64 flat slot (``patch * w + s``) of each serialized position;
+            key_mask: (P, 1, 1, w) bool, True where a slot holds a point, or None if all do.
         """
         if k in self._patches:
             return self._patches[k]
@@ -115,6 +119,9 @@ class _Stage:
         n_i = self.counts
         start = self.offset - n_i
         big = n_i > k
+        patch_k = k
+        if not bool(big.any()):
+            k = max(int(n_i.max()) if n_i.numel() else 1, 1)
         n_patch = torch.where(big, (n_i + k - 1) // k, (n_i > 0).long())
         first_patch = torch.cumsum(n_patch, 0) - n_patch
         p_total = int(n_patch.sum())
@@ -133,8 +140,8 @@ class _Stage:
         qs = self.batch[self.order[0]] if n else q  # sample of each serialized position
         slot = first_patch[qs] * k + (q - start[qs])
         key_mask = (~invalid)[:, None, None, :] if bool(invalid.any()) else None
-        self._patches[k] = (seq, slot, key_mask)
-        return self._patches[k]
+        self._patches[patch_k] = (seq, slot, key_mask)
+        return self._patches[patch_k]
 
 
 class MLP(nn.Module):
@@ -205,10 +212,10 @@ class SerializedAttention(nn.Module):
             return self._forward_per_patch(feat, stage)
         if self.use_flash_attn and feat.is_cuda:
             return self._forward_varlen(feat, stage)
-        h, c, k = self.num_heads, self.channels, self.patch_size
-        seq, slot, key_mask = stage.patches(k)
+        h, c = self.num_heads, self.channels
+        seq, slot, key_mask = stage.patches(self.patch_size)
         order = stage.order[self.order_index]
-        p = seq.shape[0]
+        p, k = seq.shape
         # gather the C-wide input into patch layout, then project (3x less gather traffic than
         # gathering the 3C-wide qkv; the extra rows of padded tail slots cost a few % of a GEMM)
         qkv = self.qkv(feat[order[seq]]).view(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4)  # (3, P, H, K, D)
@@ -237,8 +244,9 @@ class SerializedAttention(nn.Module):
     def _forward_per_patch(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         """Reference-style path (a Python loop over patches, as the CPU stand-in for flash-attn
         varlen does); used only as the benchmark baseline and in tests."""
-        h, c, k = self.num_heads, self.channels, self.patch_size
-        seq, slot, key_mask = stage.patches(k)
+        h, c = self.num_heads, self.channels
+        seq, slot, key_mask = stage.patches(self.patch_size)
+        k = seq.shape[1]
         order = stage.order[self.order_index]
         qkv = self.qkv(feat)[order[seq]]  # (P, K, 3C)
         out = qkv.new_zeros(seq.shape[0], k, c)
