@@ -4,7 +4,7 @@ A preset is a frozen :class:`Preset`; ``PRESETS[name]`` is overridden with ``dat
 or by CLI flags. ``make_model(preset, domains, norm_stats)`` builds the model lazily through
 ``pwkit.model.build_model``. The released sizes use the release's PTv3 blueprints and
 predictor widths (small 128, base 256, large 256) with a DINOv3 ViT-L/16 scene encoder; ``tiny``
-uses a 5-stage PTv3 with widths 32-128, patch size 32, and a 64-wide, 24-block random DINOv3
+uses a 5-stage PTv3 with widths 32-128, patch size 32, and a 32-wide, 24-block random DINOv3
 (frozen, as the release freezes its ViT), which trains on a CPU.
 """
 
@@ -40,9 +40,9 @@ TINY_DINOV3 = {
     "pos_embed_rope_jitter_coords": None,
     "pos_embed_rope_rescale_coords": 2,
     "pos_embed_rope_dtype": "fp32",
-    "embed_dim": 64,
+    "embed_dim": 32,
     "depth": 24,
-    "num_heads": 4,
+    "num_heads": 2,
     "ffn_ratio": 4,
     "qkv_bias": True,
     "drop_path_rate": 0.0,
