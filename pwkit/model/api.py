@@ -85,12 +85,18 @@ class WorldModel:
     # ------------------------------------------------------------------ construction
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, *, device: str | torch.device = "cpu",
-                        **kwargs: Any) -> WorldModel:
-        """Load a released checkpoint (``.pt``) or a slim ``.safetensors`` (see ``pwkit convert``)."""
+                        compile: bool = False, **kwargs: Any) -> WorldModel:
+        """Load a released checkpoint (``.pt``) or a slim ``.safetensors`` (see ``pwkit convert``).
+
+        ``compile=True`` opts into ``torch.compile`` of the backbone's dense parts
+        (:meth:`PointWorldModel.compile_backbone`; the first prediction compiles).
+        """
         from pwkit.model import checkpoint
 
         ck = checkpoint.load(path)
         model = ck.build_model(device=device)
+        if compile:
+            model.compile_backbone()
         contract = {"model_contract": ck.model_contract, "data_contract": ck.data_contract}
         return cls(model, device=device, contract=contract, **kwargs)
 

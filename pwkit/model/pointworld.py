@@ -227,6 +227,12 @@ class PointWorldModel(nn.Module):
             if norm_stats is not None:
                 self.set_norm_stats(norm_stats)
 
+    def compile_backbone(self, enabled: bool = True, **compile_kwargs: Any) -> PointWorldModel:
+        """Opt-in ``torch.compile`` of the PTv3 blocks' dense parts (see
+        :meth:`PointTransformerV3.compile_blocks`); ``enabled=False`` restores eager. Returns ``self``."""
+        self.dynamics_predictor.predictor_model.compile_blocks(enabled, **compile_kwargs)
+        return self
+
     def load_dinov3_weights(self, path: str | os.PathLike) -> None:
         """Load official DINOv3 weights (``dinov3_vitl16_pretrain_*.pth``) into the scene encoder.
 

@@ -297,11 +297,22 @@ class Block(nn.Module):
         self.mlp = nn.Sequential(MLP(channels, int(channels * mlp_ratio), channels, nn.GELU, proj_drop))
         self.drop_path = nn.Sequential(DropPath(drop_path) if drop_path > 0.0 else nn.Identity())
 
+    #: Compiled versions of the dense parts (set by ``PointTransformerV3.compile_blocks``).
+    _compiled: tuple | None = None
+
     def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
+        cpe_part, mlp_part = self._compiled or (self._cpe_part, self._mlp_part)
         conv = self.cpe[0](feat, stage.rulebook)
+        feat, x = cpe_part(feat, conv)
+        return mlp_part(feat, self.attn(x, stage))
+
+    # the dense (shape-static, fusible) parts around the sparse conv and the patch attention
+    def _cpe_part(self, feat: torch.Tensor, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         feat = feat + self.cpe[2](self.cpe[1](conv))
-        x = self.norm1(feat) if self.pre_norm else feat
-        feat = feat + self.drop_path(self.ls1(self.attn(x, stage)))
+        return feat, (self.norm1(feat) if self.pre_norm else feat)
+
+    def _mlp_part(self, feat: torch.Tensor, attn: torch.Tensor) -> torch.Tensor:
+        feat = feat + self.drop_path(self.ls1(attn))
         if not self.pre_norm:
             feat = self.norm1(feat)
         x = self.norm2(feat) if self.pre_norm else feat
@@ -487,6 +498,24 @@ class PointTransformerV3(nn.Module):
         for m in self.modules():
             if isinstance(m, SerializedAttention):
                 m.use_flash_attn = bool(enabled)
+
+    def compile_blocks(self, enabled: bool = True, **compile_kwargs: Any) -> PointTransformerV3:
+        """Opt-in ``torch.compile`` of every block's dense parts (norms, linears, MLP, residuals).
+
+        The structure (serialization, rulebooks, patches, pooling), the sparse conv and the
+        attention gathers stay eager: their shapes depend on the data. The compiled parts use
+        ``dynamic=True`` so a new point count does not recompile. The first forward pays the
+        compilation (tens of seconds on CPU); outputs equal eager up to float rounding.
+        ``enabled=False`` goes back to eager. Returns ``self``.
+        """
+        kw = {"dynamic": True, **compile_kwargs}
+        for m in self.modules():
+            if isinstance(m, Block):
+                if enabled:
+                    m._compiled = (torch.compile(m._cpe_part, **kw), torch.compile(m._mlp_part, **kw))
+                else:
+                    m.__dict__.pop("_compiled", None)
+        return self
 
     @staticmethod
     def _init_weights(module: nn.Module) -> None:
