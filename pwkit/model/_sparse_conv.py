@@ -17,11 +17,15 @@ With unique voxels this equals the formula above (computed over the existing pai
 
 from __future__ import annotations
 
+import os
+
 import torch
 from torch import nn
 
 _OFFSETS = torch.tensor([[a - 1, b - 1, c - 1] for a in range(3) for b in range(3) for c in range(3)])
 _CENTRE = 13
+#: Elements per gather/product buffer of the inference conv (pairs per piece = this / C).
+_PIECE_ELEMENTS = 1 << 20
 
 
 class Rulebook:
@@ -38,6 +42,8 @@ class Rulebook:
 
     def __init__(self, indices: torch.Tensor):
         idx = indices.long()
+        self.indices = idx
+        self.spconv_cache: dict = {}  # spconv's indice pairs of these voxels (adapter path)
         n = idx.shape[0]
         self.num_points = n
         device = idx.device
@@ -125,18 +131,23 @@ def submanifold_conv3d(
         # inference: reuse one gather and one product buffer for every offset (``out=`` forms,
         # no per-offset allocations), both directions of an offset in one scatter-add
         out = feat @ w[:, _CENTRE].t() if bias is None else torch.addmm(bias, feat, w[:, _CENTRE].t())
-        rows = 2 * max((j.numel() for j, _ in rulebook.pairs.values()), default=0)
+        # pieces of at most ``piece`` pairs keep the buffers cache-sized on large batches
+        piece = max(1024, _PIECE_ELEMENTS // max(c_in, c_out))
+        rows = 2 * min(piece, max((j.numel() for j, _ in rulebook.pairs.values()), default=0))
         gbuf = feat.new_empty(rows, c_in)
         pbuf = feat.new_empty(rows, c_out)
-        for k, (j, i) in rulebook.pairs.items():
-            m = j.numel()
-            if m == 0:
-                continue
-            torch.index_select(feat, 0, i, out=gbuf[:m])
-            torch.index_select(feat, 0, j, out=gbuf[m : 2 * m])
-            torch.mm(gbuf[:m], w[:, k].t(), out=pbuf[:m])
-            torch.mm(gbuf[m : 2 * m], w[:, 26 - k].t(), out=pbuf[m : 2 * m])
-            out.index_add_(0, rulebook.scatter_index(k), pbuf[: 2 * m])
+        for k, (j_all, i_all) in rulebook.pairs.items():
+            dst_all = rulebook.scatter_index(k)
+            m_all = j_all.numel()
+            for s in range(0, m_all, piece):
+                j, i = j_all[s : s + piece], i_all[s : s + piece]
+                m = j.numel()
+                torch.index_select(feat, 0, i, out=gbuf[:m])
+                torch.index_select(feat, 0, j, out=gbuf[m : 2 * m])
+                torch.mm(gbuf[:m], w[:, k].t(), out=pbuf[:m])
+                torch.mm(gbuf[m : 2 * m], w[:, 26 - k].t(), out=pbuf[m : 2 * m])
+                dst = dst_all if m == m_all else torch.cat([j, i])
+                out.index_add_(0, dst, pbuf[: 2 * m])
         return out
     else:
         out = feat @ w[:, _CENTRE].t()
@@ -148,6 +159,91 @@ def submanifold_conv3d(
     if bias is not None:
         out = out + bias
     return out
+
+
+# ---------------------------------------------------------------------- optional spconv backend
+#: Conv backend: "auto" (default), "torch" or "spconv"; the PWKIT_CONV_BACKEND environment
+#: variable sets the initial value.
+_BACKEND = {"name": os.environ.get("PWKIT_CONV_BACKEND", "auto")}
+_SPCONV: dict[str, object] = {}
+
+
+def spconv_available() -> bool:
+    """Whether ``spconv`` (2.x, ``spconv.pytorch``) imports."""
+    if "ok" not in _SPCONV:
+        try:
+            import spconv.pytorch as sp  # noqa: F401
+
+            _SPCONV["module"] = sp
+            _SPCONV["ok"] = True
+        except Exception:  # ImportError, or a broken native build
+            _SPCONV["ok"] = False
+    return bool(_SPCONV["ok"])
+
+
+def set_conv_backend(name: str) -> None:
+    """Choose the xCPE sparse conv implementation: "auto", "torch" or "spconv".
+
+    "auto" uses spconv on CUDA when it is installed and plain PyTorch otherwise: on CPU spconv
+    2.3.8 was measured no faster than the PyTorch rulebook path here (single thread, small
+    preset, 12k points) and its CPU build is known to write wrong rows with several threads.
+    "spconv" forces the adapter (raises if spconv is missing).
+    """
+    if name not in ("auto", "torch", "spconv"):
+        from pwkit.errors import ConfigError
+
+        raise ConfigError(f"conv backend {name!r}: choose 'auto', 'torch' or 'spconv'")
+    if name == "spconv" and not spconv_available():
+        from pwkit.errors import OptionalDependencyError
+
+        raise OptionalDependencyError("conv backend 'spconv' needs the spconv package "
+                                      "(pip install spconv, or spconv-cu12x on CUDA)")
+    _BACKEND["name"] = name
+
+
+def _use_spconv(feat: torch.Tensor) -> bool:
+    name = _BACKEND["name"]
+    if name == "torch":
+        return False
+    if name == "spconv":
+        return True
+    return feat.is_cuda and spconv_available()
+
+
+def spconv_submanifold_conv3d(feat: torch.Tensor, rulebook: Rulebook, weight: torch.Tensor,
+                              bias: torch.Tensor | None = None, module: nn.Module | None = None
+                              ) -> torch.Tensor:
+    """The same convolution through ``spconv.pytorch.SubMConv3d`` (weight layout KRSC as ours).
+
+    spconv's indice pairs are computed once per voxel set and kept on the rulebook; the bias is
+    added outside (spconv's CPU build refuses a fused bias). ``module`` is a reusable spconv conv
+    whose ``weight`` is set to ``weight`` (one is made when None).
+    """
+    if not spconv_available():
+        from pwkit.errors import OptionalDependencyError
+
+        raise OptionalDependencyError("spconv is not installed")
+    sp = _SPCONV["module"]
+    c_out, c_in = weight.shape[0], weight.shape[-1]
+    if module is None:
+        module = sp.SubMConv3d(c_in, c_out, 3, bias=False, indice_key="pwkit_subm")
+    module.weight = weight if isinstance(weight, nn.Parameter) else nn.Parameter(weight, requires_grad=False)
+    idx = rulebook.indices
+    key = ("indices", feat.device)
+    if key not in rulebook.spconv_cache:
+        n = idx.shape[0]
+        shape = ((idx[:, 1:].max(0).values + 1).tolist() if n else [1, 1, 1])
+        rulebook.spconv_cache[key] = (idx.to(device=feat.device, dtype=torch.int32).contiguous(), shape,
+                                      int(idx[:, 0].max()) + 1 if n else 1)
+    ind, shape, bs = rulebook.spconv_cache[key]
+    x = sp.SparseConvTensor(feat.contiguous(), ind, shape, bs)
+    pairs = rulebook.spconv_cache.get(("pairs", feat.device))
+    if pairs is not None:
+        x.indice_dict = pairs
+    y = module(x)
+    rulebook.spconv_cache[("pairs", feat.device)] = y.indice_dict
+    out = y.features
+    return out if bias is None else out + bias
 
 
 class SubMConv3d(nn.Module):
@@ -177,6 +273,13 @@ class SubMConv3d(nn.Module):
     def forward(self, feat: torch.Tensor, rulebook: Rulebook) -> torch.Tensor:
         from pwkit.model.ptv3 import _REFERENCE_PATH
 
+        if not _REFERENCE_PATH["conv"] and _use_spconv(feat):
+            sp_mod = self.__dict__.get("_spconv_module")
+            if sp_mod is None:  # kept out of _modules: the state dict stays spconv's own layout
+                sp_mod = _SPCONV["module"].SubMConv3d(self.in_channels, self.out_channels, 3, bias=False,
+                                                      indice_key="pwkit_subm")
+                self.__dict__["_spconv_module"] = sp_mod
+            return spconv_submanifold_conv3d(feat, rulebook, self.weight, self.bias, sp_mod)
         return submanifold_conv3d(feat, rulebook, self.weight, self.bias,
                                   dense_gather=_REFERENCE_PATH["conv"])
 
@@ -185,4 +288,5 @@ class SubMConv3d(nn.Module):
 
 
 
-__all__ = ["Rulebook", "SubMConv3d", "submanifold_conv3d"]
+__all__ = ["Rulebook", "SubMConv3d", "set_conv_backend", "spconv_available", "spconv_submanifold_conv3d",
+           "submanifold_conv3d"]

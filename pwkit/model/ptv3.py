@@ -303,8 +303,8 @@ class Block(nn.Module):
     def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         cpe_part, mlp_part = self._compiled or (self._cpe_part, self._mlp_part)
         conv = self.cpe[0](feat, stage.rulebook)
-        feat, x = cpe_part(feat, conv)
-        return mlp_part(feat, self.attn(x, stage))
+        feat, x = _by_rows(cpe_part, feat, conv)
+        return _by_rows(mlp_part, feat, self.attn(x, stage))
 
     # the dense (shape-static, fusible) parts around the sparse conv and the patch attention
     def _cpe_part(self, feat: torch.Tensor, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -320,6 +320,29 @@ class Block(nn.Module):
         if not self.pre_norm:
             feat = self.norm2(feat)
         return feat
+
+
+#: Rows per chunk of the row-wise block parts in inference (keeps the 4C-wide MLP hidden
+#: activations cache-sized instead of materialising (N, 4C) at once).
+ROW_CHUNK = 2048
+
+
+def _by_rows(fn, *args: torch.Tensor):
+    """``fn(*args)`` of row-wise ops, in row chunks of ``ROW_CHUNK`` when no gradient is needed."""
+    n = args[0].shape[0]
+    if n <= ROW_CHUNK or (torch.is_grad_enabled() and any(a.requires_grad for a in args)):
+        return fn(*args)
+    outs: list[torch.Tensor] = []
+    single = False
+    for s in range(0, n, ROW_CHUNK):
+        r = fn(*(a[s : s + ROW_CHUNK] for a in args))
+        single = isinstance(r, torch.Tensor)
+        r = (r,) if single else r
+        if not outs:
+            outs = [t.new_empty((n, *t.shape[1:])) for t in r]
+        for o, t in zip(outs, r, strict=True):
+            o[s : s + ROW_CHUNK] = t
+    return outs[0] if single else tuple(outs)
 
 
 class GridPooling(nn.Module):
