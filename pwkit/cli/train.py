@@ -34,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lr-schedule", default="constant", choices=["constant", "cosine"],
                    help="constant (release) or cosine decay with linear warm-up")
     p.add_argument("--warmup", type=int, default=0, help="warm-up steps of the cosine schedule")
+    p.add_argument("--sim-domains", default="behavior", metavar="KEYWORDS",
+                   help="comma-separated keywords: a domain whose name contains one is trained as simulation "
+                        "data, with the release's constant log-variance instead of the learned one "
+                        "(default: behavior, as the release; pass the domain name for simulated clips "
+                        "stored as droid)")
     p.add_argument("--weight-decay", type=float, default=1e-2)
     p.add_argument("--grad-clip", type=float, default=5.0)
     p.add_argument("--max-scene-points", type=int, default=None, help="scene point cap (default: the preset's)")
@@ -77,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     from pwkit.train.evaluate import evaluate
     from pwkit.train.presets import get_preset, make_model
     from pwkit.train.trainer import TrainConfig, Trainer
+    from pwkit.train.losses import LossConfig
 
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -121,9 +127,10 @@ def run(args: argparse.Namespace) -> int:
                       deterministic=args.deterministic, log_every=args.log_every, save_every=args.save_every,
                       eval_every=args.eval_every, out_dir=str(out), exp_name=out.name,
                       progress=not args.no_progress, tensorboard=args.tensorboard)
-    trainer = Trainer(model, cfg, device=device, eval_fn=eval_fn,
+    sim_keywords = tuple(k.strip() for k in args.sim_domains.split(",") if k.strip())
+    trainer = Trainer(model, cfg, device=device, eval_fn=eval_fn, loss_config=LossConfig(sim_domain_keywords=sim_keywords),
                       args={"preset": preset.name, "max_scene_points": max_points, "batch_size": bs,
-                            "max_robot_points": args.max_robot_points,
+                            "max_robot_points": args.max_robot_points, "sim_domain_keywords": list(sim_keywords),
                             "data_dirs": [str(d) for d in args.data], "seed": args.seed})
     resume = args.resume
     if resume == "auto":

@@ -31,8 +31,9 @@ def test_train_then_eval_writes_official_keys(wds_root, tmp_path):
     run = tmp_path / "run"
     common = ["train", "--data", str(wds_root), "--preset", "tiny", "--out", str(run), "--batch-size", "2",
               "--log-every", "1", "--cache", "--no-progress", "--max-scene-points", "512"]
-    assert main([*common, "--steps", "2"]) == 0
+    assert main([*common, "--steps", "2", "--sim-domains", "droid", "--lr-schedule", "cosine", "--warmup", "1"]) == 0
     ck = torch.load(run / "model-last.pt", weights_only=False)
+    assert ck["args"].sim_domain_keywords == ["droid"]  # simulated clips: the release's constant log-variance
     assert ck["batch_count"] == 2 and ck["data_contract"] == {"domains": ["droid"]}
     assert ck["checkpoint_schema_version"] == 1 and ck["model_contract"]["predictor_dim"] == 32
     assert (run / "norm_stats.json").exists()
