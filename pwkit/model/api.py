@@ -98,6 +98,8 @@ class WorldModel:
         if compile:
             model.compile_backbone()
         contract = {"model_contract": ck.model_contract, "data_contract": ck.data_contract}
+        # sample the gripper as densely as the model was trained (the release: 500 per step)
+        kwargs.setdefault("num_robot_points", int(ck.model_contract.get("max_robot_points", 500)))
         return cls(model, device=device, contract=contract, **kwargs)
 
     @property
