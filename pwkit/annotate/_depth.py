@@ -49,6 +49,10 @@ def _check_pair(left: np.ndarray, right: np.ndarray) -> None:
         raise ShapeError(f"left/right: expected two (H, W, 3) images of one shape, got {left.shape} and {right.shape}")
 
 
+_SGBM_MODES = {"3way": "STEREO_SGBM_MODE_SGBM_3WAY", "sgbm": "STEREO_SGBM_MODE_SGBM", "hh": "STEREO_SGBM_MODE_HH",
+               "hh4": "STEREO_SGBM_MODE_HH4"}
+
+
 @dataclass(frozen=True)
 class SGBMConfig:
     """Classical stereo settings (OpenCV StereoSGBM)."""
@@ -63,8 +67,18 @@ class SGBMConfig:
     """StereoSGBM uniquenessRatio (%)."""
     max_depth: float = MAX_DEPTH_M
     """Depth beyond this is invalid, m."""
+    mode: str = "3way"
+    """StereoSGBM path set: ``"3way"`` (fast), ``"sgbm"`` (5 directions), ``"hh"`` (8 directions),
+    ``"hh4"`` (4 directions)."""
+    p1: int = 8
+    p2: int = 32
+    """Smoothness penalties per channel and block pixel (OpenCV's suggested 8 and 32)."""
+    speckle_window: int = 100
+    speckle_range: int = 2
 
     def __post_init__(self) -> None:
+        if self.mode not in _SGBM_MODES:
+            raise ConfigError(f"SGBMConfig.mode: unknown {self.mode!r}; choose from {sorted(_SGBM_MODES)}")
         if self.block_size < 1 or self.block_size % 2 == 0:
             raise ConfigError(f"SGBMConfig.block_size: expected a positive odd int, got {self.block_size!r}")
         if not self.min_depth > 0:
@@ -85,12 +99,13 @@ class SGBMDepth:
 
         key = (num_disp, min_disp)
         if key not in self._cache:
-            bs = self.config.block_size
+            c = self.config
+            bs = c.block_size
             self._cache[key] = cv2.StereoSGBM_create(
                 minDisparity=min_disp, numDisparities=num_disp, blockSize=bs,
-                P1=8 * 3 * bs * bs, P2=32 * 3 * bs * bs, disp12MaxDiff=-1,
-                uniquenessRatio=self.config.uniqueness, speckleWindowSize=100, speckleRange=2,
-                preFilterCap=63, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
+                P1=c.p1 * 3 * bs * bs, P2=c.p2 * 3 * bs * bs, disp12MaxDiff=-1,
+                uniquenessRatio=c.uniqueness, speckleWindowSize=c.speckle_window, speckleRange=c.speckle_range,
+                preFilterCap=63, mode=getattr(cv2, _SGBM_MODES[c.mode]),
             )
         return self._cache[key]
 

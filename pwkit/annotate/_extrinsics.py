@@ -5,8 +5,9 @@ Refinement moves every external camera by a small SE(3) correction applied in it
 the episode, the mean L1 gap between the observed stereo depth and the depth of robot surface
 points projected through the current extrinsics. Only robot points that are the front surface
 in a coarse z-buffer count (self-occlusion), only observed depth within the trusted range
-0.3-2.0 m counts, and camera-frames with fewer than ``min_robot_points`` such points are left
-out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
+0.3-2.0 m counts, only depth at pixels with image texture counts when the images are given
+(stereo fills flat-coloured surfaces in from their edges, with a bias), and camera-frames with
+fewer than ``min_robot_points`` such points are left out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
 is 0.10 m or more are rejected, as the release does.
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
@@ -14,6 +15,7 @@ Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,11 +47,12 @@ class RefineConfig:
     """Observed depth range that counts, m."""
     min_robot_points: int = 150
     """Camera-frames with fewer visible robot points with trusted depth are left out."""
-    robot_points: int = 6000
-    """Surface samples on the whole robot."""
-    zbuffer_cell: int = 4
+    robot_points: int = 20000
+    """Surface samples on the whole robot (dense enough that every z-buffer cell on the robot's
+    front holds a front sample, so back-facing samples are told apart)."""
+    zbuffer_cell: int = 3
     """Z-buffer cell size in pixels (robot samples are sparse; a cell collects several)."""
-    zbuffer_tolerance: float = 0.015
+    zbuffer_tolerance: float = 0.005
     """A point is visible when within this distance of its cell's nearest point, m."""
     zbuffer_every: int = 20
     """Recompute visibility every this many steps."""
@@ -73,6 +76,13 @@ class RefineConfig:
     """ICP inlier radius, shrinking geometrically from the first to the second value, m."""
     icp_static_tolerance: float | None = None
     """ICP targets leave out pixels within this of their temporal median depth (static scene), m."""
+    texture_threshold: float | None = 4.0
+    """With ``images``: observed depth counts only where the left image has horizontal texture,
+    the mean absolute horizontal Sobel response over a ``texture_window`` box being above this
+    (grey levels per pixel; the idea of StereoBM's ``textureThreshold``). Stereo matching has no
+    signal on flat-coloured surfaces (a white robot link), where its depth is filled in by the
+    smoothness prior and biases the fit. None: use all depth."""
+    texture_window: int = 5
     reject_loss: float = REJECT_LOSS_M
     """Reject the episode when the final loss is at or above this, m."""
     seed: int = 0
@@ -290,6 +300,16 @@ def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.
     return E
 
 
+def textured(image: np.ndarray, *, threshold: float, window: int = 5) -> np.ndarray:
+    """(H, W) bool: pixels of an RGB ``image`` whose mean absolute horizontal Sobel response over
+    a ``window`` box exceeds ``threshold`` (grey levels / px) - where stereo has a signal."""
+    import cv2
+
+    g = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gx = np.abs(cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3))
+    return cv2.blur(gx, (window, window)) > threshold
+
+
 def refine_extrinsics(
     initial: dict[str, np.ndarray],
     depth: dict[str, np.ndarray],
@@ -297,6 +317,7 @@ def refine_extrinsics(
     q: np.ndarray,
     *,
     config: RefineConfig | None = None,
+    images: dict[str, np.ndarray] | None = None,
 ) -> RefinementResult:
     """Refine the external cameras jointly against robot depth.
 
@@ -306,6 +327,8 @@ def refine_extrinsics(
         K: serial -> (3, 3) intrinsics at (W, H).
         q: (F, 8) joint vectors at those frames.
         config: :class:`RefineConfig`.
+        images: serial -> (F, H, W, 3) uint8 left images at those frames (for
+            ``config.texture_threshold``).
 
     Returns:
         :class:`RefinementResult`.
@@ -319,10 +342,24 @@ def refine_extrinsics(
     prev_threads = torch.get_num_threads()
     torch.set_num_threads(max(1, cfg.threads))
     try:
-        res = _refine(initial, depth, K, q, cfg)
+        raw = depth
+        if images is not None and cfg.texture_threshold is not None:
+            depth = dict(depth)
+            for s_ in initial:
+                if s_ not in images:
+                    raise ConfigError(f"refine_extrinsics: camera {s_!r} lacks images for the texture mask")
+                if images[s_].shape[:3] != depth[s_].shape:
+                    raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
+                m = np.stack([textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window) for im in images[s_]])
+                depth[s_] = np.where(m, depth[s_], 0).astype(np.float32)
+        try:
+            res = _refine(initial, depth, K, q, cfg)
+        except FormatError:
+            if depth is raw:
+                raise
+            depth = raw  # too little texture on the robot: fall back to all depth
+            res = _refine(initial, depth, K, q, cfg)
         if cfg.polish_iterations > 0 and cfg.iterations > 0:
-            import dataclasses
-
             pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
                                      truncation=cfg.polish_truncation, icp_iterations=0)
             res2 = _refine(res.extrinsics, depth, K, q, pc)
@@ -330,6 +367,15 @@ def refine_extrinsics(
             res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
             res2.history = res.history + res2.history[1:]
             res = res2
+        if depth is not raw:
+            # report the release's loss: mean L1 over all trusted robot depth, textured or not
+            ev = dataclasses.replace(cfg, iterations=0, icp_iterations=0)
+            r0 = _refine(initial, raw, K, q, ev)
+            rF = _refine(res.extrinsics, raw, K, q, ev)
+            res.initial_loss, res.final_loss = r0.initial_loss, rF.initial_loss
+            res.per_camera_loss = {s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0]) for s_ in res.per_camera_loss}
+            res.points, res.skipped = rF.points, rF.skipped
+            res.accepted = bool(res.final_loss < cfg.reject_loss)
         return res
     finally:
         torch.set_num_threads(prev_threads)

@@ -176,25 +176,56 @@ def relaxed_workspace_keep(points: np.ndarray, *, bounds_min=WORKSPACE_BOUNDS_MI
 def dbscan_noise(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     """(N,) bool: DBSCAN noise of (N, 3) points, exactly as DBSCAN defines it (a core point has
     at least ``min_points`` points, itself included, within ``eps``; noise is neither core nor
-    within ``eps`` of a core point), computed with k-nearest-neighbour queries instead of full
-    neighbourhoods (cheap for the small ``min_points`` used here)."""
+    within ``eps`` of a core point). See :func:`dbscan_noise_multi` for how it is computed."""
+    return dbscan_noise_multi(points, (eps,), min_points)[0]
+
+
+def dbscan_noise_multi(points: np.ndarray, eps, min_points: int) -> list[np.ndarray]:
+    """DBSCAN noise of (N, 3) points at several radii ``eps`` (a list of (N,) bool, one per radius),
+    exact, computed without full neighbourhoods:
+
+    - a voxel grid of side ``min(eps) / sqrt(3)`` (any two points in one voxel are within every
+      ``eps``): the points of voxels holding at least ``min_points`` points are core at every radius;
+    - the other points get one k-nearest-neighbour query (k = ``min_points``, bounded by the
+      largest radius), shared by all radii;
+    - a non-core point is noise unless a core point lies within ``eps`` (ball query of the few
+      non-core points only).
+    """
     from scipy.spatial import cKDTree
 
     P = np.asarray(points, dtype=np.float64)
+    eps = [float(e) for e in eps]
     n = len(P)
     if n == 0:
-        return np.zeros(0, bool)
+        return [np.zeros(0, bool) for _ in eps]
     if n < min_points:
-        return np.ones(n, bool)
+        return [np.ones(n, bool) for _ in eps]
+    side = min(eps) / np.sqrt(3.0) * (1 - 1e-9)
+    g = np.floor((P - P.min(0)) / side).astype(np.int64)
+    dims = g.max(0) + 1
+    key = (g[:, 0] * dims[1] + g[:, 1]) * dims[2] + g[:, 2]
+    if float(dims[0]) * float(dims[1]) * float(dims[2]) < 2**62:
+        _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:  # far-flung points: exact row-wise voxels
+        _, inv, counts = np.unique(g, axis=0, return_inverse=True, return_counts=True)
+    dense = counts[inv.reshape(-1)] >= min_points
+    kth = np.zeros(n)  # distance to the min_points-th neighbour (itself included); 0 for dense voxels
     tree = cKDTree(P)
-    d, _ = tree.query(P, k=min_points)
-    core = d[:, -1] <= eps
-    noise = ~core
-    if noise.any() and core.any():
-        dc, _ = cKDTree(P[core]).query(P[noise], k=1, distance_upper_bound=eps * (1 + 1e-9))
-        idx = np.nonzero(noise)[0]
-        noise[idx[np.isfinite(dc)]] = False
-    return noise
+    sparse = np.nonzero(~dense)[0]
+    if sparse.size:
+        d, _ = tree.query(P[sparse], k=min_points, distance_upper_bound=max(eps) * (1 + 1e-9))
+        kth[sparse] = d[:, -1] if d.ndim == 2 else d
+    out = []
+    for e in eps:
+        core = kth <= e
+        noise = ~core
+        cand = np.nonzero(noise)[0]
+        if cand.size and core.any():
+            for i, nb in zip(cand, tree.query_ball_point(P[cand], r=e), strict=True):
+                if core[nb].any():
+                    noise[i] = False
+        out.append(noise)
+    return out
 
 
 def dbscan_outliers(flows: np.ndarray, valid: np.ndarray, *, eps=(0.02, 0.05), min_points: int = 5,
@@ -213,8 +244,8 @@ def dbscan_outliers(flows: np.ndarray, valid: np.ndarray, *, eps=(0.02, 0.05), m
             continue
         P = np.asarray(flows[t, idx], dtype=np.float64)
         noise = np.zeros(idx.size, bool)
-        for e in eps:
-            noise |= dbscan_noise(P, float(e), int(min_points))
+        for nz in dbscan_noise_multi(P, eps, int(min_points)):
+            noise |= nz
         count[idx[noise]] += 1
     frames = np.maximum(valid.sum(0), 1)
     return count / frames >= frames_ratio
@@ -227,6 +258,7 @@ __all__ = [
     "WORKSPACE_BOUNDS_MIN_RELAXED",
     "LiftConfig",
     "dbscan_noise",
+    "dbscan_noise_multi",
     "dbscan_outliers",
     "estimate_normals",
     "lift_tracks",

@@ -278,7 +278,8 @@ def annotate_episode(
         if cfg.refine_enabled:
             with tm("extrinsics_refine"):
                 res = refine_extrinsics(init, {s: depth.stack(s, fr) for s in serials},
-                                        {s: ep.cameras[s].K for s in serials}, ep.q[fr], config=cfg.refine)
+                                        {s: ep.cameras[s].K for s in serials}, ep.q[fr], config=cfg.refine,
+                                        images={s: ep.cameras[s].left[fr] for s in serials})
             extr = res.extrinsics
             refine_summary = res.summary()
             accepted = res.accepted
@@ -361,12 +362,10 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
                     yi = np.clip(np.rint(tracks[t, :, 1]).astype(int), 0, H - 1)
                     hit = rmt[yi, xi]
                     vis[t:] &= ~hit[None]
-        with tm("normals"):
-            normals = estimate_normals(pts, E, radius=lc.normal_radius, max_nn=lc.normal_max_nn, valid=dvalid)
         xi0 = np.clip(np.rint(seeds[:, 0]).astype(int), 0, W - 1)
         yi0 = np.clip(np.rint(seeds[:, 1]).astype(int), 0, H - 1)
         colors = cam.left[fidx[0]][yi0, xi0]
-        per_cam[serial] = dict(pts=pts, vis=vis, dv=dvalid, normals=normals, colors=colors, seeds=seeds, E=E)
+        per_cam[serial] = dict(pts=pts, vis=vis, dv=dvalid, colors=colors, seeds=seeds, E=E)
     with tm("cleanup"):
         for d in per_cam.values():
             d["keep"] = relaxed_workspace_keep(d["pts"], bounds_min=lc.workspace_min, bounds_max=lc.workspace_max,
@@ -388,6 +387,10 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
                 out = dbscan_outliers(d["pts"][:, idx], (d["vis"] & d["dv"])[:, idx], eps=lc.dbscan_eps,
                                       min_points=lc.dbscan_min_points, frames_ratio=lc.outlier_frames_ratio)
                 d["keep"][idx[out]] = False
+    with tm("normals"):  # only the kept tracks are written (and the dropped outliers are no neighbours)
+        for d in per_cam.values():
+            d["normals"] = estimate_normals(d["pts"], d["E"], radius=lc.normal_radius, max_nn=lc.normal_max_nn,
+                                            valid=d["dv"] & d["keep"][None])
     for serial, d in per_cam.items():
         cam = ep.cameras[serial]
         k = d["keep"]
