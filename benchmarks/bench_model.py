@@ -3,14 +3,18 @@
 Usage:
     .venv/bin/python benchmarks/bench_model.py [--sizes tiny,small] [--batches 1,16] [--threads 1]
         [--scene-points 12000] [--robot-points 190] [--repeats 3] [--bf16] [--profile]
+    (--sizes tiny,small,base for the base preset too; --skip-baseline for the fast path only)
 
 Input: per sample 12000 scene points (unique 1.5 cm voxels on a table-top layout) plus 11 x 190
 robot points, predictor dim C (tiny 32, small 128), eval mode, fp32, order shuffling off.
 Compared in the same process against a naive path: a Python loop over attention patches (as the
 official CPU stand-in for flash-attn varlen does) and the dense 27-neighbour gather formula for
 the sparse conv. Prints one JSON object per result; compare the ratios, not the absolute times
-(machines here are shared and noisy). Peak memory is the process peak RSS (Linux ru_maxrss) after
-the run and its growth during the timed forwards.
+(machines here are shared and noisy): wall and process-CPU seconds, min and median. Peak memory
+is the whole process's peak RSS during one forward (Linux VmHWM, reset before each call). For the
+small and base presets at batch 1 the result also quotes the official implementation's figures
+on this machine kind (issue #5: small 1.6-1.75 s, 650 MiB; base 5.6 s, 2.15 GiB; PTv3 only, no
+DINOv3 features, 1 thread) and our speedup against them (absolute numbers from another run).
 """
 
 from __future__ import annotations
@@ -64,7 +68,38 @@ def build(size: str):
 
 
 def peak_rss_mib() -> float:
+    """This process's peak RSS since the last :func:`reset_peak_rss` (VmHWM; ru_maxrss elsewhere)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def reset_peak_rss() -> None:
+    """Reset VmHWM to the current RSS (Linux ``clear_refs`` 5); a no-op elsewhere."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        pass
+
+
+#: The official implementation on this machine's CPU (issue #5 / FACTS.md): 1 thread, one sample
+#: of 12000 scene + 11 x 190 robot points, PTv3 only, eval, fp32: seconds per forward, peak RSS.
+REFERENCE = {"small": {"seconds": (1.6, 1.75), "peak_rss_mib": 650.0},
+             "base": {"seconds": (5.6, 5.6), "peak_rss_mib": 2.15 * 1024}}
+
+
+def timed(fn) -> tuple[float, float, float]:
+    """(wall s, process CPU s, peak RSS MiB) of one call."""
+    reset_peak_rss()
+    t0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - t0, time.process_time() - c0, peak_rss_mib()
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -98,30 +133,37 @@ def main(argv: list[str] | None = None) -> None:
                 finally:
                     ptv3._REFERENCE_PATH.update(attention=False, conv=False)
 
-            rss0 = peak_rss_mib()
             out = run()  # warm-up
-            times, base_times = [], []
             ref_out = None if args.skip_baseline else run_naive()
+            fast, naive = [], []
             for _ in range(args.repeats):  # interleaved, so load changes hit both paths alike
-                t0 = time.perf_counter()
-                run()
-                times.append(time.perf_counter() - t0)
+                fast.append(timed(run))
                 if not args.skip_baseline:
-                    t0 = time.perf_counter()
-                    run_naive()
-                    base_times.append(time.perf_counter() - t0)
-            rss1 = peak_rss_mib()
-            med = float(np.median(times))
+                    naive.append(timed(run_naive))
+            wall = [t[0] for t in fast]
+            cpu = [t[1] for t in fast]
+            med = float(np.median(wall))
             result = {"bench": "ptv3_forward_cpu", "size": size, "batch": batch, "threads": args.threads,
                       "points": int(data["coord"].shape[0]), "median_s": round(med, 4),
-                      "min_s": round(min(times), 4), "peak_rss_mib": round(rss1, 1),
-                      "peak_rss_growth_mib": round(rss1 - rss0, 1)}
+                      "min_s": round(min(wall), 4), "cpu_median_s": round(float(np.median(cpu)), 4),
+                      "cpu_min_s": round(min(cpu), 4), "per_sample_min_s": round(min(wall) / batch, 4),
+                      "peak_rss_mib": round(max(t[2] for t in fast), 1)}
             if not args.skip_baseline:
-                bmed = float(np.median(base_times))
+                bwall = [t[0] for t in naive]
+                bmed = float(np.median(bwall))
                 result.update(baseline="naive: per-patch loop attention, dense 27-neighbour gather conv",
-                              baseline_median_s=round(bmed, 4), speedup=round(bmed / med, 2),
-                              speedup_min=round(min(base_times) / min(times), 2),
+                              baseline_median_s=round(bmed, 4), baseline_min_s=round(min(bwall), 4),
+                              baseline_peak_rss_mib=round(max(t[2] for t in naive), 1),
+                              speedup=round(bmed / med, 2), speedup_min=round(min(bwall) / min(wall), 2),
                               max_abs_diff_vs_baseline=float((out - ref_out).abs().max()))
+            ref = REFERENCE.get(size)
+            if ref is not None and batch == 1 and args.threads == 1 and args.scene_points == 12000 \
+                    and args.robot_points == 190:
+                lo, hi = ref["seconds"]
+                result.update(reference_s=[lo, hi], reference_peak_rss_mib=ref["peak_rss_mib"],
+                              speedup_vs_reference=[round(lo / min(wall), 2), round(hi / min(wall), 2)],
+                              reference_note="official implementation, measured on this machine kind "
+                                             "at another time (absolute, not same-process)")
             print(json.dumps(result), flush=True)
             if args.bf16:
                 def run_bf16(run=run):
@@ -131,12 +173,8 @@ def main(argv: list[str] | None = None) -> None:
                 out16 = run_bf16()
                 t32, t16 = [], []
                 for _ in range(args.repeats):
-                    t0 = time.perf_counter()
-                    run()
-                    t32.append(time.perf_counter() - t0)
-                    t0 = time.perf_counter()
-                    run_bf16()
-                    t16.append(time.perf_counter() - t0)
+                    t32.append(timed(run)[0])
+                    t16.append(timed(run_bf16)[0])
                 print(json.dumps({"bench": "ptv3_forward_cpu_bf16_autocast", "size": size, "batch": batch,
                                   "threads": args.threads, "median_s": round(float(np.median(t16)), 4),
                                   "fp32_median_s": round(float(np.median(t32)), 4),

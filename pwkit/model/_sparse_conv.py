@@ -132,7 +132,7 @@ def submanifold_conv3d(
         # no per-offset allocations), both directions of an offset in one scatter-add
         out = feat @ w[:, _CENTRE].t() if bias is None else torch.addmm(bias, feat, w[:, _CENTRE].t())
         # pieces of at most ``piece`` pairs keep the buffers cache-sized on large batches
-        piece = max(1024, _PIECE_ELEMENTS // max(c_in, c_out))
+        piece = max(1, _PIECE_ELEMENTS // max(c_in, c_out))
         rows = 2 * min(piece, max((j.numel() for j, _ in rulebook.pairs.values()), default=0))
         gbuf = feat.new_empty(rows, c_in)
         pbuf = feat.new_empty(rows, c_out)

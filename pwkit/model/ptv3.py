@@ -216,15 +216,29 @@ class SerializedAttention(nn.Module):
         seq, slot, key_mask = stage.patches(self.patch_size)
         order = stage.order[self.order_index]
         p, k = seq.shape
-        # gather the C-wide input into patch layout, then project (3x less gather traffic than
-        # gathering the 3C-wide qkv; the extra rows of padded tail slots cost a few % of a GEMM)
-        qkv = self.qkv(feat[order[seq]]).view(p, k, 3, h, c // h).permute(2, 0, 3, 1, 4)  # (3, P, H, K, D)
-        q, kk, v = qkv.unbind(0)
-        out = F.scaled_dot_product_attention(
-            q, kk, v, attn_mask=key_mask, dropout_p=self.attn_drop if self.training else 0.0,
-            scale=self.scale,
-        )  # (P, H, K, D)
-        out = out.transpose(1, 2).reshape(p * k, c)
+        idx = order[seq]
+        # all patches in one SDPA call; only in inference and when the (P, K, 3C) qkv would be
+        # large (big batches), in groups of patches that keep it a few tens of MB
+        group = p
+        if not (torch.is_grad_enabled() and feat.requires_grad):
+            group = max(1, min(p, ATTN_CHUNK_ELEMENTS // (k * 3 * c)))
+        out = None
+        for s in range(0, p, group):
+            e = min(p, s + group)
+            # gather the C-wide input into patch layout, then project (3x less gather traffic
+            # than gathering the 3C-wide qkv; padded tail slots cost a few % of a GEMM)
+            qkv = self.qkv(feat[idx[s:e]]).view(e - s, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
+            q, kk, v = qkv.unbind(0)  # (P, H, K, D) each
+            o = F.scaled_dot_product_attention(
+                q, kk, v, attn_mask=None if key_mask is None else key_mask[s:e],
+                dropout_p=self.attn_drop if self.training else 0.0, scale=self.scale,
+            ).transpose(1, 2).reshape((e - s) * k, c)
+            if group == p:
+                out = o
+            else:
+                if out is None:
+                    out = o.new_empty(p * k, c)
+                out[s * k : e * k] = o
         out = out[slot[stage.inverse[self.order_index]]]
         return self.proj_drop(self.proj(out))
 
@@ -321,6 +335,9 @@ class Block(nn.Module):
             feat = self.norm2(feat)
         return feat
 
+
+#: Largest (P, K, 3C) qkv of one SDPA call in inference (more patches go in groups).
+ATTN_CHUNK_ELEMENTS = 1 << 24
 
 #: Rows per chunk of the row-wise block parts in inference (keeps the 4C-wide MLP hidden
 #: activations cache-sized instead of materialising (N, 4C) at once).

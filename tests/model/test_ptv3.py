@@ -162,3 +162,25 @@ def test_varlen_layout_with_a_stand_in_kernel(tiny, monkeypatch):
     ref_s = tiny["structure"]["enc0"]
     assert torch.equal(pad, ref_s["pad"]) and torch.equal(unpad, ref_s["unpad"])
     assert torch.equal(cu.long(), ref_s["cu_seqlens"])
+
+
+def test_inference_chunking_keeps_parity(tiny, monkeypatch):
+    """Row chunks, grouped attention patches and pieced conv buffers (the large-batch inference
+    paths) give the golden output; forced small here so the tiny input exercises them."""
+    from pwkit.model import _sparse_conv, ptv3
+
+    monkeypatch.setattr(ptv3, "ROW_CHUNK", 7)
+    monkeypatch.setattr(ptv3, "ATTN_CHUNK_ELEMENTS", 1)  # one patch per SDPA call
+    monkeypatch.setattr(_sparse_conv, "_PIECE_ELEMENTS", 4096)  # pieces of 32-128 pairs
+    v = tiny["variants"]["observability_init"]
+    model = PointTransformerV3(**tiny["config"]).eval()
+    model.load_state_dict(v["state_dict"])
+    with torch.no_grad():
+        out = model(tiny["input"]).feat
+    assert_close(out, v["output_feat"], 1e-4, "chunked inference")
+    p = tiny["spconv_probe"]["unique_voxels"]
+    rb = Rulebook(p["indices_bxyz"])
+    monkeypatch.setattr(_sparse_conv, "_PIECE_ELEMENTS", 0)  # one pair per piece
+    with torch.no_grad():
+        pieced = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
+    assert_close(pieced, p["output"], 1e-5, "pieced conv")
