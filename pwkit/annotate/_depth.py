@@ -59,8 +59,9 @@ class SGBMConfig:
 
     min_depth: float = TRUSTED_DEPTH_M[0]
     """Nearest depth to search, m; sets the number of disparities."""
-    block_size: int = 5
-    """Matching block size (odd)."""
+    block_size: int = 3
+    """Matching block size (odd). Small blocks fatten foreground edges less (thin gripper parts,
+    object borders); the semi-global smoothness term, not the block, fills flat regions."""
     lr_tolerance: float = 1.0
     """Left-right consistency: max |d_left(x) - d_right(x - d_left(x))| in px (<= 0 turns it off)."""
     uniqueness: int = 5

@@ -16,6 +16,7 @@ from pwkit.annotate import (
 from pwkit.annotate._clips import clip_starts
 from pwkit.annotate._lift import (
     dbscan_noise,
+    dbscan_noise_multi,
     dbscan_outliers,
     estimate_normals,
     lift_tracks,
@@ -187,6 +188,27 @@ def test_dbscan_noise_matches_definition_and_outlier_ratio():
     valid[:, -1] = False
     valid[0, -1] = True
     assert dbscan_outliers(flows, valid)[-1]
+
+
+def _dbscan_noise_brute(P, eps, min_points):
+    d = np.linalg.norm(P[:, None] - P[None], axis=-1)
+    core = (d <= eps).sum(1) >= min_points
+    reach = ((d <= eps) & core[None]).any(1)
+    return ~core & ~reach
+
+
+def test_dbscan_noise_multi_is_exact():
+    """The voxel shortcut and the shared k-NN query give DBSCAN's noise exactly, at every radius:
+    dense blobs (whole voxels core), a sparse shell (border points), lone points and duplicates."""
+    rng = np.random.default_rng(1)
+    P = np.concatenate([rng.normal(0, 0.004, (300, 3)), rng.uniform(-0.2, 0.2, (400, 3)),
+                        rng.uniform(1.0, 1.1, (5, 3)), np.zeros((4, 3)) + 2.0])
+    for eps in [(0.02, 0.05), (0.01,), (0.05, 0.02, 0.1)]:
+        got = dbscan_noise_multi(P, eps, 5)
+        for e, g in zip(eps, got, strict=True):
+            assert np.array_equal(g, _dbscan_noise_brute(P, e, 5)), e
+    assert np.array_equal(dbscan_noise(P, 0.03, 4), _dbscan_noise_brute(P, 0.03, 4))
+    assert dbscan_noise_multi(P[:3], (0.02,), 5)[0].all() and dbscan_noise_multi(P[:0], (0.02,), 5)[0].size == 0
 
 
 def test_metrics_on_consistent_views():

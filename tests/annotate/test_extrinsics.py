@@ -14,7 +14,7 @@ from pwkit.annotate import (
     refine_extrinsics,
 )
 from pwkit.annotate._extrinsics import decode_vggt_pose_encoding, robot_points_world
-from pwkit.errors import FormatError
+from pwkit.errors import FormatError, ShapeError
 
 from .conftest import look_at
 
@@ -88,6 +88,36 @@ def test_refinement_rejects_and_reports(scene):
     with pytest.raises(FormatError, match="robot points"):
         refine_extrinsics(far, {s: np.zeros_like(d) for s, d in depth.items()}, {"a": K, "b": K}, q,
                           config=RefineConfig(iterations=1, robot_points=500))
+
+
+def test_texture_mask_and_textured_refinement(scene):
+    from pwkit.annotate._extrinsics import textured
+
+    from .conftest import _texture
+
+    flat = np.full((H, W, 3), 200, np.uint8)
+    tex = _texture(np.random.default_rng(0), H, W)
+    assert not textured(flat, threshold=4.0).any() and textured(tex, threshold=4.0).mean() > 0.9
+    q, truth, depth = scene
+    rng = np.random.default_rng(0)
+    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
+    cfg = RefineConfig(robot_points=4000, min_robot_points=50, iterations=60, polish_iterations=0)
+    plain = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg)
+    # textured images: every depth pixel counts, the same result
+    imgs = {s: np.stack([tex] * len(q)) for s in truth}
+    same = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=imgs)
+    for s in truth:
+        assert np.allclose(same.extrinsics[s], plain.extrinsics[s], atol=1e-6)
+    # flat images leave no depth to trust: it falls back to all depth; the reported losses are
+    # always the release's (all trusted depth)
+    flat_imgs = {s: np.stack([flat] * len(q)) for s in truth}
+    fb = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=flat_imgs)
+    assert np.isclose(fb.final_loss, plain.final_loss) and np.isclose(fb.initial_loss, plain.initial_loss)
+    half = {s: np.stack([np.concatenate([tex[:, : W // 2], flat[:, W // 2 :]], 1)] * len(q)) for s in truth}
+    hm = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=half)
+    assert np.isclose(hm.initial_loss, plain.initial_loss)
+    with pytest.raises(ShapeError, match="images"):
+        refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images={s: im[:, :10] for s, im in imgs.items()})
 
 
 def test_vggt_pose_encoding_decodes():
