@@ -37,6 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--execute-steps", type=int, default=10, help="planned steps executed per plan")
     p.add_argument("--threads", type=int, default=None, help="torch / MuJoCo rollout threads")
     p.add_argument("--device", default="cpu", help="torch device of the world model")
+    p.add_argument("--workers", type=int, default=1,
+                   help="episodes run in parallel processes, each with its own model and simulator "
+                        "(use one per CPU core with --threads 1)")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -71,37 +74,66 @@ def load_model(spec: str, *, device: str = "cpu"):
     return WorldModel.from_checkpoint(spec, device=device)
 
 
+_WORKER: dict = {}
+
+
+def _worker_init(model: str, device: str, threads: int | None) -> None:
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+    _WORKER["dyn"] = load_model(model, device=device)
+
+
+def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:
+    from pwkit.plan._tasks import make_task, run_episode
+
+    r = run_episode(make_task(name, seed), model=_WORKER["dyn"], config=cfg, max_plans=max_plans,
+                    execute_steps=execute_steps, nthread=threads)
+    return r.to_json()
+
+
 def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
                    iterations: int | None = None, max_plans: int = 4, execute_steps: int = 10,
-                   threads: int | None = None, device: str = "cpu", log=print) -> dict:  # fmt: skip
-    """Run every (task, seed) episode and summarise; see the module docstring."""
+                   threads: int | None = None, device: str = "cpu", workers: int = 1, log=print) -> dict:  # fmt: skip
+    """Run every (task, seed) episode and summarise; see the module docstring.
+
+    ``workers > 1`` runs episodes in that many spawned processes (results keep the task/seed order).
+    """
     import dataclasses
 
     import numpy as np
 
     from pwkit.plan import MPPIConfig
-    from pwkit.plan._tasks import TASKS, make_task, run_episode
+    from pwkit.plan._tasks import TASKS
 
     for t in tasks:
         if t not in TASKS:
             raise ConfigError(f"--tasks: unknown task {t!r}; choose from {list(TASKS)}")
-    if threads:
-        import torch
-
-        torch.set_num_threads(int(threads))
-    dyn = load_model(model, device=device)
+    if workers < 1:
+        raise ConfigError(f"--workers: expected >= 1, got {workers!r}")
     cfg = MPPIConfig()
     over = {k: v for k, v in (("num_samples", samples), ("num_iterations", iterations)) if v is not None}
     cfg = dataclasses.replace(cfg, **over)
+    jobs = [(name, seed) for name in tasks for seed in seeds]
     episodes = []
     t_all = time.perf_counter()
-    for name in tasks:
-        for seed in seeds:
-            task = make_task(name, seed)
-            r = run_episode(task, model=dyn, config=cfg, max_plans=max_plans, execute_steps=execute_steps,
-                            nthread=threads)  # fmt: skip
-            episodes.append(r.to_json())
+    if workers == 1:
+        _worker_init(model, device, threads)
+        for name, seed in jobs:
+            episodes.append(_run_one(name, seed, cfg, max_plans, execute_steps, threads))
             log(json.dumps(episodes[-1]))
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
+                                 initargs=(model, device, threads)) as pool:
+            futures = [pool.submit(_run_one, name, seed, cfg, max_plans, execute_steps, threads)
+                       for name, seed in jobs]
+            for f in futures:
+                episodes.append(f.result())
+                log(json.dumps(episodes[-1]))
     per_task = {}
     for name in tasks:
         eps = [e for e in episodes if e["task"] == name]
@@ -115,7 +147,8 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
     return {
         "model": model,
         "config": {"num_samples": cfg.num_samples, "num_iterations": cfg.num_iterations, "horizon": cfg.horizon,
-                   "max_plans": max_plans, "execute_steps": execute_steps, "threads": threads},
+                   "max_plans": max_plans, "execute_steps": execute_steps, "threads": threads,
+                   "workers": workers},
         "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else 0.0,
         "tasks": per_task,
         "episodes": episodes,
@@ -130,7 +163,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
-                         device=args.device)  # fmt: skip
+                         device=args.device, workers=args.workers)  # fmt: skip
     tmp = f"{args.json_out}.tmp"
     os.makedirs(os.path.dirname(os.path.abspath(args.json_out)), exist_ok=True)
     with open(tmp, "w") as f:

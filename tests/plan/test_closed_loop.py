@@ -137,6 +137,18 @@ def test_bench_plan_cli_writes_results(tmp_path):
 
 
 @pytest.mark.slow
+def test_bench_plan_workers_match_a_single_process(tmp_path):
+    from pwkit.cli.bench import run_plan_bench
+
+    kw = dict(samples=4, iterations=1, max_plans=1, threads=1, log=lambda _: None)
+    one = run_plan_bench("oracle", ["push"], [0, 1], workers=1, **kw)
+    two = run_plan_bench("oracle", ["push"], [0, 1], workers=2, **kw)
+    assert [e["seed"] for e in two["episodes"]] == [0, 1] and two["config"]["workers"] == 2
+    for a, b in zip(one["episodes"], two["episodes"], strict=True):  # seeded: same outcome in either process
+        assert a["final_distance"] == pytest.approx(b["final_distance"], abs=1e-6)
+
+
+@pytest.mark.slow
 def test_world_model_adapter_batches_candidates(ik, q_home):
     """A randomly initialised tiny PointWorld behind the Dynamics interface (wiring, not quality)."""
     import dataclasses
