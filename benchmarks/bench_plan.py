@@ -2,14 +2,16 @@
 
 Usage:
     .venv/bin/python benchmarks/bench_plan.py [--batches 16,64,256] [--iterations 2]
-        [--dynamics toy,tiny,oracle] [--threads 2]
+        [--dynamics toy,tiny,oracle] [--threads 2] [--checkpoint CKPT]
 
 For each dynamics and batch size, runs ``--iterations`` MPPI iterations (30-step horizon, three
 10-step chunks, one batched dynamics call per chunk) and reports the median time per iteration,
 the projected time of a full plan (20 iterations plus the final nominal rollout) and the ratio
 to the smallest batch of the same dynamics, measured in the same run. Dynamics: ``toy`` (points
 follow the gripper), ``tiny`` (a randomly initialised tiny PointWorld on 2048 scene points from
-the simulator's cameras; slow on CPU) and ``oracle`` (pwkit.sim through ``mujoco.rollout``).
+the simulator's cameras, or the model of ``--checkpoint``, e.g. the shipped
+data/samples/checkpoints/tiny-droid-sim/model-best.pt, on as many points as it was trained
+with; slow on CPU) and ``oracle`` (pwkit.sim through ``mujoco.rollout``).
 Prints one JSON object per result.
 """
 
@@ -23,7 +25,7 @@ import numpy as np
 import torch
 
 
-def _scene(kind: str, ik):
+def _scene(kind: str, ik, checkpoint: str | None = None):
     """(dynamics factory, points, q0, goal) for one kind."""
     from pwkit.plan import FollowGripperDynamics, PointGoal
     from pwkit.robot import PANDA_HOME
@@ -48,7 +50,7 @@ def _scene(kind: str, ik):
         return (lambda: SimDynamics(env, pts, ids)), pts, q0, goal_for(task, env, pts, ids)
     from pwkit.cli.bench import load_model
 
-    wm = load_model("random-tiny")
+    wm = load_model(checkpoint or "random-tiny")
     dyn = WorldModelDynamics(wm, [{k: c[k] for k in ("rgb", "depth", "intrinsic", "extrinsic")} for c in cams])
     p = dyn.points.numpy()
     return (lambda: dyn), p, q0, goal_for(task, env, p, label_points(p, cams))
@@ -60,6 +62,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--iterations", type=int, default=2)
     p.add_argument("--dynamics", default="toy")
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--checkpoint", default=None, help="model of the 'tiny' dynamics (default: random weights)")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -68,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     ik = IKSolver()
     batches = [int(b) for b in args.batches.split(",")]
     for kind in args.dynamics.split(","):
-        make, pts, q0, goal = _scene(kind, ik)
+        make, pts, q0, goal = _scene(kind, ik, args.checkpoint)
         base = None
         for b in batches:
             cfg = MPPIConfig(num_samples=b, num_iterations=args.iterations)
@@ -80,7 +83,7 @@ def main(argv: list[str] | None = None) -> None:
             final = total - sum(h["seconds"] for h in res.history)
             base = base or per_it
             print(json.dumps({
-                "benchmark": "plan", "dynamics": kind, "batch": b, "points": int(len(pts)), "horizon": cfg.horizon,
+                "benchmark": "plan", "dynamics": kind if kind != "tiny" or not args.checkpoint else f"tiny:{args.checkpoint}", "batch": b, "points": int(len(pts)), "horizon": cfg.horizon,
                 "seconds_per_iteration": per_it, "seconds_per_plan_projected": 20 * per_it + final,
                 "ratio_to_smallest_batch": per_it / base, "threads": torch.get_num_threads(),
             }), flush=True)  # fmt: skip
