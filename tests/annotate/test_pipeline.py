@@ -130,3 +130,5 @@ def test_sample_episode_end_to_end(sample_episode, tmp_path):
     t = r.metrics["truth"]
     assert t["depth_abs_rel"] < 0.05
     assert r.metrics["robot_depth_l1_m"] < r.metrics["robot_depth_l1_initial_m"]
+    # the target for the metadata's 3 cm / 3 degree calibration error (measured 0.6 cm / 0.5 deg)
+    assert t["extrinsic_translation_m_max"] < 0.01 and t["extrinsic_rotation_deg_max"] < 1.0, t["extrinsics"]
