@@ -10,7 +10,7 @@ the projected time of a full plan (20 iterations plus the final nominal rollout)
 to the smallest batch of the same dynamics, measured in the same run. Dynamics: ``toy`` (points
 follow the gripper), ``tiny`` (a randomly initialised tiny PointWorld on 2048 scene points from
 the simulator's cameras, or the model of ``--checkpoint``, e.g. the shipped
-data/samples/checkpoints/tiny-droid-sim/model-best.pt, on as many points as it was trained
+data/samples/checkpoints/tiny-droid-sim/model-last.pt, on as many points as it was trained
 with; slow on CPU) and ``oracle`` (pwkit.sim through ``mujoco.rollout``).
 Prints one JSON object per result.
 """

@@ -3,7 +3,7 @@
 Usage::
 
     pwkit bench plan --model oracle --tasks push,push_cylinder,close_drawer --seeds 0-9 --json out.json
-    pwkit bench plan --model data/samples/checkpoints/tiny-droid-sim/model-best.pt --tasks push --seeds 0-19 --json m.json
+    pwkit bench plan --model data/samples/checkpoints/tiny-droid-sim/model-last.pt --tasks push --seeds 0-19 --json m.json
 
 ``--model`` is ``oracle`` (the simulator itself as dynamics), ``random-tiny`` (a randomly
 initialised tiny PointWorld, for wiring checks) or a checkpoint path. The JSON holds one entry

@@ -1,7 +1,7 @@
 """``pwkit eval``: evaluate a checkpoint on a split; write metrics.json with the official keys.
 
 Usage:
-    pwkit eval --checkpoint data/samples/checkpoints/tiny-droid-sim/model-best.pt --data data/samples/wds --split test --out runs/eval
+    pwkit eval --checkpoint data/samples/checkpoints/tiny-droid-sim/model-last.pt --data data/samples/wds --split test --out runs/eval
 
 metrics.json holds ``full_eval/<split>/<metric>`` (the release's names, e.g.
 ``full_eval/test/l2_moved/mean``) and the same metrics for two baselines on the same clips:
