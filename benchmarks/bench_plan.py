@@ -51,7 +51,8 @@ def _scene(kind: str, ik, checkpoint: str | None = None):
     from pwkit.cli.bench import load_model
 
     wm = load_model(checkpoint or "random-tiny")
-    dyn = WorldModelDynamics(wm, [{k: c[k] for k in ("rgb", "depth", "intrinsic", "extrinsic")} for c in cams])
+    dyn = WorldModelDynamics(wm, [{k: c[k] for k in ("rgb", "depth", "intrinsic", "extrinsic")} for c in cams],
+                             keep_near=pts[ids == env.info.object_bodies[task.target]])
     p = dyn.points.numpy()
     return (lambda: dyn), p, q0, goal_for(task, env, p, label_points(p, cams))
 

@@ -85,8 +85,13 @@ def backproject(camera: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor, 
 
 
 def scene_from_cameras(cameras: Sequence[Mapping[str, Any]], *, grid_size: float = 0.015,
-                       max_points: int = 12000, seed: int = 0) -> SceneSet:
-    """Fuse RGB-D cameras into one voxel-downsampled scene point set (world frame)."""
+                       max_points: int = 12000, seed: int = 0, keep_near=None) -> SceneSet:
+    """Fuse RGB-D cameras into one voxel-downsampled scene point set (world frame).
+
+    Above ``max_points`` a random subset is kept, except that voxel points within ``grid_size``
+    of any of the (K, 3) world points ``keep_near`` (e.g. the points a user clicked on the
+    object to move) are always kept, so a small object cannot drop out of the set.
+    """
     if not cameras:
         raise ShapeError("observation: expected at least one camera")
     pts, cols, nrms, cams = [], [], [], []
@@ -105,9 +110,16 @@ def scene_from_cameras(cameras: Sequence[Mapping[str, Any]], *, grid_size: float
         raise ShapeError("observation: no valid depth in any camera")
     keep = voxel_first(p, grid_size)
     if keep.numel() > max_points:
+        must = torch.zeros(keep.numel(), dtype=torch.bool)
+        if keep_near is not None and len(keep_near):
+            q = torch.as_tensor(np.asarray(keep_near, np.float32)).reshape(-1, 3)
+            for i in range(0, keep.numel(), 4096):  # chunks bound the distance matrix
+                must[i:i + 4096] = (torch.cdist(p[keep[i:i + 4096]].float(), q) <= grid_size).any(1)
         rng = np.random.default_rng(seed)
-        sel = np.sort(rng.choice(keep.numel(), size=max_points, replace=False))
-        keep = keep[torch.from_numpy(sel)]
+        must_idx = torch.nonzero(must).flatten().numpy()[:max_points]
+        rest = torch.nonzero(~must).flatten().numpy()
+        extra = rng.choice(rest, size=max_points - len(must_idx), replace=False)
+        keep = keep[torch.from_numpy(np.sort(np.concatenate([must_idx, extra])))]
     return SceneSet(p[keep], c[keep], n[keep], cams)
 
 

@@ -117,8 +117,11 @@ class WorldModel:
         return self._samples
 
     # ------------------------------------------------------------------ observation
-    def scene_from_observation(self, observation: Any) -> SceneSet:
-        """Cameras (a list of dicts) or a prepared sample -> the scene point set (world frame)."""
+    def scene_from_observation(self, observation: Any, *, keep_near=None) -> SceneSet:
+        """Cameras (a list of dicts) or a prepared sample -> the scene point set (world frame).
+
+        ``keep_near`` (K, 3): world points whose neighbourhood survives the point cap (cameras only).
+        """
         if isinstance(observation, SceneSet):
             return observation
         if isinstance(observation, Mapping) and "scene_flows" in observation:
@@ -127,7 +130,7 @@ class WorldModel:
             observation = [observation]
         if isinstance(observation, Sequence):
             return scene_from_cameras(observation, grid_size=self.grid_size,
-                                      max_points=self.max_scene_points, seed=self.seed)
+                                      max_points=self.max_scene_points, seed=self.seed, keep_near=keep_near)
         raise ShapeError("observation: expected camera dicts (rgb, depth, intrinsic, extrinsic) or a "
                          f"prepared sample with 'scene_flows'; got {type(observation).__name__}")
 

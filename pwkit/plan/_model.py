@@ -25,13 +25,15 @@ class WorldModelDynamics(Dynamics):
         observation: what ``model.predict`` accepts as an observation (camera dicts with ``rgb``,
             ``depth``, ``intrinsic``, ``extrinsic``, a prepared sample, or a ``SceneSet``).
         max_batch: candidates per model call (default: all of them).
+        keep_near: (K, 3) world points (the clicked object points) whose neighbourhood the
+            model's point set keeps when the scene is capped to the model's point budget.
     """
 
     chunk_steps = 10
 
-    def __init__(self, model, observation: Any, *, max_batch: int | None = None) -> None:
+    def __init__(self, model, observation: Any, *, max_batch: int | None = None, keep_near=None) -> None:
         self.model = model
-        self.scene = model.scene_from_observation(observation)
+        self.scene = model.scene_from_observation(observation, keep_near=keep_near)
         self.max_batch = max_batch
 
     @property

@@ -278,8 +278,9 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             if model == "oracle":
                 dyn = SimDynamics(env, pts, ids, step_frames=step_frames, nthread=nthread)
             else:
+                clicked = pts[ids == env.info.object_bodies[task.target]]  # the user's clicks
                 dyn = WorldModelDynamics(model, [{kk: c[kk] for kk in ("rgb", "depth", "intrinsic", "extrinsic")}
-                                                 for c in cams])  # fmt: skip
+                                                 for c in cams], keep_near=clicked)  # fmt: skip
                 pts = dyn.points.numpy()
                 ids = label_points(pts, cams)
             goal = goal_for(task, env, pts, ids)
