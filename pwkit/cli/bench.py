@@ -88,8 +88,13 @@ def _worker_init(model: str, device: str, threads: int | None) -> None:
 def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:
     from pwkit.plan._tasks import make_task, run_episode
 
-    r = run_episode(make_task(name, seed), model=_WORKER["dyn"], config=cfg, max_plans=max_plans,
-                    execute_steps=execute_steps, nthread=threads)
+    try:
+        r = run_episode(make_task(name, seed), model=_WORKER["dyn"], config=cfg, max_plans=max_plans,
+                        execute_steps=execute_steps, nthread=threads)
+    except Exception as e:  # one broken episode is recorded as a failure and the rest still run
+        return {"task": name, "seed": seed, "success": False, "final_distance": None, "initial_distance": None,
+                "plans": 0, "steps": 0, "plan_seconds_mean": None, "plan_seconds": [],
+                "error": f"{type(e).__name__}: {e}"}
     return r.to_json()
 
 
@@ -140,9 +145,11 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
         per_task[name] = {
             "episodes": len(eps),
             "success_rate": float(np.mean([e["success"] for e in eps])),
-            "final_distance_mean": float(np.mean([e["final_distance"] for e in eps])),
-            "final_distance_median": float(np.median([e["final_distance"] for e in eps])),
-            "plan_seconds_mean": float(np.mean([s for e in eps for s in e["plan_seconds"]])),
+            "errors": sum("error" in e for e in eps),
+            "final_distance_mean": float(np.mean(dists)) if (dists := [e["final_distance"] for e in eps
+                                                                       if e["final_distance"] is not None]) else None,
+            "final_distance_median": float(np.median(dists)) if dists else None,
+            "plan_seconds_mean": float(np.mean(secs)) if (secs := [s for e in eps for s in e["plan_seconds"]]) else None,
         }
     return {
         "model": model,

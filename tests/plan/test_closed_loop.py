@@ -148,6 +148,24 @@ def test_bench_plan_workers_match_a_single_process(tmp_path):
         assert a["final_distance"] == pytest.approx(b["final_distance"], abs=1e-6)
 
 
+def test_bench_plan_records_a_failing_episode_and_goes_on(monkeypatch):
+    import pwkit.plan._tasks as tasks
+    from pwkit.cli.bench import run_plan_bench
+
+    real = tasks.run_episode
+
+    def flaky(task, **kw):
+        if task.seed == 0:
+            raise ConfigError("no visible point of 'target'")
+        return real(task, **kw)
+
+    monkeypatch.setattr(tasks, "run_episode", flaky)
+    res = run_plan_bench("oracle", ["push"], [0, 1], samples=4, iterations=1, max_plans=1, threads=1, log=lambda _: None)
+    assert "no visible point" in res["episodes"][0]["error"] and not res["episodes"][0]["success"]
+    assert "error" not in res["episodes"][1] and res["tasks"]["push"]["errors"] == 1
+    assert res["tasks"]["push"]["final_distance_mean"] == pytest.approx(res["episodes"][1]["final_distance"])
+
+
 @pytest.mark.slow
 def test_world_model_adapter_batches_candidates(ik, q_home):
     """A randomly initialised tiny PointWorld behind the Dynamics interface (wiring, not quality)."""
