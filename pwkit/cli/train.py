@@ -80,9 +80,9 @@ def run(args: argparse.Namespace) -> int:
     from pwkit.train import ddp
     from pwkit.train.data import WdsBatches
     from pwkit.train.evaluate import evaluate
+    from pwkit.train.losses import LossConfig
     from pwkit.train.presets import get_preset, make_model
     from pwkit.train.trainer import TrainConfig, Trainer
-    from pwkit.train.losses import LossConfig
 
     if args.threads:
         torch.set_num_threads(args.threads)

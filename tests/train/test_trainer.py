@@ -195,7 +195,7 @@ def test_cosine_schedule_warms_up_decays_and_is_applied():
     tr = Trainer(TinyWorldModel(), _cfg(lr=1e-3, max_steps=110, lr_schedule="cosine", warmup_steps=10, min_lr_ratio=0.1))
     lrs = [tr.lr_at(s) for s in range(110)]
     assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)  # linear warm-up
-    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:]))  # then monotone decay
+    assert all(a >= b for a, b in zip(lrs[9:-1], lrs[10:], strict=True))  # then monotone decay
     assert lrs[60] == pytest.approx(1e-3 * (0.1 + 0.9 * 0.5))  # half-way down the cosine
     assert tr.lr_at(110) == pytest.approx(1e-4) and tr.lr_at(500) == pytest.approx(1e-4)
     tr.train_step(make_batch())
