@@ -283,8 +283,12 @@ def model_contract_for(model, **overrides: Any) -> dict[str, Any]:
 def save(path: str | os.PathLike, model, *, optimizer: torch.optim.Optimizer | Mapping | None = None,
          args: argparse.Namespace | Mapping[str, Any] | None = None, exp_name: str = "pwkit",
          wandb_id: str | None = None, batch_count: int = 0, epoch_count: int = 0, sample_count: int = 0,
-         model_contract: Mapping[str, Any] | None = None) -> Path:
+         model_contract: Mapping[str, Any] | None = None, param_dtype: torch.dtype | None = None) -> Path:
     """Write ``model`` in the official checkpoint format (loadable by the release's trainer).
+
+    ``param_dtype`` (e.g. ``torch.bfloat16``) stores the floating-point parameters in that dtype
+    (buffers such as the norm statistics stay as they are); loading casts them back to the
+    model's dtype. Halves a file that has to stay small, at the cost of rounding the weights.
 
     Without an optimizer, a fresh AdamW state (lr 1e-4, weight decay 0.01, over the trainable
     parameters in ``model.parameters()`` order) is written, as the official loader expects one.
@@ -321,7 +325,7 @@ def save(path: str | os.PathLike, model, *, optimizer: torch.optim.Optimizer | M
     if arch and not hasattr(ns, "pwkit_arch"):
         ns.pwkit_arch = arch  # pwkit's addition beside the official args (ignored by the release)
     ck = {
-        "model": {k: v.detach().contiguous() for k, v in model.state_dict().items()},
+        "model": _stored_state_dict(model, param_dtype),
         "optimizer": opt_sd,
         "args": ns,
         "exp_name": exp_name,
@@ -335,6 +339,15 @@ def save(path: str | os.PathLike, model, *, optimizer: torch.optim.Optimizer | M
     }
     _atomic_write(path, lambda tmp: torch.save(ck, tmp))
     return path
+
+
+def _stored_state_dict(model, param_dtype: torch.dtype | None) -> dict[str, torch.Tensor]:
+    sd = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    if param_dtype is not None:
+        for name, _ in model.named_parameters():
+            if name in sd and sd[name].is_floating_point():
+                sd[name] = sd[name].to(param_dtype)
+    return sd
 
 
 # ---------------------------------------------------------------------- slim safetensors

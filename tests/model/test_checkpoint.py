@@ -67,6 +67,17 @@ def test_round_trip_is_exact(saved, model, golden):
     assert_close(b["pred"], pw["outputs"]["pred"], 1e-4, "pred vs golden")
 
 
+def test_bf16_parameter_storage_loads_back_rounded(model, tmp_path):
+    path = ckpt.save(tmp_path / "half.pt", model, param_dtype=torch.bfloat16)
+    raw = torch.load(path, weights_only=False)["model"]
+    names = {n for n, _ in model.named_parameters()}
+    assert all(raw[k].dtype == (torch.bfloat16 if k in names else v.dtype) for k, v in model.state_dict().items())
+    back = ckpt.load(path).build_model()
+    for (k, v), w in zip(back.state_dict().items(), model.state_dict().values(), strict=True):
+        assert v.dtype == w.dtype, k
+        assert torch.equal(v, w.to(torch.bfloat16).to(w.dtype) if k in names else w), k
+
+
 def test_legacy_contract_gets_camera_defaults(saved, tmp_path):
     raw = torch.load(saved, weights_only=False)
     raw["model_contract"] = {k: raw["model_contract"][k] for k in list(raw["model_contract"])[:8]}
