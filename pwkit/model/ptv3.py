@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pwkit.errors import ConfigError, ShapeError
+from pwkit.model._fused import fusable, linear_add, linear_gelu
 from pwkit.model._serialization import MAX_DEPTH, ORDERS, encode
 from pwkit.model._sparse_conv import Rulebook, SubMConv3d
 
@@ -207,11 +208,18 @@ class SerializedAttention(nn.Module):
         self.proj_drop = nn.Dropout(proj_drop)
         self.use_flash_attn = False  # opt-in: PointTransformerV3.set_flash_attn(True)
 
-    def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
+    def forward(self, feat: torch.Tensor, stage: _Stage, project: bool = True) -> torch.Tensor:
+        """Attention of ``feat`` (N, C) within the stage's patches; ``project=False`` returns the
+        output before ``proj`` (the block then fuses ``proj`` with its residual add)."""
         if _REFERENCE_PATH["attention"]:
-            return self._forward_per_patch(feat, stage)
-        if self.use_flash_attn and feat.is_cuda:
-            return self._forward_varlen(feat, stage)
+            out = self._forward_per_patch(feat, stage)
+        elif self.use_flash_attn and feat.is_cuda:
+            out = self._forward_varlen(feat, stage)
+        else:
+            out = self._forward_sdpa(feat, stage)
+        return self.proj_drop(self.proj(out)) if project else out
+
+    def _forward_sdpa(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         h, c = self.num_heads, self.channels
         seq, slot, key_mask = stage.patches(self.patch_size)
         order = stage.order[self.order_index]
@@ -239,9 +247,7 @@ class SerializedAttention(nn.Module):
                 if out is None:
                     out = o.new_empty(p * k, c)
                 out[s * k : e * k] = o
-        out = out[slot[stage.inverse[self.order_index]]]
-        return self.proj_drop(self.proj(out))
-
+        return out[slot[stage.inverse[self.order_index]]]
 
     def _forward_varlen(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         """flash-attn varlen over the reference's padded sequence (half precision, CUDA)."""
@@ -253,7 +259,7 @@ class SerializedAttention(nn.Module):
         out = _flash_varlen()(qkv.to(dt), cu.to(qkv.device), max_seqlen=self.patch_size,
                               dropout_p=self.attn_drop if self.training else 0.0, softmax_scale=self.scale)
         out = out.reshape(-1, c).to(qkv.dtype)
-        return self.proj_drop(self.proj(out[unpad[stage.inverse[self.order_index]]]))
+        return out[unpad[stage.inverse[self.order_index]]]
 
     def _forward_per_patch(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         """Reference-style path (a Python loop over patches, as the CPU stand-in for flash-attn
@@ -270,8 +276,7 @@ class SerializedAttention(nn.Module):
             q, kk, v = qkv[p, :n].view(n, 3, h, c // h).permute(1, 2, 0, 3).unbind(0)
             a = torch.softmax((q * self.scale) @ kk.transpose(-1, -2), -1) @ v  # (H, n, D)
             out[p, :n] = a.transpose(0, 1).reshape(n, c)
-        out = out.reshape(-1, c)[slot[stage.inverse[self.order_index]]]
-        return self.proj_drop(self.proj(out))
+        return out.reshape(-1, c)[slot[stage.inverse[self.order_index]]]
 
 
 def _flash_varlen():
@@ -315,15 +320,30 @@ class Block(nn.Module):
     _compiled: tuple | None = None
 
     def forward(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
-        cpe_part, mlp_part = self._compiled or (self._cpe_part, self._mlp_part)
+        fused = self._compiled is None and self._fused_ok(feat)
+        cpe_part, mlp_part = self._compiled or (self._cpe_part, self._mlp_part_fused if fused else self._mlp_part)
         conv = self.cpe[0](feat, stage.rulebook)
         feat, x = _by_rows(cpe_part, feat, conv)
-        return _by_rows(mlp_part, feat, self.attn(x, stage))
+        return _by_rows(mlp_part, feat, self.attn(x, stage, project=not fused))
+
+    def _fused_ok(self, feat: torch.Tensor) -> bool:
+        """Inference with the default block layout: the fused CPU kernels give the same result."""
+        mlp = self.mlp[0]
+        return (not self.training and self.pre_norm and not any(_REFERENCE_PATH.values())
+                and isinstance(self.ls1[0], nn.Identity) and isinstance(self.ls2[0], nn.Identity)
+                and isinstance(mlp.act, nn.GELU) and mlp.act.approximate == "none" and fusable(feat))
 
     # the dense (shape-static, fusible) parts around the sparse conv and the patch attention
     def _cpe_part(self, feat: torch.Tensor, conv: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         feat = feat + self.cpe[2](self.cpe[1](conv))
         return feat, (self.norm1(feat) if self.pre_norm else feat)
+
+    def _mlp_part_fused(self, feat: torch.Tensor, attn: torch.Tensor) -> torch.Tensor:
+        """:meth:`_mlp_part` (pre-norm, eval) from attention's pre-projection output, with the
+        projection + residual, fc1 + GELU and fc2 + residual each one oneDNN call."""
+        mlp = self.mlp[0]
+        feat = linear_add(attn, self.attn.proj, feat)
+        return linear_add(linear_gelu(self.norm2(feat), mlp.fc1), mlp.fc2, feat)
 
     def _mlp_part(self, feat: torch.Tensor, attn: torch.Tensor) -> torch.Tensor:
         feat = feat + self.drop_path(self.ls1(attn))

@@ -155,7 +155,7 @@ def test_varlen_layout_with_a_stand_in_kernel(tiny, monkeypatch):
         stage = out.stages[0]
         x = torch.randn(stage.grid_coord.shape[0], 32)
         attn = model.enc["enc0"]["block0"].attn
-        ref = attn(x, stage)  # CPU input: the SDPA path
+        ref = attn(x, stage, project=False)  # CPU input: the SDPA path (before proj)
         vl = attn._forward_varlen(x, stage).float()
     assert (ref - vl).abs().max() < 0.05  # bf16 qkv, as the release on CUDA
     pad, unpad, cu = stage.varlen(32)
@@ -184,3 +184,35 @@ def test_inference_chunking_keeps_parity(tiny, monkeypatch):
     with torch.no_grad():
         pieced = submanifold_conv3d(p["features"], rb, p["weight_KRSC"], p["bias"])
     assert_close(pieced, p["output"], 1e-5, "pieced conv")
+
+
+def test_fused_cpu_kernels_keep_parity(tiny, monkeypatch):
+    """The oneDNN-fused block epilogues (proj + residual, fc1 + GELU, fc2 + residual) are used in
+    CPU inference, give the golden output, and match the plain modules; training never uses them."""
+    from pwkit.model import _fused, ptv3
+
+    if not _fused._probe():
+        pytest.skip("torch.ops.mkldnn._linear_pointwise is not available in this torch build")
+    calls = []
+    real = ptv3.linear_gelu
+    monkeypatch.setattr(ptv3, "linear_gelu", lambda x, lin: calls.append(x.shape) or real(x, lin))
+    v = tiny["variants"]["observability_init"]
+    model = PointTransformerV3(**tiny["config"]).eval()
+    model.load_state_dict(v["state_dict"])
+    with torch.no_grad():
+        fused = model(tiny["input"]).feat
+        n_blocks = sum(isinstance(m, ptv3.Block) for m in model.modules())
+        assert len(calls) >= n_blocks  # every block took the fused path (row chunks may add calls)
+        assert_close(fused, v["output_feat"], 1e-4, "fused inference")
+        _fused.set_fused_cpu(False)
+        try:
+            calls.clear()
+            plain = model(tiny["input"]).feat
+        finally:
+            _fused.set_fused_cpu(True)
+    assert not calls
+    assert (fused - plain).abs().max() < 1e-5
+    model.train()
+    calls.clear()
+    model(tiny["input"]).feat.sum().backward()  # autograd: the plain modules
+    assert not calls

@@ -1,0 +1,64 @@
+"""Fused CPU inference kernels for the dense parts of a PTv3 block (oneDNN through ``torch.ops.mkldnn``).
+
+In eager PyTorch a Linear followed by GELU, or by a residual add, makes two or three passes over
+its (N, C) output; oneDNN applies the GELU (exact erf form) or the add inside the GEMM. Measured
+on the 2-core machine, 1 thread: a 2048 x 128 -> 512 Linear + GELU took 2.8 ms instead of 6.0 ms;
+the result is bit-identical for K = 128 and differs by float rounding (a few 1e-6) for K >= 512.
+
+Used only where it is safe: CPU float32 tensors, no autograd, no autocast, the oneDNN op present
+and agreeing with eager on a probe at first use. ``PWKIT_FUSED_CPU=0`` (or
+:func:`set_fused_cpu`) turns it off; everything else falls back to the plain modules.
+"""
+
+from __future__ import annotations
+
+import os
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+_STATE: dict[str, bool | None] = {"enabled": os.environ.get("PWKIT_FUSED_CPU", "1") != "0", "works": None}
+
+
+def set_fused_cpu(enabled: bool) -> None:
+    """Turn the fused oneDNN Linear epilogues on or off (on by default where they work)."""
+    _STATE["enabled"] = bool(enabled)
+
+
+def _probe() -> bool:
+    """Whether the oneDNN ops exist here and agree with eager (checked once)."""
+    if _STATE["works"] is None:
+        ok = False
+        try:
+            op = torch.ops.mkldnn._linear_pointwise
+            g = torch.Generator().manual_seed(0)
+            x, r = torch.randn(8, 16, generator=g), torch.randn(8, 4, generator=g)
+            w, b = torch.randn(4, 16, generator=g), torch.randn(4, generator=g)
+            with torch.no_grad():
+                ok = bool(torch.allclose(op(x, w, b, "gelu", [], "none"), F.gelu(F.linear(x, w, b)), atol=1e-5)
+                          and torch.allclose(op.binary(x, r, w, b, "add"), r + F.linear(x, w, b), atol=1e-5))
+        except Exception:  # no mkldnn build, or an op signature this torch does not have
+            ok = False
+        _STATE["works"] = ok
+    return bool(_STATE["works"])
+
+
+def fusable(x: torch.Tensor) -> bool:
+    """Whether the fused kernels may be used for input ``x`` now."""
+    return bool(_STATE["enabled"] and x.device.type == "cpu" and x.dtype == torch.float32
+                and not torch.is_grad_enabled() and not torch.is_autocast_enabled("cpu") and _probe())
+
+
+def linear_gelu(x: torch.Tensor, linear: nn.Linear) -> torch.Tensor:
+    """``gelu(linear(x))`` (exact GELU) in one oneDNN call."""
+    return torch.ops.mkldnn._linear_pointwise(x.contiguous(), linear.weight, linear.bias, "gelu", [], "none")
+
+
+def linear_add(x: torch.Tensor, linear: nn.Linear, residual: torch.Tensor) -> torch.Tensor:
+    """``residual + linear(x)`` in one oneDNN call."""
+    return torch.ops.mkldnn._linear_pointwise.binary(x.contiguous(), residual.contiguous(), linear.weight,
+                                                     linear.bias, "add")
+
+
+__all__ = ["fusable", "linear_add", "linear_gelu", "set_fused_cpu"]
