@@ -93,7 +93,7 @@ def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, thre
                         execute_steps=execute_steps, nthread=threads)
     except Exception as e:  # one broken episode is recorded as a failure and the rest still run
         return {"task": name, "seed": seed, "success": False, "final_distance": None, "initial_distance": None,
-                "plans": 0, "steps": 0, "plan_seconds_mean": None, "plan_seconds": [],
+                "plans": 0, "steps": 0, "plan_seconds_mean": None, "plan_seconds": [], "distances": [],
                 "error": f"{type(e).__name__}: {e}"}
     return r.to_json()
 

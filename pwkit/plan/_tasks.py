@@ -29,6 +29,10 @@ TaskName = Literal["push", "push_cylinder", "close_drawer"]
 TASKS: tuple[str, ...] = ("push", "push_cylinder", "close_drawer")
 _WORKSPACE = (0.40, 0.66, -0.20, 0.20)
 DRAWER_CLOSED_BELOW = 0.015
+#: Push tasks plan x, y and yaw at the start height (a table-top push). With z free, the shipped
+#: world model (which predicts some object motion whenever the gripper moves nearby) let MPPI
+#: lift the gripper over the box and stall (push seed 1: 3.8 cm from the goal for 6 plans).
+PLANAR_PUSH = (True, True, False, False, False, True, False)
 
 
 @dataclass(frozen=True)
@@ -44,7 +48,8 @@ class TaskSpec:
     drawer_open: float = 0.0
     tol: float = 0.03
     action_mask: tuple[bool, ...] = (True, True, True, False, False, True, False)
-    """Planned action dimensions (x, y, z, rx, ry, rz, gripper): position and yaw, gripper closed."""
+    """Planned action dimensions (x, y, z, rx, ry, rz, gripper): position and yaw, gripper closed
+    (push tasks: planar, see :data:`PLANAR_PUSH`)."""
 
 
 def _topdown(u: np.ndarray) -> np.ndarray:
@@ -99,7 +104,8 @@ def make_task(name: str, seed: int) -> TaskSpec:
         T = np.eye(4)
         T[:3, :3] = _topdown(np.r_[u, 0.0])
         T[:3, 3] = [start[0], start[1], 0.03]
-        return TaskSpec(name, int(seed), base.replace(objects=tuple(objs)), "target", goal_xyz, T)
+        return TaskSpec(name, int(seed), base.replace(objects=tuple(objs)), "target", goal_xyz, T,
+                        action_mask=PLANAR_PUSH)
     # close_drawer
     size = (rng.uniform(0.08, 0.1), rng.uniform(0.1, 0.13), rng.uniform(0.045, 0.06))
     xy = np.array([rng.uniform(0.68, 0.72), rng.uniform(-0.08, 0.08)])
@@ -231,6 +237,8 @@ class EpisodeResult:
     plans: int
     plan_seconds: list[float] = field(default_factory=list)
     steps: int = 0
+    #: object-to-goal distance after each executed plan, m (shows near misses vs stalls)
+    distances: list[float] = field(default_factory=list)
     extras: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -238,7 +246,7 @@ class EpisodeResult:
                 "final_distance": self.final_distance, "initial_distance": self.initial_distance,
                 "plans": self.plans, "steps": self.steps,
                 "plan_seconds_mean": float(np.mean(self.plan_seconds)) if self.plan_seconds else None,
-                "plan_seconds": self.plan_seconds}  # fmt: skip
+                "plan_seconds": self.plan_seconds, "distances": self.distances}  # fmt: skip
 
 
 def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", config=None,
@@ -297,6 +305,7 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
                 on_plan(k, env, pts, res)
             execute_joint_targets(env, res.joints[1 : 1 + execute_steps].numpy(), step_frames=step_frames)
             out.steps += execute_steps
+            out.distances.append(task_distance(env, task))
             prev = res
             if task_success(env, task):
                 break

@@ -111,6 +111,7 @@ def test_smoke_closed_loop_push_with_the_oracle(ik):
     assert len(r.plan_seconds) == r.plans and all(s > 0 for s in r.plan_seconds)
     assert r.initial_distance == pytest.approx(0.10, abs=0.02)
     assert np.isfinite(r.final_distance)
+    assert r.distances == [pytest.approx(r.final_distance)]  # one per executed plan, the last = final
     j = r.to_json()
     assert set(j) >= {"task", "seed", "success", "final_distance", "plan_seconds_mean"}
     assert json.loads(json.dumps(j)) == j
