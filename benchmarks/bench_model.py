@@ -2,7 +2,7 @@
 
 Usage:
     .venv/bin/python benchmarks/bench_model.py [--sizes tiny,small] [--batches 1,16] [--threads 1]
-        [--scene-points 12000] [--robot-points 190] [--repeats 3] [--bf16] [--profile]
+        [--scene-points 12000] [--robot-points 190] [--repeats 3] [--bf16] [--profile] [--gemm-floor]
     (--sizes tiny,small,base for the base preset too; --skip-baseline for the fast path only)
 
 Input: per sample 12000 scene points (unique 1.5 cm voxels on a table-top layout) plus 11 x 190
@@ -102,6 +102,48 @@ def timed(fn) -> tuple[float, float, float]:
     return time.perf_counter() - t0, time.process_time() - c0, peak_rss_mib()
 
 
+def _gemm_shape(name: str, shapes: list) -> tuple[int, int, int]:
+    """(M, K, N) of a profiled GEMM op from its recorded input shapes."""
+    if name == "aten::mm":
+        (m, k), (_, n) = shapes[0], shapes[1]
+    elif name == "aten::addmm":  # (bias, a, b)
+        (m, k), (_, n) = shapes[1], shapes[2]
+    else:  # mkldnn::_linear_pointwise: (x, W, bias, ...) or the binary form (x, other, W, bias, ...)
+        m, k = shapes[0]
+        n = (shapes[1] if len(shapes[2]) == 1 else shapes[2])[0]
+    return int(m), int(k), int(n)
+
+
+def gemm_floor(run) -> dict:
+    """Every GEMM of one ``run()`` (mm, addmm, fused oneDNN linears), replayed alone with its exact
+    shape on random inputs: total GFLOP and the best-of-3 seconds (thread CPU time)."""
+    import collections
+
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        run()
+    shapes: collections.Counter = collections.Counter()
+    for e in prof.events():
+        if e.name in ("aten::mm", "aten::addmm", "mkldnn::_linear_pointwise"):
+            shapes[_gemm_shape(e.name, e.input_shapes)] += 1
+    seconds = flops = 0.0
+    with torch.inference_mode():
+        for (m, k, n), count in shapes.items():
+            a, b, out = torch.randn(m, k), torch.randn(k, n), torch.empty(m, n)
+            torch.mm(a, b, out=out)
+            best = float("inf")
+            for _ in range(3):
+                t0 = time.thread_time()
+                for _ in range(count):
+                    torch.mm(a, b, out=out)
+                best = min(best, time.thread_time() - t0)
+            seconds += best
+            flops += 2.0 * m * k * n * count
+    return {"gemms": sum(shapes.values()), "gflop": round(flops / 1e9, 2), "gemm_only_s": round(seconds, 4),
+            "gflops_per_s": round(flops / seconds / 1e9, 1) if seconds else None}
+
+
 def main(argv: list[str] | None = None) -> None:
     from pwkit.model import ptv3
 
@@ -115,6 +157,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--skip-baseline", action="store_true")
     p.add_argument("--bf16", action="store_true", help="also time bf16 autocast against fp32 (not parity)")
     p.add_argument("--profile", action="store_true", help="print a torch.profiler table per run")
+    p.add_argument("--gemm-floor", action="store_true",
+                   help="also replay the forward's GEMMs alone (exact shapes): the time no fp32 implementation "
+                        "doing these FLOPs with this BLAS can beat")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     for size in args.sizes.split(","):
@@ -181,6 +226,9 @@ def main(argv: list[str] | None = None) -> None:
                                   "speedup_vs_fp32": round(float(np.median(t32) / np.median(t16)), 2),
                                   "max_abs_diff_vs_fp32": float((out16.float() - out).abs().max()),
                                   "max_abs_fp32": float(out.abs().max())}), flush=True)
+            if args.gemm_floor:
+                print(json.dumps({"bench": "ptv3_gemm_floor_cpu", "size": size, "batch": batch,
+                                  "threads": args.threads, **gemm_floor(run)}), flush=True)
             if args.profile:
                 from torch.profiler import ProfilerActivity, profile
 

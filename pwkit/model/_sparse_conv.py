@@ -62,9 +62,11 @@ class Rulebook:
         self._neighbours: torch.Tensor | None = None
         self.pairs: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
         for k in range(_CENTRE + 1, 27):
-            i = self._lookup(self._keys + self._deltas[k])
+            # query in key order (point perm[s] asks for sorted key s + delta): the binary searches
+            # then walk the sorted keys in order, about 2x faster than querying in point order
+            i = self._lookup(self._sorted + self._deltas[k])
             ok = i < n
-            self.pairs[k] = (torch.nonzero(ok).squeeze(1), i[ok])
+            self.pairs[k] = (self._perm[ok], i[ok])
 
     def _lookup(self, q: torch.Tensor) -> torch.Tensor:
         n = self.num_points
