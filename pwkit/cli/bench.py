@@ -37,6 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--execute-steps", type=int, default=10, help="planned steps executed per plan")
     p.add_argument("--threads", type=int, default=None, help="torch / MuJoCo rollout threads")
     p.add_argument("--device", default="cpu", help="torch device of the world model")
+    p.add_argument("--weights", default=None,
+                   help="cost-weight overrides, e.g. 'proximity=0.2,path=0.05' (pwkit.plan.CostWeights fields)")
     p.add_argument("--workers", type=int, default=1,
                    help="episodes run in parallel processes, each with its own model and simulator "
                         "(use one per CPU core with --threads 1)")
@@ -53,6 +55,28 @@ def parse_seeds(text: str) -> list[int]:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         raise ConfigError(f"--seeds: expected a range A-B (A <= B) or a comma list of ints, got {text!r}") from None
+
+
+def parse_weights(text: str | None) -> dict[str, float]:
+    """'proximity=0.2,path=0.05' -> {"proximity": 0.2, "path": 0.05} (checked against CostWeights)."""
+    import dataclasses
+
+    from pwkit.plan import CostWeights
+
+    if not text:
+        return {}
+    names = {f.name for f in dataclasses.fields(CostWeights)}
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or key not in names:
+            raise ConfigError(f"--weights: expected NAME=VALUE items with NAME in {sorted(names)}, got {item!r}")
+        try:
+            out[key] = float(value)
+        except ValueError:
+            raise ConfigError(f"--weights: {key}={value!r} is not a number") from None
+    return out
 
 
 def load_model(spec: str, *, device: str = "cpu"):
@@ -100,7 +124,8 @@ def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, thre
 
 def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
                    iterations: int | None = None, max_plans: int = 4, execute_steps: int = 10,
-                   threads: int | None = None, device: str = "cpu", workers: int = 1, log=print) -> dict:  # fmt: skip
+                   threads: int | None = None, device: str = "cpu", workers: int = 1,
+                   weights: dict[str, float] | None = None, log=print) -> dict:  # fmt: skip
     """Run every (task, seed) episode and summarise; see the module docstring.
 
     ``workers > 1`` runs episodes in that many spawned processes (results keep the task/seed order).
@@ -119,6 +144,8 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
         raise ConfigError(f"--workers: expected >= 1, got {workers!r}")
     cfg = MPPIConfig()
     over = {k: v for k, v in (("num_samples", samples), ("num_iterations", iterations)) if v is not None}
+    if weights:
+        over["weights"] = dataclasses.replace(cfg.weights, **weights)
     cfg = dataclasses.replace(cfg, **over)
     jobs = [(name, seed) for name in tasks for seed in seeds]
     episodes = []
@@ -155,7 +182,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
         "model": model,
         "config": {"num_samples": cfg.num_samples, "num_iterations": cfg.num_iterations, "horizon": cfg.horizon,
                    "max_plans": max_plans, "execute_steps": execute_steps, "threads": threads,
-                   "workers": workers},
+                   "workers": workers, "weights": dataclasses.asdict(cfg.weights)},
         "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else 0.0,
         "tasks": per_task,
         "episodes": episodes,
@@ -170,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
-                         device=args.device, workers=args.workers)  # fmt: skip
+                         device=args.device, workers=args.workers, weights=parse_weights(args.weights))  # fmt: skip
     tmp = f"{args.json_out}.tmp"
     os.makedirs(os.path.dirname(os.path.abspath(args.json_out)), exist_ok=True)
     with open(tmp, "w") as f:

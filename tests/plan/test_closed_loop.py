@@ -124,9 +124,10 @@ def test_bench_plan_cli_writes_results(tmp_path):
     out = tmp_path / "res.json"
     rc = main(["bench", "plan", "--model", "oracle", "--tasks", "close_drawer", "--seeds", "0-0",
                "--samples", "4", "--iterations", "1", "--max-plans", "1", "--threads", "1",
-               "--json", str(out)])  # fmt: skip
+               "--weights", "proximity=0.2", "--json", str(out)])  # fmt: skip
     assert rc == 0
     res = json.loads(out.read_text())
+    assert res["config"]["weights"]["proximity"] == 0.2 and res["config"]["weights"]["path"] == 0.02
     assert res["model"] == "oracle" and len(res["episodes"]) == 1
     assert set(res["tasks"]["close_drawer"]) >= {"success_rate", "final_distance_mean", "plan_seconds_mean"}
     assert 0.0 <= res["success_rate"] <= 1.0
@@ -134,6 +135,7 @@ def test_bench_plan_cli_writes_results(tmp_path):
     with pytest.raises(ConfigError, match="--seeds"):
         parse_seeds("5-3")
     assert main(["bench", "plan", "--model", "nope.pt", "--json", str(out)]) == 1
+    assert main(["bench", "plan", "--model", "oracle", "--weights", "reach=1", "--json", str(out)]) == 1
     assert main(["bench", "plan", "--model", "oracle", "--tasks", "juggle", "--json", str(out)]) == 1
 
 
