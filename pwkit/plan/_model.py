@@ -2,8 +2,8 @@
 
 Conventions: as :mod:`pwkit.plan._dynamics`. The scene (points, colours, normals and the cameras
 the featurizer needs) is fixed when the adapter is built; a rollout of B candidates is one
-``WorldModel.predict`` call with ``max_batch = B``, which makes one batched model call per
-10-step chunk, each chunk starting from the previous chunk's predicted points.
+``WorldModel.predict`` call: one batched model call per 10-step chunk (on the CPU, in groups of
+:data:`CPU_MAX_BATCH` candidates), each chunk starting from the previous chunk's predicted points.
 """
 
 from __future__ import annotations
@@ -16,6 +16,11 @@ import torch
 from pwkit.errors import ShapeError
 from pwkit.plan._dynamics import Dynamics
 
+#: Candidates per model call on the CPU. Measured (tiny sample model, 1024 scene points, 256
+#: candidates x 30 steps, 2 threads): all 256 in one call 39.6 s, groups of 64 27.2 s, of 32
+#: 25.5 s: large packed batches fall out of cache. On a GPU every candidate goes in one call.
+CPU_MAX_BATCH = 32
+
 
 class WorldModelDynamics(Dynamics):
     """PointWorld predictions for candidate joint trajectories.
@@ -24,7 +29,8 @@ class WorldModelDynamics(Dynamics):
         model: a ``pwkit.model.api.WorldModel`` (e.g. ``WorldModel.from_checkpoint(path)``).
         observation: what ``model.predict`` accepts as an observation (camera dicts with ``rgb``,
             ``depth``, ``intrinsic``, ``extrinsic``, a prepared sample, or a ``SceneSet``).
-        max_batch: candidates per model call (default: all of them).
+        max_batch: candidates per model call (default: all of them on a GPU,
+            :data:`CPU_MAX_BATCH` on the CPU).
         keep_near: (K, 3) world points (the clicked object points) whose neighbourhood the
             model's point set keeps when the scene is capped to the model's point budget.
     """
@@ -48,10 +54,16 @@ class WorldModelDynamics(Dynamics):
             raise ShapeError("points: WorldModelDynamics predicts from its own scene points "
                              f"{tuple(ref.shape)} shared by every candidate; got {tuple(points.shape)}")  # fmt: skip
 
+    def _max_batch(self, b: int) -> int:
+        if self.max_batch:
+            return self.max_batch
+        on_gpu = str(getattr(self.model, "device", "cpu")).startswith("cuda")
+        return b if on_gpu else min(b, CPU_MAX_BATCH)
+
     def predict_chunk(self, points, joints, state):
         self._check_points(points)
         scene = dataclasses.replace(self.scene, points=points[0].float())
-        pred = self.model.predict(scene, joints, max_batch=self.max_batch or joints.shape[0])
+        pred = self.model.predict(scene, joints, max_batch=self._max_batch(joints.shape[0]))
         return pred.flows, state
 
     def rollout(self, points, joints, *, state: Any = None) -> torch.Tensor:
@@ -60,7 +72,7 @@ class WorldModelDynamics(Dynamics):
             raise ShapeError(f"joints: expected shape (B, 1 + H, J), got {tuple(joints.shape)}")
         pts = torch.as_tensor(points, dtype=torch.float32)
         self._check_points(pts)
-        pred = self.model.predict(self.scene, joints, max_batch=self.max_batch or joints.shape[0])
+        pred = self.model.predict(self.scene, joints, max_batch=self._max_batch(joints.shape[0]))
         return pred.flows
 
 
