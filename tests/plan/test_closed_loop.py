@@ -204,3 +204,33 @@ def test_world_model_adapter_batches_candidates(ik, q_home):
     assert torch.allclose(res.flows[0], pts)
     direct = wm.predict(scene, res.joints[None].float(), max_batch=1).flows[0]
     assert torch.allclose(res.flows, direct, atol=1e-5)
+
+
+def test_world_model_adapter_groups_candidates_on_cpu():
+    """On the CPU the model sees at most CPU_MAX_BATCH candidates per call (cache-sized packed
+    batches); on a GPU all of them; an explicit max_batch wins."""
+    import types
+
+    from pwkit.plan import WorldModelDynamics
+    from pwkit.plan._model import CPU_MAX_BATCH
+
+    seen = []
+
+    class Stub:
+        device = torch.device("cpu")
+
+        def scene_from_observation(self, obs, keep_near=None):
+            return types.SimpleNamespace(points=torch.zeros(5, 3))
+
+        def predict(self, scene, joints, max_batch):
+            seen.append(max_batch)
+            return types.SimpleNamespace(flows=torch.zeros(joints.shape[0], joints.shape[1], 5, 3))
+
+    stub = Stub()
+    q = torch.zeros(100, 11, 8)
+    WorldModelDynamics(stub, None).rollout(torch.zeros(5, 3), q)
+    WorldModelDynamics(stub, None).rollout(torch.zeros(5, 3), q[:7])
+    WorldModelDynamics(stub, None, max_batch=50).rollout(torch.zeros(5, 3), q)
+    stub.device = torch.device("cuda")  # only read, never used for tensors here
+    WorldModelDynamics(stub, None).rollout(torch.zeros(5, 3), q)
+    assert seen == [CPU_MAX_BATCH, 7, 50, 100]
