@@ -37,7 +37,7 @@ CHANNELS = {"tiny": 32, "small": 128, "base": 256}
 
 def make_input(batch: int, n_scene: int, n_robot: int, channels: int, seed: int = 0) -> dict:
     rng = np.random.default_rng(seed)
-    coords, feats, ids = [], [], []
+    coords, voxels, feats, ids = [], [], [], []
     for b in range(batch):
         # table plane (z = 0) with boxes on it: unique voxels of a 1.5 cm grid
         grid = rng.choice(80 * 80, size=n_scene // 2, replace=False)
@@ -49,12 +49,16 @@ def make_input(batch: int, n_scene: int, n_robot: int, channels: int, seed: int 
         for t in range(11):  # a gripper-sized blob per step, in disjoint voxels (unique voxels)
             r = rng.choice(8 * 8 * 8, size=n_robot, replace=False)
             robot.append(np.stack([r // 64 + 5 + 9 * t, (r // 8) % 8 + 30, r % 8 + 40], 1))
-        pts = (np.concatenate([scene] + robot) + 0.5) * 0.015
-        coords.append(pts)
-        ids.append(np.full(len(pts), b))
-        feats.append(rng.standard_normal((len(pts), channels)))
+        vox = np.concatenate([scene] + robot)
+        voxels.append(vox)
+        coords.append((vox + 0.5) * 0.015)
+        ids.append(np.full(len(vox), b))
+        feats.append(rng.standard_normal((len(vox), channels)))
     f32 = torch.float32
+    # the voxels go in as grid_coord: trunc((coord - min) / 0.015) in float32 would merge 178 of
+    # the 14090 voxels of a sample (rounding), and duplicate voxels take another conv rule
     return {"coord": torch.tensor(np.concatenate(coords), dtype=f32),
+            "grid_coord": torch.tensor(np.concatenate(voxels), dtype=torch.int32),
             "feat": torch.tensor(np.concatenate(feats), dtype=f32),
             "batch": torch.tensor(np.concatenate(ids)), "grid_size": torch.tensor([0.015])}
 

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", dest="json_out", required=True, help="output JSON file")
     p.add_argument("--samples", type=int, default=None, help="MPPI samples per iteration (default 256)")
     p.add_argument("--iterations", type=int, default=None, help="MPPI iterations per plan (default 20)")
-    p.add_argument("--max-plans", type=int, default=4, help="plans per episode (replanning)")
+    p.add_argument("--max-plans", type=int, default=6, help="plans per episode (replanning)")
     p.add_argument("--execute-steps", type=int, default=10, help="planned steps executed per plan")
     p.add_argument("--threads", type=int, default=None, help="torch / MuJoCo rollout threads")
     p.add_argument("--device", default="cpu", help="torch device of the world model")
@@ -123,7 +123,7 @@ def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, thre
 
 
 def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
-                   iterations: int | None = None, max_plans: int = 4, execute_steps: int = 10,
+                   iterations: int | None = None, max_plans: int = 6, execute_steps: int = 10,
                    threads: int | None = None, device: str = "cpu", workers: int = 1,
                    weights: dict[str, float] | None = None, log=print) -> dict:  # fmt: skip
     """Run every (task, seed) episode and summarise; see the module docstring.

@@ -30,8 +30,8 @@ TASKS: tuple[str, ...] = ("push", "push_cylinder", "close_drawer")
 _WORKSPACE = (0.40, 0.66, -0.20, 0.20)
 DRAWER_CLOSED_BELOW = 0.015
 #: Push tasks plan x, y and yaw at the start height (a table-top push). With z free, the shipped
-#: world model (which predicts some object motion whenever the gripper moves nearby) let MPPI
-#: lift the gripper over the box and stall (push seed 1: 3.8 cm from the goal for 6 plans).
+#: world model (which predicts object motion the gripper does not cause) let MPPI lift the
+#: gripper over the box and stall (push seed 1: 3.8 cm from the goal for 6 plans).
 PLANAR_PUSH = (True, True, False, False, False, True, False)
 
 
@@ -250,7 +250,7 @@ class EpisodeResult:
 
 
 def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", config=None,
-                max_plans: int = 4, execute_steps: int = 10, step_frames: int = 2, env=None, ik=None,
+                max_plans: int = 6, execute_steps: int = 10, step_frames: int = 2, env=None, ik=None,
                 nthread: int | None = None, on_plan=None) -> EpisodeResult:  # fmt: skip
     """Closed loop: observe, plan (warm-started), execute ``execute_steps``, until success.
 
