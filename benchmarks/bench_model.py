@@ -14,7 +14,8 @@ the sparse conv. Prints one JSON object per result; compare the ratios, not the 
 is the whole process's peak RSS during one forward (Linux VmHWM, reset before each call). For the
 small and base presets at batch 1 the result also quotes the official implementation's figures
 on this machine kind (issue #5: small 1.6-1.75 s, 650 MiB; base 5.6 s, 2.15 GiB; PTv3 only, no
-DINOv3 features, 1 thread) and our speedup against them (absolute numbers from another run).
+DINOv3 features, 1 thread) and our speedup against them (absolute numbers from another run);
+``bench_vs_official.py`` runs the official PTv3 in the same process instead.
 """
 
 from __future__ import annotations
