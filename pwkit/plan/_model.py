@@ -57,7 +57,7 @@ class WorldModelDynamics(Dynamics):
     def _max_batch(self, b: int) -> int:
         if self.max_batch:
             return self.max_batch
-        on_gpu = str(getattr(self.model, "device", "cpu")).startswith("cuda")
+        on_gpu = torch.device(getattr(self.model, "device", "cpu")).type == "cuda"
         return b if on_gpu else min(b, CPU_MAX_BATCH)
 
     def predict_chunk(self, points, joints, state):
