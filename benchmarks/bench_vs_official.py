@@ -17,8 +17,10 @@ packages; exact CPU stand-ins are installed in ``sys.modules`` before it is impo
 - spconv 2.3.8's CPU conv refuses a bias in eval, so the bias is added after the conv.
 
 Prints JSON: parity (pwkit's random weights loaded with ``strict=True`` into the official model,
-max abs difference of the outputs) and interleaved timings with their ratio. Measured 2026-12-15
-on the 2-core machine: official / pwkit = 1.11-1.28 (four runs), parity 1.1e-5 to 1.4e-5.
+max abs difference of the outputs; also on the same points with 178 duplicate voxels, as pwkit
+orders tied points and with the official CPU tie order) and interleaved timings with their ratio.
+Measured 2026-12-15 on the 2-core machine: official / pwkit = 1.11-1.28 (four runs), parity 1.1e-5
+to 1.4e-5; with duplicates 0.04-0.05 (tie order) and 1.2e-5 (the CPU tie order).
 """
 
 from __future__ import annotations
@@ -34,6 +36,8 @@ import torch
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_model  # noqa: E402
+
+from pwkit.model import ptv3  # noqa: E402
 
 
 def _flash_varlen_standin(qkv, cu_seqlens, max_seqlen, dropout_p=0.0, softmax_scale=None, causal=False, **_):
@@ -137,8 +141,25 @@ def main(argv: list[str] | None = None) -> None:
     loaded = build_official(args.official)
     loaded.load_state_dict(ours.state_dict(), strict=True)
     a, b = run_official(loaded), run_ours()
-    print(json.dumps({"parity": {"keys": len(ours.state_dict()), "max_abs_diff": float((a - b).abs().max()),
-                                 "max_abs_output": float(b.abs().max())}}), flush=True)
+    # the same points with the grid left to the model: float32 rounding puts 178 of them in a
+    # voxel another point has, which tests the duplicate conv rule and the serialization tie order
+    # (pwkit keeps tied points in input order, as the release's CUDA sort does; the official code
+    # on the CPU sorts ties otherwise, so the second figure swaps in the CPU's unstable sort)
+    merged = {k: v for k, v in data.items() if k != "grid_coord"}
+    with torch.inference_mode():
+        a_dup, b_dup = loaded(dict(merged)).feat, ours(merged).feat
+        stable_order = ptv3.serialization_order
+        ptv3.serialization_order = torch.argsort
+        try:
+            b_cpu = ours(merged).feat
+        finally:
+            ptv3.serialization_order = stable_order
+    print(json.dumps({"parity": {
+        "keys": len(ours.state_dict()), "max_abs_diff": float((a - b).abs().max()),
+        "max_abs_output": float(b.abs().max()),
+        "duplicate_voxels_max_abs_diff": float((a_dup - b_dup).abs().max()),
+        "duplicate_voxels_cpu_tie_order_max_abs_diff": float((a_dup - b_cpu).abs().max())}}),
+        flush=True)
     del loaded
     for _ in range(2):
         run_official()

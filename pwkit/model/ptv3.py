@@ -46,6 +46,20 @@ class Point(dict):
         self[name] = value
 
 
+def serialization_order(code: torch.Tensor) -> torch.Tensor:
+    """Sort each row of serialization codes ``(orders, N)``; ties keep input order.
+
+    Ties are points sharing a voxel, and their order decides the patches they attend in. The
+    release calls ``torch.argsort(code)``: on CUDA that sort is stable for more than 32 points
+    (merge and radix sorts), on the CPU it is not. Stable ties therefore follow the reference as
+    it is run (on GPUs) and keep a sample's result independent of what it is batched with. The
+    official code run on the CPU orders ties differently: there, with 178 duplicate voxels in
+    14090 points, outputs differ by 0.04-0.05, and by 1.2e-5 once this function is replaced by the
+    unstable sort (``benchmarks/bench_vs_official.py`` reports both).
+    """
+    return torch.argsort(code, dim=1, stable=True)
+
+
 class _Stage:
     """Weight-independent structure of one resolution level, shared by encoder and decoder."""
 
@@ -65,9 +79,7 @@ class _Stage:
             )
         self.depth = depth
         code = torch.stack([encode(grid_coord, batch, depth, o) for o in order])
-        # stable: ties (points sharing a voxel) keep input order, so results do not depend on
-        # how samples are batched (the reference's unstable argsort leaves ties unspecified)
-        ordr = torch.argsort(code, dim=1, stable=True)
+        ordr = serialization_order(code)
         inverse = torch.empty_like(ordr)
         inverse.scatter_(1, ordr, torch.arange(n, device=ordr.device).expand(len(order), n))
         if perm is not None:

@@ -26,6 +26,25 @@ def test_serialization_codes_match_reference(tiny):
             assert torch.equal(code, st["serialized_code"][r]), (name, order)
 
 
+def test_duplicate_voxels_serialize_in_input_order():
+    # Points sharing a voxel tie in every serialization code. They keep input order, as the
+    # release's CUDA sort gives them (stable beyond 32 points), whatever they are batched with.
+    from pwkit.model.ptv3 import _Stage
+
+    g = torch.Generator().manual_seed(0)
+    grid = torch.randint(0, 12, (3000, 3), generator=g, dtype=torch.int32)  # ~1700 voxels
+    batch = torch.zeros(3000, dtype=torch.long)
+    alone = _Stage(grid, batch, 1, ORDERS, None)
+    code = torch.stack([encode(grid, batch, alone.depth, o) for o in ORDERS])
+    assert not torch.equal(torch.argsort(code), torch.argsort(code, stable=True))  # ties exist
+    assert torch.equal(alone.order, torch.argsort(code, stable=True))
+    rows = torch.arange(len(ORDERS))[:, None]
+    assert torch.equal(alone.inverse[rows, alone.order], torch.arange(3000).expand(len(ORDERS), -1))
+    # the same sample packed second behind another one: its points keep their order
+    pair = _Stage(torch.cat([grid.flip(0), grid]), torch.cat([batch, batch + 1]), 2, ORDERS, None)
+    assert torch.equal(pair.order[:, 3000:] - 3000, alone.order)
+
+
 @pytest.mark.parametrize("case", ["unique_voxels", "duplicate_voxels"])
 def test_submconv_matches_spconv_probe(tiny, case):
     p = tiny["spconv_probe"][case]
