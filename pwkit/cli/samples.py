@@ -4,6 +4,7 @@ Usage::
 
     pwkit samples --out data/samples --seed 0                # the committed default set
     pwkit samples --out /tmp/big --seed 1 --clips 400        # a bigger training set on demand
+    pwkit samples --out /tmp/mix --clips 400 --skill-weights push=0.3,near_miss=0.3,grasp_lift=0.4
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ HELP = "regenerate sample data: simulated DROID episodes (droid/) and training c
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pwkit.sim._samples import SampleConfig
+    from pwkit.sim._samples import SKILL_WEIGHTS, SampleConfig
 
     d = SampleConfig()
     parser.add_argument("--out", required=True, help="output folder (droid/, wds/ and MANIFEST.json)")
@@ -26,6 +27,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"ground-truth tracks per camera and clip (default {d.max_points})")
     parser.add_argument("--clips-per-scene", type=int, default=d.clips_per_scene,
                         help=f"at most this many clips per simulated scene (default {d.clips_per_scene})")
+    parser.add_argument("--skill-weights", default=None, metavar="SKILL=W,...",
+                        help="skill mix of the training clips, exactly these skills (default "
+                             + ",".join(f"{k}={v}" for k, v in SKILL_WEIGHTS.items()) + ")")
     parser.add_argument("--h5", action="store_true", help="also write the clips as H5 files under h5/")
     parser.add_argument("--quiet", action="store_true", help="no progress output")
 
@@ -44,6 +48,26 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--max-points: expected >= 1, got {args.max_points}")
     cfg = dataclasses.replace(SampleConfig(), episodes=args.episodes, clips=args.clips,
                               max_points=args.max_points, clips_per_scene=args.clips_per_scene,
-                              h5=args.h5)
+                              h5=args.h5, skill_weights=_parse_weights(args.skill_weights))
     generate_samples(args.out, seed=args.seed, config=cfg, log=None if args.quiet else print)
     return 0
+
+
+def _parse_weights(text: str | None) -> tuple[tuple[str, float], ...] | None:
+    """``"push=0.3,near_miss=0.2"`` -> ``(("push", 0.3), ("near_miss", 0.2))``."""
+    from pwkit.errors import ConfigError
+
+    if text is None:
+        return None
+    pairs = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            pairs.append((name.strip(), float(value)))
+        except ValueError:
+            sep = ""
+        if not sep:
+            raise ConfigError(f"--skill-weights: expected SKILL=WEIGHT items separated by commas, got {item!r}")
+    if not pairs:
+        raise ConfigError("--skill-weights: no SKILL=WEIGHT items given")
+    return tuple(pairs)

@@ -26,7 +26,7 @@ import numpy as np
 from pwkit.errors import ConfigError
 from pwkit.sim._math import axis_angle_to_matrix, inv_T, make_T
 
-#: Skill mix for training clips (drawer skills are used only where a drawer exists).
+#: Default skill mix for training clips (drawer skills are used only where a drawer exists).
 SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
 
 
@@ -64,8 +64,21 @@ class SampleConfig:
     clip_cameras: tuple[str, ...] = ("ext1_left", "ext2_left")
     """Cameras of each training clip, stored as camera_0, camera_1, ... (add "wrist_left" for a
     moving third camera; each camera adds ~300 KB per clip)."""
+    skill_weights: tuple[tuple[str, float], ...] | None = None
+    """``(skill, weight)`` pairs: the skill mix of the training clips, exactly these skills
+    (None: :data:`SKILL_WEIGHTS`)."""
 
     def __post_init__(self) -> None:
+        from pwkit.sim._skills import SKILLS
+
+        if self.skill_weights is not None:
+            w = dict(self.skill_weights)
+            bad = sorted(set(w) - set(SKILLS))
+            if bad or len(w) != len(self.skill_weights):
+                raise ConfigError(f"SampleConfig.skill_weights: unknown or repeated skills {bad!r}; "
+                                  f"choose from {list(SKILLS)}")  # fmt: skip
+            if any(not np.isfinite(x) or x < 0 for x in w.values()) or sum(w.values()) <= 0:
+                raise ConfigError(f"SampleConfig.skill_weights: weights must be >= 0 with a positive sum, got {w}")
         known = ("ext1_left", "ext1_right", "ext2_left", "ext2_right", "wrist_left", "wrist_right")
         bad = [c for c in self.clip_cameras if c not in known]
         if bad or not self.clip_cameras:
@@ -89,12 +102,15 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
     return make_T(R, t)
 
 
-def _pick_skill(env, rng: np.random.Generator) -> str:
-    names = [k for k in SKILL_WEIGHTS if k != "open_drawer" or env.info.drawer_joint_qpos is not None]
+def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str:
+    names = [k for k, x in weights.items() if x > 0 and (k != "open_drawer" or env.info.drawer_joint_qpos is not None)]
     loose = [o for o in env.scene.objects if o.kind != "drawer"]
     if not loose:
         names = [k for k in names if k in ("open_drawer", "reach")]
-    w = np.array([SKILL_WEIGHTS[k] for k in names])
+    if not names:  # e.g. only object skills asked for in a scene with nothing loose
+        names = ["reach"]
+        weights = {"reach": 1.0}
+    w = np.array([weights[k] for k in names])
     return str(rng.choice(names, p=w / w.sum()))
 
 
@@ -118,6 +134,7 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
     from pwkit.sim._record import record_episode
 
     rng = np.random.default_rng([seed, 1])
+    weights = SKILL_WEIGHTS if config.skill_weights is None else dict(config.skill_weights)
     env = None
     made = 0
     scene_i = 0
@@ -130,7 +147,7 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
                 env = TabletopEnv(seed=scene_seed)
             else:
                 env.reset(scene_seed)
-            skill = _pick_skill(env, srng)
+            skill = _pick_skill(env, srng, weights)
             plan = _plan(env, skill, srng)
             scene_i += 1
             if plan is None:

@@ -1,7 +1,8 @@
 """Scripted manipulation skills: Cartesian keyframes for the pinch point, then IK joint targets.
 
-Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep`` and ``reach`` (free
-motion, no contact). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
+Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep``, ``reach`` (free
+motion, no contact) and ``near_miss`` (a push-height pass beside an object, or a retreat from
+it, that does not touch it: the robot moves close by and the object stays put). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
 site, whose z axis is the approach direction and y axis the finger closing direction) which
 :func:`keyframes_to_joint_targets` turns into ``(T, 8)`` joint targets at the control rate by
 minimum-jerk interpolation and damped-least-squares IK (warm-started frame to frame).
@@ -19,8 +20,12 @@ from pwkit.errors import ConfigError
 from pwkit.sim._math import axis_angle_to_matrix, make_T, rotation_error
 from pwkit.sim._scene import FINGER_CLOSED, as_rng
 
-SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach"]
-SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach")
+SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
+SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss")
+#: Distance range between a near miss's path (the pinch point) and the object's footprint
+#: circle, m. The closed fingers reach about 1.5 cm from the pinch point, so this leaves gaps of
+#: about 0.5-4.5 cm (more on a box's flat side).
+NEAR_MISS_GAP = (0.02, 0.06)
 
 OPEN = 0.0
 CLOSED = FINGER_CLOSED
@@ -75,6 +80,39 @@ def _footprint(o) -> float:
 
 def _loose(env) -> list:
     return [o for o in env.scene.objects if o.kind != "drawer"]
+
+
+def _near_miss(o, c: np.ndarray, R_now: np.ndarray, rng: np.random.Generator) -> SkillPlan:
+    """A push-like motion at push height that misses the object (it should not move).
+
+    Half of them pass beside it, parallel to a push but offset sideways; the other half start
+    where a push would and move away from it. Without such clips a model learns that objects
+    near a moving gripper move with it, contact or not.
+    """
+    up = np.array([0, 0, 1.0])
+    a = rng.uniform(-math.pi, math.pi)
+    u = np.array([math.cos(a), math.sin(a), 0.0])
+    to_c = np.array([0.52, 0.0, 0.0]) - np.r_[c[:2], 0]
+    if u @ to_c < 0:
+        u = -u  # toward the workspace centre, so the gripper stays over the table
+    v = np.cross(up, u)
+    stand_off = _footprint(o) + rng.uniform(*NEAR_MISS_GAP)
+    dist = float(rng.uniform(0.08, 0.16))
+    R = topdown_rotation(u, reference=R_now)
+    if rng.uniform() < 0.5:  # pass beside: from behind it to past it, offset sideways
+        start = c - u * (dist / 2) + v * stand_off * rng.choice([-1.0, 1.0])
+        end = start + u * dist
+    else:  # retreat: from just behind it, away from it
+        start = c - u * stand_off
+        end = start - u * dist
+    start[2] = end[2] = 0.028
+    kfs = [
+        Keyframe(make_T(R, start + up * _HOVER), CLOSED, 1.1),
+        Keyframe(make_T(R, start), CLOSED, 0.8),
+        Keyframe(make_T(R, end), CLOSED, 1.4),
+        Keyframe(make_T(R, end + up * _HOVER), CLOSED, 0.7),
+    ]
+    return SkillPlan("near_miss", o.name, kfs, goal_xyz=c.copy())
 
 
 def _closing_axis_for(o, T_obj) -> np.ndarray:
@@ -169,6 +207,8 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
         ]
         goal = c + u * dist
         return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
+    if skill == "near_miss":
+        return _near_miss(o, c, R_now, rng)
     # grasp_lift / drag
     R = topdown_rotation(_closing_axis_for(o, T), reference=R_now)
     z = max(top - 0.022, 0.021)

@@ -112,3 +112,32 @@ def test_droid_episode_is_reproducible(generated):
         np.testing.assert_array_equal(c.extrinsics_left, disk.cameras[s].extrinsics_left)
     for k, v in arrays.items():
         np.testing.assert_array_equal(v, arrays_disk[k], err_msg=k)
+
+
+def test_skill_weights_choose_the_mix():
+    from pwkit.cli.samples import _parse_weights
+    from pwkit.errors import ConfigError
+    from pwkit.sim import SampleConfig
+    from pwkit.sim._samples import _pick_skill
+
+    class _Env:  # what _pick_skill reads: a loose object, no drawer
+        class info:  # noqa: N801
+            drawer_joint_qpos = None
+
+        class scene:  # noqa: N801
+            objects = [type("O", (), {"kind": "box"})()]
+
+    w = _parse_weights("push=1, near_miss=3,open_drawer=5")
+    assert w == (("push", 1.0), ("near_miss", 3.0), ("open_drawer", 5.0))
+    SampleConfig(skill_weights=w)
+    rng = np.random.default_rng(0)
+    picks = [_pick_skill(_Env, rng, dict(w)) for _ in range(400)]
+    assert set(picks) == {"push", "near_miss"}  # no drawer here, so open_drawer is skipped
+    assert 0.65 < picks.count("near_miss") / 400 < 0.85
+    for bad in ("push", "push=x", ""):
+        with pytest.raises(ConfigError, match="--skill-weights"):
+            _parse_weights(bad)
+    with pytest.raises(ConfigError, match="unknown or repeated"):
+        SampleConfig(skill_weights=(("jump", 1.0),))
+    with pytest.raises(ConfigError, match="positive sum"):
+        SampleConfig(skill_weights=(("push", 0.0),))
