@@ -102,14 +102,14 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
     return make_T(R, t)
 
 
-def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str:
+def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str | None:
+    """A skill drawn from ``weights`` among those the scene allows; None if it allows none."""
     names = [k for k, x in weights.items() if x > 0 and (k != "open_drawer" or env.info.drawer_joint_qpos is not None)]
     loose = [o for o in env.scene.objects if o.kind != "drawer"]
     if not loose:
         names = [k for k in names if k in ("open_drawer", "reach")]
-    if not names:  # e.g. only object skills asked for in a scene with nothing loose
-        names = ["reach"]
-        weights = {"reach": 1.0}
+    if not names:  # e.g. only open_drawer asked for, and this scene has no drawer
+        return None
     w = np.array([weights[k] for k in names])
     return str(rng.choice(names, p=w / w.sum()))
 
@@ -138,9 +138,13 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
     env = None
     made = 0
     scene_i = 0
+    unusable = 0  # scenes in a row where no asked-for skill applies
     test_every = int(round(1 / config.test_fraction)) if config.test_fraction > 0 else 0
     try:
         while made < n_clips:
+            if unusable >= 200:
+                raise ConfigError(f"skill weights {weights}: none of these skills applied to 200 "
+                                  "scenes in a row (open_drawer needs a drawer in the scene)")  # fmt: skip
             scene_seed = int(rng.integers(2**31))
             srng = np.random.default_rng(scene_seed)
             if env is None:
@@ -148,7 +152,8 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
             else:
                 env.reset(scene_seed)
             skill = _pick_skill(env, srng, weights)
-            plan = _plan(env, skill, srng)
+            unusable = unusable + 1 if skill is None else 0
+            plan = None if skill is None else _plan(env, skill, srng)
             scene_i += 1
             if plan is None:
                 continue

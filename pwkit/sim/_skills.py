@@ -2,7 +2,7 @@
 
 Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep``, ``reach`` (free
 motion, no contact) and ``near_miss`` (a push-height pass beside an object, or a retreat from
-it, that does not touch it: the robot moves close by and the object stays put). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
+it, without touching it). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
 site, whose z axis is the approach direction and y axis the finger closing direction) which
 :func:`keyframes_to_joint_targets` turns into ``(T, 8)`` joint targets at the control rate by
 minimum-jerk interpolation and damped-least-squares IK (warm-started frame to frame).
@@ -86,8 +86,8 @@ def _near_miss(o, c: np.ndarray, R_now: np.ndarray, rng: np.random.Generator) ->
     """A push-like motion at push height that misses the object (it should not move).
 
     Half of them pass beside it, parallel to a push but offset sideways; the other half start
-    where a push would and move away from it. Without such clips a model learns that objects
-    near a moving gripper move with it, contact or not.
+    just behind it and back away. Without such clips a model can learn that objects near a
+    moving gripper move with it, contact or not. ``goal_xyz`` is where the object already is.
     """
     up = np.array([0, 0, 1.0])
     a = rng.uniform(-math.pi, math.pi)

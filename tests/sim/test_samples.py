@@ -134,6 +134,7 @@ def test_skill_weights_choose_the_mix():
     picks = [_pick_skill(_Env, rng, dict(w)) for _ in range(400)]
     assert set(picks) == {"push", "near_miss"}  # no drawer here, so open_drawer is skipped
     assert 0.65 < picks.count("near_miss") / 400 < 0.85
+    assert _pick_skill(_Env, rng, {"open_drawer": 1.0}) is None  # the scene is skipped
     for bad in ("push", "push=x", ""):
         with pytest.raises(ConfigError, match="--skill-weights"):
             _parse_weights(bad)
