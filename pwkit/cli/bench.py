@@ -61,22 +61,12 @@ def parse_weights(text: str | None) -> dict[str, float]:
     """'proximity=0.2,path=0.05' -> {"proximity": 0.2, "path": 0.05} (checked against CostWeights)."""
     import dataclasses
 
+    from pwkit.cli._options import parse_name_values
     from pwkit.plan import CostWeights
 
     if not text:
         return {}
-    names = {f.name for f in dataclasses.fields(CostWeights)}
-    out = {}
-    for item in text.split(","):
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep or key not in names:
-            raise ConfigError(f"--weights: expected NAME=VALUE items with NAME in {sorted(names)}, got {item!r}")
-        try:
-            out[key] = float(value)
-        except ValueError:
-            raise ConfigError(f"--weights: {key}={value!r} is not a number") from None
-    return out
+    return dict(parse_name_values(text, "--weights", names={f.name for f in dataclasses.fields(CostWeights)}))
 
 
 def load_model(spec: str, *, device: str = "cpu"):

@@ -54,20 +54,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _parse_weights(text: str | None) -> tuple[tuple[str, float], ...] | None:
-    """``"push=0.3,near_miss=0.2"`` -> ``(("push", 0.3), ("near_miss", 0.2))``."""
-    from pwkit.errors import ConfigError
+    """``"push=0.3,near_miss=0.2"`` -> ``(("push", 0.3), ("near_miss", 0.2))`` (SampleConfig
+    checks the names)."""
+    from pwkit.cli._options import parse_name_values
 
-    if text is None:
-        return None
-    pairs = []
-    for item in filter(None, (t.strip() for t in text.split(","))):
-        name, sep, value = item.partition("=")
-        try:
-            pairs.append((name.strip(), float(value)))
-        except ValueError:
-            sep = ""
-        if not sep:
-            raise ConfigError(f"--skill-weights: expected SKILL=WEIGHT items separated by commas, got {item!r}")
-    if not pairs:
-        raise ConfigError("--skill-weights: no SKILL=WEIGHT items given")
-    return tuple(pairs)
+    return None if text is None else tuple(parse_name_values(text, "--skill-weights"))

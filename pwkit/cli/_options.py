@@ -1,0 +1,35 @@
+"""Parsers shared by several subcommands' options."""
+
+from __future__ import annotations
+
+from collections.abc import Collection
+
+from pwkit.errors import ConfigError
+
+
+def parse_name_values(text: str, option: str, *, names: Collection[str] | None = None) -> list[tuple[str, float]]:
+    """``"a=1, b=0.5"`` -> ``[("a", 1.0), ("b", 0.5)]``, in the given order.
+
+    Args:
+        text: comma-separated ``NAME=VALUE`` items (empty items are ignored).
+        option: the option's flag, for the error messages.
+        names: the allowed names (None: any; the caller checks them).
+
+    Raises:
+        ConfigError: an item without ``=``, a name not in ``names``, a value that is not a
+            number, or no item at all.
+    """
+    pairs = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        key, sep, value = item.partition("=")
+        key = key.strip()
+        if not sep or (names is not None and key not in names):
+            allowed = f" with NAME in {sorted(names)}" if names is not None else " separated by commas"
+            raise ConfigError(f"{option}: expected NAME=VALUE items{allowed}, got {item!r}")
+        try:
+            pairs.append((key, float(value)))
+        except ValueError:
+            raise ConfigError(f"{option}: {key}={value.strip()!r} is not a number") from None
+    if not pairs:
+        raise ConfigError(f"{option}: no NAME=VALUE items given")
+    return pairs
