@@ -8,6 +8,7 @@ base frame (pwkit's world frame). See :class:`Embodiment`.
 from __future__ import annotations
 
 import functools
+from pathlib import Path
 
 from pwkit.robot._embodiment import (
     DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT,
@@ -32,21 +33,26 @@ DROID_T_LINK8_TCP = (
 )
 
 
+#: The released DROID robot description shipped with pwkit (URDF + meshes, Apache-2.0).
+DROID_URDF = Path(__file__).parent / "assets" / "droid" / "franka_panda_robotiq_2f85.urdf"
+
+
 @functools.cache
 def franka_robotiq_2f85() -> Embodiment:
-    """The DROID setup: Franka Panda with a Robotiq 2F-85 on ``panda_link8``.
+    """The DROID setup: Franka Panda, DROID wrist-camera mount and Robotiq 2F-85.
+
+    This is the released PointWorld robot description (``pwkit/robot/assets/droid``, copied
+    unchanged from NVlabs/PointWorld, Apache-2.0), the geometry the released checkpoints were
+    trained on. Its gripper (``robotiq_85_base_link`` and below) hangs from ``panda_link8``
+    through the camera mount, turned 1.57 rad about z.
 
     Joint vector: ``panda_joint1..7`` then ``finger_joint`` (Robotiq, 0 open to ~0.8 closed).
     DROID's raw ``trajectory.h5`` stores ``gripper_position`` g in [0, 1], which maps to
     ``finger_joint = 0.725 g`` (:meth:`Embodiment.from_droid_gripper`); the released PointWorld
-    clips already store ``gripper_positions`` as ``finger_joint`` radians. The URDF is composed on first use from
-    packaged assets (see ``pwkit.robot._assets``) and cached. The same object is returned on
-    every call.
+    clips already store ``gripper_positions`` as ``finger_joint`` radians. The same object is
+    returned on every call.
     """
-    from pwkit.robot._assets import compose_franka_robotiq_2f85
-
-    return Embodiment(compose_franka_robotiq_2f85(), gripper_root="base_link",
-                      name="franka_robotiq_2f85")  # fmt: skip
+    return Embodiment(DROID_URDF, gripper_root="robotiq_85_base_link", name="franka_robotiq_2f85")
 
 
 def from_urdf(path, **kwargs) -> Embodiment:
@@ -58,6 +64,7 @@ __all__ = [
     "ARM_JOINTS",
     "DROID_GRIPPER_TO_FINGER_JOINT",
     "DROID_T_LINK8_TCP",
+    "DROID_URDF",
     "PANDA_HOME",
     "Embodiment",
     "Mimic",

@@ -23,6 +23,7 @@ import numpy as np
 
 from pwkit.errors import AssetError, ConfigError, ShapeError, UnknownNameError
 from pwkit.robot._fk import TreeFK
+from pwkit.robot._surface import allocate_counts, release_link_order, sample_triangles, seed_state
 
 if TYPE_CHECKING:
     import torch
@@ -70,6 +71,12 @@ class SurfaceSamples:
 class _LinkMesh:
     vertices: np.ndarray  # (V, 3) link frame
     faces: np.ndarray  # (F, 3)
+    source: str = ""  # the mesh file (or primitive) it came from
+
+    @property
+    def area(self) -> float:
+        tri = self.vertices[self.faces]
+        return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=-1).sum())
 
 
 def _as_torch(x, *, dtype=None, device=None):
@@ -349,11 +356,16 @@ class Embodiment:
     # -----------------------------------------------------------------------------------------
     # Surface sampling
 
-    def _link_meshes(self) -> dict[str, list[_LinkMesh]]:
+    def _link_meshes(self, links=None) -> dict[str, list[_LinkMesh]]:
+        """Visual meshes of ``links`` (default: all), loaded on first use and cached per link."""
+        links = list(self.link_names if links is None else links)
         with self._lock:
             if self._meshes is None:
-                self._meshes = _load_visual_meshes(self.urdf_path)
-            return self._meshes
+                self._meshes = {}
+            missing = [name for name in links if name not in self._meshes]
+            if missing:
+                self._meshes.update(_load_visual_meshes(self.urdf_path, missing))
+            return {name: self._meshes[name] for name in links}
 
     def sample_surface(
         self,
@@ -363,73 +375,66 @@ class Embodiment:
         links: list[str] | None = None,
         seed: int | np.random.Generator | None = 0,
     ) -> SurfaceSamples:
-        """Area-weighted points on the robot's visual meshes, with unit face normals.
+        """Points on the robot's visual meshes, by the released PointWorld sampler's rule.
 
-        Faces are drawn with probability proportional to their area over all selected meshes,
-        then a uniform point inside each face (barycentric coordinates reflected when
-        ``r1 + r2 > 1``).
+        Meshes are visited in the release's order (:func:`pwkit.robot._surface.release_link_order`),
+        points are allocated per mesh in proportion to its area (the last mesh takes the
+        remainder), and one ``RandomState`` draws faces (area-weighted) and barycentric
+        coordinates mesh by mesh. With the built-in DROID robot, ``n=500`` and ``seed=42`` this
+        reproduces the release's ``presample(500, seed=42)`` exactly.
 
         Args:
             n: number of points.
-            gripper_only: sample only the gripper links (base, knuckles, fingers, pads).
+            gripper_only: sample only the gripper links (base, knuckles, fingers).
             links: explicit links to sample (overrides ``gripper_only``).
-            seed: an int or a ``numpy.random.Generator``; the same seed gives the same points.
+            seed: an int (the release's seed) or a ``numpy.random.Generator`` (an int seed is
+                drawn from it); the same seed gives the same points.
 
         Returns:
-            :class:`SurfaceSamples` in link frames.
+            :class:`SurfaceSamples` in link frames, grouped by link in sampling order.
         """
         if not isinstance(n, (int, np.integer)) or n <= 0:
             raise ConfigError(f"n: expected a positive int, got {n!r}")
-        meshes = self._link_meshes()
         if links is not None:
             for link in links:
                 self._check_link(link)
-            chosen = list(links)
+            wanted = set(links)
         elif gripper_only:
             if self.gripper_links is None:
                 raise ConfigError(
                     f"{self.name}: gripper_only=True but no gripper links are known; build the "
                     "Embodiment with gripper_links=[...] or gripper_root=..., or pass links=[...]"
                 )
-            chosen = list(self.gripper_links)
+            wanted = set(self.gripper_links)
         else:
-            chosen = list(self.link_names)
-        chosen = [name for name in chosen if meshes.get(name)]
-        if not chosen:
+            wanted = set(self.link_names)
+        meshes = self._link_meshes(sorted(wanted))
+        entries = [(link, m) for link in release_link_order(self._xml) if link in wanted
+                   for m in meshes.get(link, ()) if m.area > 0]  # fmt: skip
+        if not entries:
             raise AssetError(f"{self.name}: none of the selected links has visual geometry")
-
-        tris, owner = [], []
-        for li, link in enumerate(chosen):
-            for m in meshes[link]:
-                tris.append(m.vertices[m.faces])
-                owner.append(np.full(len(m.faces), li))
-        tri = np.concatenate(tris)  # (F, 3, 3)
-        face_link = np.concatenate(owner)
-        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        area2 = np.linalg.norm(cross, axis=-1)
-        keep = area2 > 0
-        tri, face_link, cross, area2 = tri[keep], face_link[keep], cross[keep], area2[keep]
-
-        rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
-        face = rng.choice(len(tri), size=int(n), p=area2 / area2.sum())
-        r = rng.random((int(n), 2))
-        flip = r.sum(-1) > 1
-        r[flip] = 1 - r[flip]
-        a, b, c = tri[face, 0], tri[face, 1], tri[face, 2]
-        points = a + r[:, :1] * (b - a) + r[:, 1:] * (c - a)
-        normals = cross[face] / area2[face, None]
-
-        used = np.unique(face_link[face])
+        chosen = list(dict.fromkeys(link for link, _ in entries))
+        counts = allocate_counts(np.array([m.area for _, m in entries]), int(n))
+        rng = seed_state(seed)
+        pts, nrm, owner = [], [], []
+        for (link, m), count in zip(entries, counts):
+            if count <= 0:
+                continue
+            p, nm = sample_triangles(m.vertices[m.faces], int(count), rng)
+            pts.append(p)
+            nrm.append(nm)
+            owner.append(np.full(int(count), chosen.index(link), dtype=np.int64))
+        points, normals, link_index = np.concatenate(pts), np.concatenate(nrm), np.concatenate(owner)
+        used = np.unique(link_index)
         remap = np.full(len(chosen), -1, dtype=np.int64)
         remap[used] = np.arange(len(used))
-        link_index = remap[face_link[face]]
+        link_index = remap[link_index]
         # Group points by link (draw order kept within a link): robot_flows then needs no gather.
         group = np.argsort(link_index, kind="stable")
-        points, normals, link_index = points[group], normals[group], link_index[group]
         return SurfaceSamples(
-            points=points.astype(np.float32),
-            normals=normals.astype(np.float32),
-            link_index=link_index,
+            points=points[group].astype(np.float32),
+            normals=normals[group].astype(np.float32),
+            link_index=link_index[group],
             link_names=tuple(chosen[i] for i in used.tolist()),
         )
 
@@ -513,17 +518,28 @@ class Embodiment:
         )
 
 
-def _load_visual_meshes(urdf_path: Path) -> dict[str, list[_LinkMesh]]:
-    """Visual geometry of every link, in the link frame (visual origin and scale applied)."""
+def _load_visual_meshes(urdf_path: Path, links: list[str]) -> dict[str, list[_LinkMesh]]:
+    """Visual geometry of ``links``, in the link frame (visual origin and scale applied)."""
+    import logging
+
     import trimesh
     import yourdfpy
 
+    # yourdfpy logs every URDF attribute it does not model (e.g. Franka joint friction) as an error.
+    log = logging.getLogger("yourdfpy")
+    level = log.level
+    log.setLevel(logging.CRITICAL)
     try:
         urdf = yourdfpy.URDF.load(str(urdf_path), load_meshes=False, build_scene_graph=False)
     except Exception as e:
         raise AssetError(f"{urdf_path}: yourdfpy cannot read it ({e})") from e
-    out: dict[str, list[_LinkMesh]] = {}
+    finally:
+        log.setLevel(level)
+    wanted = set(links)
+    out: dict[str, list[_LinkMesh]] = {name: [] for name in links}
     for link in urdf.robot.links:
+        if link.name not in wanted:
+            continue
         items = []
         for vis in link.visuals:
             g = vis.geometry
@@ -549,6 +565,6 @@ def _load_visual_meshes(urdf_path: Path) -> dict[str, list[_LinkMesh]]:
             else:
                 continue
             verts = verts @ origin[:3, :3].T + origin[:3, 3]
-            items.append(_LinkMesh(vertices=verts, faces=faces))
+            items.append(_LinkMesh(vertices=verts, faces=faces, source=str(g.mesh.filename) if g.mesh is not None else "primitive"))
         out[link.name] = items
     return out

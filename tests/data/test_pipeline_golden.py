@@ -11,10 +11,16 @@ from pwkit.data import PipelineConfig, prepare_sample
 VARIANTS = ["default_max_scene_points_12000", "max_scene_points_600"]
 
 
-def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool = False, ties: str = "official"):
+def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool = False, ties: str = "official",
+         inject_robot: bool = False):
+    """The eval pipeline on the golden sample. By default with pwkit's own robot points (the
+    shipped DROID description and the released sampling rule); ``inject_robot`` passes the
+    recorded official points instead, isolating the data-side steps."""
     var = golden_pipeline["variants"][variant]
     rec = var["record"]
-    surface = (rec["robot_flows_presampled"].numpy(), rec["robot_normals_presampled"].numpy())
+    surface = None
+    if inject_robot:
+        surface = (rec["robot_flows_presampled"].numpy(), rec["robot_normals_presampled"].numpy())
     vox = None
     if replay_voxels:
         vox = (rec["grid_sample_scene_indices"].numpy(), rec["grid_sample_robot_indices"].numpy())
@@ -26,12 +32,14 @@ def _run(golden_pipeline, golden_raw, variant, *, replay_voxels: bool = False, t
     return out, out.pop("__record__"), var
 
 
+@pytest.mark.parametrize("inject", [False, True], ids=["own-robot", "injected-robot"])
 @pytest.mark.parametrize("replay", [False, True], ids=["own-voxels", "replayed-voxels"])
 @pytest.mark.parametrize("variant", VARIANTS)
-def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant, replay):
-    """Every output field to 1e-5, with pwkit's own voxelisation (official tie order) and with
-    the recorded official voxel picks replayed (isolates the steps after the grid)."""
-    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=replay)
+def test_eval_pipeline_matches_official(golden_pipeline, golden_raw, variant, replay, inject):
+    """Every output field to 1e-5, robot fields included: with pwkit's own robot points and
+    voxelisation (official tie order), and with the recorded official robot points and voxel
+    picks replayed (isolates the later steps)."""
+    out, rec, var = _run(golden_pipeline, golden_raw, variant, replay_voxels=replay, inject_robot=inject)
     if not replay:
         for k in ("grid_sample_scene_indices", "grid_sample_robot_indices"):
             np.testing.assert_array_equal(rec[k], var["record"][k].numpy(), err_msg=k)
