@@ -128,7 +128,9 @@ class Embodiment:
         except ET.ParseError as e:
             raise AssetError(f"{self.urdf_path}: not valid XML ({e})") from e
         try:
-            self._chain = pk.build_chain_from_urdf(text)
+            # pytorch-kinematics' URDF parser prints every attribute it does not model (the
+            # Franka joints' friction in <dynamics>); FK needs none of them.
+            self._chain = pk.build_chain_from_urdf(_without_dynamics(self._xml))
         except Exception as e:  # pk raises assorted errors on bad URDFs
             raise AssetError(f"{self.urdf_path}: pytorch-kinematics cannot parse it ({e})") from e
 
@@ -516,6 +518,17 @@ class Embodiment:
             f"Embodiment({self.name!r}, joints={list(self.joint_names)}, "
             f"mimic={len(self.mimic)}, gripper_links={len(self.gripper_links or ())})"
         )
+
+
+def _without_dynamics(xml: ET.Element) -> bytes:
+    """The URDF without ``<dynamics>`` elements (kinematics only)."""
+    import copy
+
+    xml = copy.deepcopy(xml)
+    for joint in xml.iter("joint"):
+        for dyn in joint.findall("dynamics"):
+            joint.remove(dyn)
+    return ET.tostring(xml)
 
 
 def _load_visual_meshes(urdf_path: Path, links: list[str]) -> dict[str, list[_LinkMesh]]:

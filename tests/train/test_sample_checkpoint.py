@@ -34,4 +34,5 @@ def test_shipped_model_beats_zero_motion_on_held_out_clips():
         res = evaluate(lambda b: model(b, training=False), batches, split="test", domains=model.domains,
                        norm_mean=model.norm_stats_per_step_mean, norm_var=model.norm_stats_per_step_var, seed=42)
     ours, zero = res["full_eval/test/l2_moved/mean"], res["baseline_zero/test/l2_moved/mean"]
+    print(f"l2_moved: model {ours:.4f} m, zero motion {zero:.4f} m")
     assert ours < 0.7 * zero, (ours, zero)  # the target: at least 30 % below zero motion
