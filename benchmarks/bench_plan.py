@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
-    from pwkit.plan import IKSolver, MPPIConfig, MPPIPlanner
+    from pwkit.plan import MPPIConfig, MPPIPlanner
+    from pwkit.robot import IKSolver
 
     ik = IKSolver()
     batches = [int(b) for b in args.batches.split(",")]

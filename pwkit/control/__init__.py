@@ -11,7 +11,7 @@ Goal picking helpers (:class:`GoalGroup`, :func:`nearest_point_to_ray`,
 
 Conventions: arm joints ``panda_joint1..7`` rad, gripper ``finger_joint`` rad (0 open .. 0.8
 closed), poses ``[x, y, z, qx, qy, qz, qw]`` or (4, 4) in the robot base frame, end effector
-= the Robotiq pinch point (``T_LINK8_TCP``). Plans hold one target every ``plan_dt`` (0.1 s)
+= the DROID tool frame (``pwkit.robot.DROID_T_LINK8_TCP``). Plans hold one target every ``plan_dt`` (0.1 s)
 and start at the robot's current state. Robot addresses are always explicit; nothing connects
 until ``connect()`` (or ``with``); the real-robot packages are imported only then.
 """
@@ -41,7 +41,6 @@ _LAZY = {
     "prepare_ee_plan": "._safety",
     "prepare_joint_plan": "._safety",
     "pose7_to_matrix": "._safety",
-    "T_LINK8_TCP": "._kinematics",
     "forward_kinematics": "._kinematics",
     "solve_ik": "._kinematics",
     "GoalGroup": "._goals",

@@ -1,116 +1,51 @@
-"""Franka arm kinematics in numpy: forward kinematics, geometric Jacobian, damped-least-squares IK.
+"""Execution-side views of the arm's kinematics: numpy in, numpy out, one pose at a time.
 
-Conventions: joints ``panda_joint1..7`` in rad; poses ``T_base_<frame>`` (4, 4) in the robot
-base frame, metres. The tool centre point (TCP) is the pinch point between the Robotiq 2F-85
-fingers, ``T_link8_tcp`` below (the same point as ``pwkit.sim``'s ``pinch`` site). Panda, FER and
-FR3 share these kinematic parameters (modified DH); they differ in joint limits only
-(:mod:`pwkit.control._limits`).
+Nothing here is defined anew: forward kinematics, the tool frame and IK are
+``pwkit.robot``'s (:func:`pwkit.robot.tool_pose`, :data:`pwkit.robot.DROID_T_LINK8_TCP`,
+:class:`pwkit.robot.IKSolver`), so a pose means the same thing to the planner, the executor and
+the simulator. Panda, FER and FR3 share these kinematics; they differ in joint limits only
+(:mod:`pwkit.control._safety`), which is why :func:`solve_ik` takes the limits.
 
-This small IK serves execution (one pose after another, each warm-started from the previous
-solution). ``pwkit.plan`` owns batched IK for planning.
+Conventions: joints ``panda_joint1..7`` in rad; poses ``T_base_<frame>`` (4, 4) in the robot base
+frame, metres; ``ee_frame`` is ``"tcp"`` (the DROID tool frame) or ``"link8"`` (the flange).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-# Modified DH parameters (a_{i-1}, d_i, alpha_{i-1}) of joints 1..7 and the flange (link8).
-_A = np.array([0.0, 0.0, 0.0, 0.0825, -0.0825, 0.0, 0.088, 0.0])
-_D = np.array([0.333, 0.0, 0.316, 0.0, 0.384, 0.0, 0.0, 0.107])
-_ALPHA = np.array([0.0, -np.pi / 2, np.pi / 2, np.pi / 2, -np.pi / 2, np.pi / 2, np.pi / 2, 0.0])
-
-#: Pinch point of the Robotiq 2F-85 in ``panda_link8``: 0.145 m along z, turned pi about z
-#: (the gripper is mounted at yaw -pi/2 and its pinch site at a further -pi/2).
-T_LINK8_TCP = np.array(
-    [[-1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.145], [0.0, 0.0, 0.0, 1.0]]
-)
-
 EEFrame = Literal["tcp", "link8"]
 
 
-def _dh(a: float, d: float, alpha: float, theta: float) -> np.ndarray:
-    ca, sa, ct, st = np.cos(alpha), np.sin(alpha), np.cos(theta), np.sin(theta)
-    return np.array(
-        [
-            [ct, -st, 0.0, a],
-            [st * ca, ct * ca, -sa, -d * sa],
-            [st * sa, ct * sa, ca, d * ca],
-            [0.0, 0.0, 0.0, 1.0],
-        ]
-    )
-
-
-def _frames(q: np.ndarray) -> list[np.ndarray]:
-    """T_base_link{i} for i = 1..8 (joint frames, then the flange)."""
-    T = np.eye(4)
-    out = []
-    for i in range(8):
-        T = T @ _dh(_A[i], _D[i], _ALPHA[i], q[i] if i < 7 else 0.0)
-        out.append(T)
-    return out
-
-
-def _tool(frame: EEFrame) -> np.ndarray:
-    if frame == "tcp":
-        return T_LINK8_TCP
-    if frame == "link8":
-        return np.eye(4)
-    raise ValueError(f"ee_frame {frame!r} unknown; choose from ['tcp', 'link8']")
+def _check_frame(frame: str) -> None:
+    if frame not in ("tcp", "link8"):
+        raise ValueError(f"ee_frame {frame!r} unknown; choose from ['tcp', 'link8']")
 
 
 def forward_kinematics(q, *, ee_frame: EEFrame = "tcp") -> np.ndarray:
-    """End-effector pose(s) for arm joints.
+    """End-effector pose(s) (..., 4, 4) float64 for arm joints (..., 7) rad (an 8th entry,
+    ``finger_joint``, is ignored)."""
+    from pwkit.robot import franka_robotiq_2f85, tool_pose
 
-    Args:
-        q: (..., 7) float, rad (extra trailing entries such as ``finger_joint`` are ignored if
-            the last axis is 8).
-        ee_frame: ``"tcp"`` (pinch point) or ``"link8"`` (the flange, DROID's cartesian frame).
-
-    Returns:
-        (..., 4, 4) float64 ``T_base_ee``.
-    """
-    q = np.asarray(q, dtype=np.float64)
-    lead = q.shape[:-1]
-    flat = q.reshape(-1, q.shape[-1])[:, :7]
-    tool = _tool(ee_frame)
-    out = np.stack([_frames(qi)[-1] @ tool for qi in flat]) if flat.shape[0] else np.zeros((0, 4, 4))
-    return out.reshape(*lead, 4, 4)
-
-
-def jacobian(q, *, ee_frame: EEFrame = "tcp") -> tuple[np.ndarray, np.ndarray]:
-    """Geometric Jacobian (6, 7) (linear rows first, base frame) and the pose (4, 4) at ``q`` (7,)."""
-    q = np.asarray(q, dtype=np.float64)[:7]
-    Ts = _frames(q)
-    T_ee = Ts[-1] @ _tool(ee_frame)
-    p = T_ee[:3, 3]
-    J = np.zeros((6, 7))
-    for i in range(7):
-        z, o = Ts[i][:3, 2], Ts[i][:3, 3]
-        J[:3, i] = np.cross(z, p - o)
-        J[3:, i] = z
-    return J, T_ee
+    _check_frame(ee_frame)
+    q = np.asarray(q, dtype=np.float64)[..., :7]
+    if ee_frame == "tcp":
+        return tool_pose(q)
+    q8 = np.concatenate([q, np.zeros((*q.shape[:-1], 1))], -1)
+    return franka_robotiq_2f85().link_pose(q8, "panda_link8")
 
 
 def rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
     """Rotation vector (3,) taking ``R`` to ``R_target`` in the base frame (rad)."""
-    R_err = R_target @ R.T
-    cos = np.clip((np.trace(R_err) - 1.0) / 2.0, -1.0, 1.0)
-    angle = np.arccos(cos)
-    v = np.array([R_err[2, 1] - R_err[1, 2], R_err[0, 2] - R_err[2, 0], R_err[1, 0] - R_err[0, 1]])
-    s = np.sin(angle)
-    if s < 1e-7:
-        if angle < 1e-6:
-            return 0.5 * v
-        # angle close to pi: axis from the symmetric part
-        M = (R_err + np.eye(3)) / 2.0
-        axis = np.sqrt(np.clip(np.diag(M), 0.0, None))
-        k = int(np.argmax(axis))
-        axis = M[k] / max(axis[k], 1e-12)
-        return angle * axis / np.linalg.norm(axis)
-    return angle * v / (2.0 * s)
+    import torch
+
+    from pwkit.geometry import so3_log
+
+    return so3_log(torch.as_tensor(np.asarray(R_target) @ np.asarray(R).T)).numpy()
 
 
 @dataclass(frozen=True)
@@ -122,6 +57,16 @@ class IKResult:
     rotation_error: float
 
 
+@functools.cache
+def _solver(ee_frame: str, damping: float, max_step: float):
+    from pwkit.robot import IKSolver
+
+    # Execution weighs rotation like position (1 m per rad) and takes small steps: each pose is
+    # warm-started from the previous one, a few millimetres away.
+    return IKSolver(T_link_ee=None if ee_frame == "tcp" else np.eye(4), damping=damping,
+                    rot_weight=1.0, max_step=max_step, limit_margin=0.0)  # fmt: skip
+
+
 def solve_ik(
     T_target: np.ndarray,
     q_init: np.ndarray,
@@ -130,33 +75,22 @@ def solve_ik(
     upper: np.ndarray,
     ee_frame: EEFrame = "tcp",
     iters: int = 50,
-    damping: float = 1e-4,
+    damping: float = 1e-2,
     tol_position: float = 1e-4,
     tol_rotation: float = 1e-3,
     max_step: float = 0.2,
 ) -> IKResult:
-    """Damped-least-squares IK from ``q_init`` (7,) to ``T_target`` (4, 4), joints clipped to
-    ``[lower, upper]`` (7,) at every iteration. Returns an :class:`IKResult`; the caller decides
-    whether the remaining error is acceptable."""
-    q = np.array(q_init, dtype=np.float64)[:7]
-    R_t, p_t = T_target[:3, :3], T_target[:3, 3]
-    ep = er = np.inf
-    for _ in range(iters):
-        J, T = jacobian(q, ee_frame=ee_frame)
-        e = np.concatenate([p_t - T[:3, 3], rotation_error(R_t, T[:3, :3])])
-        ep, er = float(np.linalg.norm(e[:3])), float(np.linalg.norm(e[3:]))
-        if ep < tol_position and er < tol_rotation:
-            break
-        dq = J.T @ np.linalg.solve(J @ J.T + damping * np.eye(6), e)
-        n = np.abs(dq).max()
-        if n > max_step:
-            dq *= max_step / n
-        q = np.clip(q + dq, lower, upper)
-    else:
-        J, T = jacobian(q, ee_frame=ee_frame)
-        ep = float(np.linalg.norm(p_t - T[:3, 3]))
-        er = float(np.linalg.norm(rotation_error(R_t, T[:3, :3])))
-    return IKResult(q, ep, er)
+    """IK from ``q_init`` (7,) to ``T_target`` (4, 4), joints kept inside ``[lower, upper]`` (7,),
+    by :class:`pwkit.robot.IKSolver`. Returns an :class:`IKResult`; the caller decides whether the
+    remaining error is acceptable."""
+    _check_frame(ee_frame)
+    q0 = np.zeros(8)
+    q0[:7] = np.asarray(q_init, dtype=np.float64)[:7]
+    r = _solver(ee_frame, float(damping), float(max_step)).solve(
+        np.asarray(T_target, dtype=np.float64), q0, iters=iters, pos_tol=tol_position, rot_tol=tol_rotation,
+        lower=lower, upper=upper,
+    )  # fmt: skip
+    return IKResult(r.q.numpy()[:7].copy(), float(r.pos_err), float(r.rot_err))
 
 
-__all__ = ["T_LINK8_TCP", "IKResult", "forward_kinematics", "jacobian", "rotation_error", "solve_ik"]
+__all__ = ["IKResult", "forward_kinematics", "rotation_error", "solve_ik"]

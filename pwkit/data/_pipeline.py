@@ -22,14 +22,14 @@ from typing import Any, Literal
 import numpy as np
 
 from pwkit.errors import ConfigError, FormatError, ShapeError
+from pwkit.robot import DROID_T_LINK8_TCP
 
 from . import _keys as K
 from . import _transforms as X
 
-DROID_WRIST_TO_TCP = np.array(
-    [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -0.15], [0.0, 0.0, 0.0, 1.0]], dtype=np.float32
-)
-"""The fixed DROID transform used by the official decoder: T_tcp = T_wrist @ inv(this)."""
+#: The official decoder's fixed DROID transform (``T_tcp = T_wrist @ inv(this)``): the inverse of
+#: pwkit's one tool frame, in float32 as the release computes it.
+DROID_WRIST_TO_TCP = np.linalg.inv(DROID_T_LINK8_TCP).astype(np.float32)
 BEHAVIOR_GRIPPER_TRANSFORM = np.array(
     [[-1.0, 0, 0, 0], [0, -1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]], dtype=np.float32
 )

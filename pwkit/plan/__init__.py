@@ -1,7 +1,6 @@
 """pwkit.plan: MPPI with the world model (or any dynamics) toward goal points.
 
-What it gives: batched damped-least-squares IK on a :class:`pwkit.robot.Embodiment`
-(:class:`IKSolver`), the :class:`Dynamics` interface with a toy
+What it gives (IK and the tool frame are :mod:`pwkit.robot`'s): the :class:`Dynamics` interface with a toy
 (:class:`FollowGripperDynamics`), the simulator oracle (:class:`SimDynamics`) and the world
 model (:class:`WorldModelDynamics`), cubic-spline noise (:class:`SplineNoise`), costs
 (:class:`PointGoal`, :class:`CostWeights`), the planner (:class:`MPPIPlanner`,
@@ -17,9 +16,6 @@ from __future__ import annotations
 import importlib
 
 _LAZY = {
-    "IKSolver": "_ik",
-    "IKResult": "_ik",
-    "FRANKA_TCP_OFFSET": "_ik",
     "Dynamics": "_dynamics",
     "FollowGripperDynamics": "_dynamics",
     "SplineNoise": "_spline",

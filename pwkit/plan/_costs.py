@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from pwkit.errors import ConfigError, ShapeError
-from pwkit.plan._lie import rotation_angle
+from pwkit.geometry import rotation_angle
 
 
 @dataclass(frozen=True)

@@ -78,7 +78,7 @@ class FollowGripperDynamics(Dynamics):
 
     Args:
         radius: capture radius, m.
-        ik: the :class:`pwkit.plan.IKSolver` whose end effector drives the points (default one).
+        ik: the :class:`pwkit.robot.IKSolver` whose end effector drives the points (default one).
         chunk_steps: steps per call.
     """
 
@@ -88,7 +88,7 @@ class FollowGripperDynamics(Dynamics):
         if chunk_steps < 1:
             raise ConfigError(f"chunk_steps: expected >= 1, got {chunk_steps!r}")
         if ik is None:
-            from pwkit.plan._ik import IKSolver
+            from pwkit.robot import IKSolver
 
             ik = IKSolver()
         self.radius, self.ik, self.chunk_steps = float(radius), ik, int(chunk_steps)

@@ -21,9 +21,9 @@ import numpy as np
 import torch
 
 from pwkit.errors import ConfigError, ShapeError
+from pwkit.geometry import so3_exp, so3_log
 from pwkit.plan._costs import CostWeights, PointGoal, total_cost
 from pwkit.plan._dynamics import Dynamics
-from pwkit.plan._lie import so3_exp, so3_log
 from pwkit.plan._spline import SplineNoise, noise_schedule
 
 
@@ -122,7 +122,7 @@ class MPPIPlanner:
     Args:
         dynamics: any :class:`Dynamics` (toy, simulator oracle, world model).
         config: :class:`MPPIConfig`.
-        ik: an :class:`pwkit.plan.IKSolver` (default: the DROID pinch point).
+        ik: an :class:`pwkit.robot.IKSolver` (default: the DROID tool frame).
     """
 
     def __init__(self, dynamics: Dynamics, config: MPPIConfig | None = None, *, ik=None) -> None:
@@ -131,7 +131,7 @@ class MPPIPlanner:
         self.dynamics = dynamics
         self.config = config or MPPIConfig()
         if ik is None:
-            from pwkit.plan._ik import IKSolver
+            from pwkit.robot import IKSolver
 
             ik = IKSolver()
         self.ik = ik

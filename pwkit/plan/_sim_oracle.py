@@ -23,9 +23,7 @@ import torch
 
 from pwkit.errors import ConfigError, ShapeError
 from pwkit.plan._dynamics import Dynamics
-
-#: Finger joint (rad) at which the Robotiq actuator is fully closed (pwkit.sim's mapping).
-_FINGER_CLOSED = 0.8
+from pwkit.robot import FINGER_CLOSED as _FINGER_CLOSED  # the actuator is fully closed here
 
 
 def _pose(xpos: np.ndarray, xmat: np.ndarray) -> np.ndarray:

@@ -266,10 +266,10 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
     """
     import dataclasses
 
-    from pwkit.plan._ik import IKSolver
     from pwkit.plan._model import WorldModelDynamics
     from pwkit.plan._mppi import MPPIConfig, MPPIPlanner
     from pwkit.plan._sim_oracle import SimDynamics, execute_joint_targets
+    from pwkit.robot import IKSolver
     from pwkit.sim import TabletopEnv
 
     ik = ik or IKSolver()

@@ -10,6 +10,13 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+from pwkit.robot._droid import ARM_JOINTS as ARM_JOINTS
+from pwkit.robot._droid import DROID_T_LINK8_TCP as DROID_T_LINK8_TCP
+from pwkit.robot._droid import FINGER_CLOSED as FINGER_CLOSED
+from pwkit.robot._droid import FINGER_JOINT as FINGER_JOINT
+from pwkit.robot._droid import FINGER_OPEN as FINGER_OPEN
+from pwkit.robot._droid import PANDA_HOME as PANDA_HOME
+from pwkit.robot._droid import tool_pose as tool_pose
 from pwkit.robot._embodiment import (
     DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT,
 )
@@ -18,20 +25,6 @@ from pwkit.robot._embodiment import Mimic as Mimic
 from pwkit.robot._embodiment import SurfaceSamples as SurfaceSamples
 from pwkit.robot._masks import render_point_depth as render_point_depth
 from pwkit.robot._masks import robot_mask as robot_mask
-
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
-#: The DROID "home" configuration of the Panda (7 arm joints).
-PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
-#: DROID's tool centre point in the ``panda_link8`` (wrist) frame: 0.15 m along the wrist's z
-#: axis, same orientation. The released clips' ``gripper_pose`` is the wrist pose; the official
-#: decoder turns it into this TCP (``T_base_tcp = T_base_link8 @ DROID_T_LINK8_TCP``).
-DROID_T_LINK8_TCP = (
-    (1.0, 0.0, 0.0, 0.0),
-    (0.0, 1.0, 0.0, 0.0),
-    (0.0, 0.0, 1.0, 0.15),
-    (0.0, 0.0, 0.0, 1.0),
-)
-
 
 #: The released DROID robot description shipped with pwkit (URDF + meshes, Apache-2.0).
 DROID_URDF = Path(__file__).parent / "assets" / "droid" / "franka_panda_robotiq_2f85.urdf"
@@ -67,10 +60,25 @@ __all__ = [
     "DROID_URDF",
     "PANDA_HOME",
     "Embodiment",
+    "FINGER_CLOSED",
+    "FINGER_JOINT",
+    "FINGER_OPEN",
+    "IKResult",
+    "IKSolver",
     "Mimic",
     "SurfaceSamples",
     "franka_robotiq_2f85",
     "from_urdf",
     "render_point_depth",
     "robot_mask",
+    "tool_pose",
 ]
+
+
+def __getattr__(name: str):
+    # IK imports torch at module level; load it on first use.
+    if name in ("IKSolver", "IKResult"):
+        from pwkit.robot import _ik
+
+        return getattr(_ik, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -419,7 +419,7 @@ class Embodiment:
         counts = allocate_counts(np.array([m.area for _, m in entries]), int(n))
         rng = seed_state(seed)
         pts, nrm, owner = [], [], []
-        for (link, m), count in zip(entries, counts):
+        for (link, m), count in zip(entries, counts, strict=True):
             if count <= 0:
                 continue
             p, nm = sample_triangles(m.vertices[m.faces], int(count), rng)

@@ -34,7 +34,7 @@ def release_link_order(xml: ET.Element) -> list[str]:
     links = [link.get("name") for link in xml.iter("link")]
     parent = {j.find("child").get("link"): j.find("parent").get("link") for j in xml.iter("joint")}
     pending = {name: 0 for name in links}
-    for child, par in parent.items():
+    for par in parent.values():
         if par in pending:
             pending[par] += 1
     generation = [name for name in links if pending[name] == 0]

@@ -77,7 +77,7 @@ def test_ee_targets_slightly_outside_the_box_are_clipped_far_ones_refused():
     T0 = forward_kinematics(HOME)
     box = WorkspaceBox(lower=(0.15, -0.6, 0.35), upper=(0.85, 0.6, 0.8))
     cfg = ExecutionConfig(workspace=box, clip_tolerance=0.02)
-    plan = _line_plan(T0, 0.0, -0.105, 5)  # ends at z = 0.445 - 0.105 = 0.34: 1 cm below the box
+    plan = _line_plan(T0, 0.0, 0.34 - T0[2, 3], 5)  # ends at z = 0.34: 1 cm below the box
     tr = prepare_ee_plan(plan, q_start=HOME, gripper_start=0.0, plan_dt=0.2, limits=PANDA_LIMITS, config=cfg)
     assert tr.n_clipped >= 1 and 0.009 < tr.max_clip_m < 0.011
     assert tr.ee[:, 2, 3].min() >= 0.35 - 2e-3

@@ -8,7 +8,7 @@ import pytest
 
 @pytest.fixture(scope="session")
 def ik():
-    from pwkit.plan import IKSolver
+    from pwkit.robot import IKSolver
 
     return IKSolver()
 

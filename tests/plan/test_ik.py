@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from pwkit.errors import ShapeError, UnknownNameError
-from pwkit.plan import FRANKA_TCP_OFFSET, IKSolver
+from pwkit.robot import DROID_T_LINK8_TCP, IKSolver
 
 
 def test_fk_matches_embodiment(ik):
@@ -13,7 +13,7 @@ def test_fk_matches_embodiment(ik):
     lo, hi = ik.embodiment.joint_limits
     q = rng.uniform(lo, hi, (50, 8))
     T = ik.fk(q)
-    ref = ik.embodiment.fk(q, ["panda_link8"])["panda_link8"].double() @ torch.as_tensor(FRANKA_TCP_OFFSET)
+    ref = ik.embodiment.fk(q, ["panda_link8"])["panda_link8"].double() @ torch.tensor(DROID_T_LINK8_TCP)
     assert T.shape == (50, 4, 4)
     assert float((T - ref).abs().max()) < 1e-9
 

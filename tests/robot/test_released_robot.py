@@ -39,7 +39,7 @@ def test_surface_samples_equal_the_release(golden_robot):
     np.testing.assert_allclose(s.points, golden_robot["points_link_frame"].numpy(), atol=1e-6, rtol=0)
     np.testing.assert_allclose(s.normals, golden_robot["normals_link_frame"].numpy(), atol=1e-5, rtol=0)
     assert s.links == list(golden_robot["link_name"])
-    counts = dict(zip(*np.unique(golden_robot["link_name"], return_counts=True)))
+    counts = dict(zip(*np.unique(golden_robot["link_name"], return_counts=True), strict=True))
     assert {name: int((np.array(s.links) == name).sum()) for name in s.link_names} == counts
 
 

@@ -1,29 +1,26 @@
-"""Batched damped-least-squares inverse kinematics for an end-effector frame of an embodiment.
+"""pwkit's one inverse kinematics: batched damped least squares for a tool frame of an embodiment.
 
 Conventions: joints in rad, poses ``T_base_ee`` as (..., 4, 4) in the robot base frame (pwkit's
 world), metres. The end effector is a link of the embodiment's URDF plus a fixed offset
-``T_link_ee``; the default for the DROID setup is the Robotiq pinch point, 14.5 cm along
-``panda_link8``'s z axis with the Robotiq ``base_link`` orientation. The arm chain is read from
-the URDF (origins, axes, limits), so forward kinematics and the geometric Jacobian cost a handful
-of batched 4x4 products; :meth:`IKSolver.fk` agrees with :meth:`pwkit.robot.Embodiment.fk`.
+``T_link_ee``; the default for the DROID setup is pwkit's one tool frame,
+:data:`pwkit.robot.DROID_T_LINK8_TCP` (0.15 m along ``panda_link8``'s z axis). The arm chain is
+read from the embodiment's URDF (origins, axes, limits), so forward kinematics and the geometric
+Jacobian cost a handful of batched 4x4 products; :meth:`IKSolver.fk` agrees with
+:meth:`pwkit.robot.Embodiment.fk`. Planning (torch, thousands of targets) and execution (numpy,
+one pose after another: :meth:`IKSolver.solve_numpy`) both use it.
 """
 
 from __future__ import annotations
 
 import math
-import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
-from pwkit.plan._lie import so3_exp, so3_log
-
-#: ``T_link8_tcp`` of the DROID setup: the Robotiq 2F-85 pinch point (yaw -pi/2 of the mount).
-FRANKA_TCP_OFFSET = np.array(
-    [[0.0, 1.0, 0.0, 0.0], [-1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.145], [0.0, 0.0, 0.0, 1.0]]
-)
+from pwkit.geometry import so3_exp, so3_log
+from pwkit.robot._droid import DROID_T_LINK8_TCP
 
 
 def _rpy(r: float, p: float, y: float) -> np.ndarray:
@@ -57,8 +54,8 @@ class IKSolver:
     Args:
         embodiment: a :class:`pwkit.robot.Embodiment` (default: the DROID Franka + Robotiq).
         ee_link: link carrying the end effector.
-        T_link_ee: (4, 4) fixed offset of the end effector in ``ee_link`` (default: the Robotiq
-            pinch point when ``ee_link`` is ``panda_link8``, identity otherwise).
+        T_link_ee: (4, 4) fixed offset of the end effector in ``ee_link`` (default: the DROID
+            tool frame when ``ee_link`` is ``panda_link8``, identity otherwise).
         damping: lambda of ``dq = J^T (J J^T + lambda^2 I)^-1 e``.
         rot_weight: metres per radian when mixing rotation and position errors.
         max_step: largest joint step per iteration (rad, norm over the chain).
@@ -75,7 +72,7 @@ class IKSolver:
         self.embodiment = embodiment
         self.ee_link = ee_link
         if T_link_ee is None:
-            T_link_ee = FRANKA_TCP_OFFSET if ee_link == "panda_link8" else np.eye(4)
+            T_link_ee = DROID_T_LINK8_TCP if ee_link == "panda_link8" else np.eye(4)
         T_link_ee = np.asarray(T_link_ee, dtype=np.float64)
         if T_link_ee.shape != (4, 4):
             raise ShapeError(f"T_link_ee: expected shape (4, 4), got {T_link_ee.shape}")
@@ -91,7 +88,7 @@ class IKSolver:
 
     # ---------------------------------------------------------------------------------- chain
     def _parse_chain(self, ee_link: str) -> None:
-        root = ET.parse(self.embodiment.urdf_path).getroot()
+        root = self.embodiment._xml
         by_child = {j.find("child").get("link"): j for j in root.iter("joint")}
         if ee_link not in {link.get("name") for link in root.iter("link")}:
             raise UnknownNameError(f"ee_link: unknown link {ee_link!r}; links: {list(self.embodiment.link_names)}")
@@ -176,7 +173,8 @@ class IKSolver:
 
     # ---------------------------------------------------------------------------------- solve
     def solve(self, T_target, q_init, *, iters: int = 50, pos_tol: float = 5e-4, rot_tol: float = 5e-3,
-              restarts: int = 0, rng: np.random.Generator | int | None = 0) -> IKResult:  # fmt: skip
+              restarts: int = 0, rng: np.random.Generator | int | None = 0,
+              lower=None, upper=None) -> IKResult:  # fmt: skip
         """Solve for arm joints placing the end effector at ``T_target``.
 
         Args:
@@ -188,6 +186,8 @@ class IKSolver:
             restarts: extra attempts from random configurations (drawn from ``rng``) for
                 targets still out of tolerance.
             rng: seed or generator for the restarts.
+            lower, upper: (n,) limits of the chain joints to keep to instead of the embodiment's
+                (less the solver's margin), e.g. the joint limits of a particular Franka model.
 
         Returns:
             :class:`IKResult`; unreachable targets keep the closest solution found.
@@ -207,17 +207,22 @@ class IKSolver:
             raise ShapeError(f"q_init: shape {tuple(q0.shape)} does not broadcast to targets {tuple(lead)}") from e
         Tf = Tt.to(dt).reshape(-1, 4, 4)
         qf = q0.reshape(-1, J).clone()
-        qc, pe, re, it = self._dls(Tf, qf[:, self.chain_index], iters, pos_tol, rot_tol)
+        lo = self.lower if lower is None else torch.as_tensor(np.asarray(lower, dtype=np.float64))
+        hi = self.upper if upper is None else torch.as_tensor(np.asarray(upper, dtype=np.float64))
+        if lo.shape != (self.num_chain_joints,) or hi.shape != (self.num_chain_joints,):
+            raise ShapeError(f"lower/upper: expected shape ({self.num_chain_joints},), got "
+                             f"{tuple(lo.shape)} and {tuple(hi.shape)}")  # fmt: skip
+        qc, pe, re, it = self._dls(Tf, qf[:, self.chain_index], iters, pos_tol, rot_tol, lo, hi)
         if restarts > 0:
             gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-            lo, hi = self.lower.numpy(), self.upper.numpy()
+            lo_np, hi_np = lo.numpy(), hi.numpy()
             for _ in range(restarts):
                 bad = (pe > pos_tol) | (re > rot_tol)
                 if not bool(bad.any()):
                     break
                 idx = bad.nonzero().squeeze(-1)
-                qr = torch.as_tensor(gen.uniform(lo, hi, (len(idx), len(lo))), dtype=dt)
-                qc2, pe2, re2, it2 = self._dls(Tf[idx], qr, iters, pos_tol, rot_tol)
+                qr = torch.as_tensor(gen.uniform(lo_np, hi_np, (len(idx), len(lo_np))), dtype=dt)
+                qc2, pe2, re2, it2 = self._dls(Tf[idx], qr, iters, pos_tol, rot_tol, lo, hi)
                 better = (pe2 + self.rot_weight * re2) < (pe[idx] + self.rot_weight * re[idx])
                 sel = idx[better]
                 qc[sel], pe[sel], re[sel] = qc2[better], pe2[better], re2[better]
@@ -226,8 +231,8 @@ class IKSolver:
         return IKResult(qf.reshape(*lead, J), pe.reshape(lead), re.reshape(lead),
                         ((pe <= pos_tol) & (re <= rot_tol)).reshape(lead), it)  # fmt: skip
 
-    def _dls(self, Tt, qc, iters, pos_tol, rot_tol):
-        lo, hi = self.lower.to(qc.dtype), self.upper.to(qc.dtype)
+    def _dls(self, Tt, qc, iters, pos_tol, rot_tol, lo, hi):
+        lo, hi = lo.to(qc.dtype), hi.to(qc.dtype)
         qc = torch.minimum(torch.maximum(qc, lo), hi)
         W = torch.tensor([1.0, 1.0, 1.0] + [self.rot_weight] * 3, dtype=qc.dtype)
         lam2 = self.damping**2 * torch.eye(6, dtype=qc.dtype)
@@ -251,4 +256,4 @@ class IKSolver:
             it += 1
 
 
-__all__ = ["FRANKA_TCP_OFFSET", "IKResult", "IKSolver"]
+__all__ = ["IKResult", "IKSolver"]
