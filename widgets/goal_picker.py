@@ -295,10 +295,10 @@ class GoalPicker:
             report = self.executor(result)
         elif self.driver is not None:
             ee, joints = _get(result, "ee_plan"), _get(result, "joint_plan")
-            if ee is not None:
-                report = self.driver.execute_ee_plan(ee, gripper=_get(result, "gripper"))
-            elif joints is not None:
+            if joints is not None:  # a planner's joint targets run as they are: no second IK
                 report = self.driver.execute_joint_plan(joints)
+            elif ee is not None:
+                report = self.driver.execute_ee_plan(ee, gripper=_get(result, "gripper"))
             else:
                 raise ConfigError("GoalPicker.execute(): the plan has neither ee_plan nor joint_plan")
         else:
@@ -509,25 +509,25 @@ class GoalPicker:
 def mppi_callback(planner, driver) -> Callable[[np.ndarray, list[GoalGroup]], dict]:
     """A GoalPicker ``planner`` callback around a ``pwkit.plan.MPPIPlanner``: plans from the
     driver's current joints toward the groups' goal points and returns ``predicted_points``
-    (H, N, 3), ``ee_plan`` (H, 4, 4) in pwkit.control's TCP frame, ``gripper`` (H,),
-    ``joint_plan`` (H, 8) and the planner's ``result``."""
-    from pwkit.control import T_LINK8_TCP
+    (H, N, 3), ``ee_plan`` (H, 4, 4) of the tool frame (for display), ``gripper`` (H,),
+    ``joint_plan`` (H, 8) (what Execute runs) and the planner's ``result``."""
     from pwkit.plan import PointGoal
+    from pwkit.robot import DROID_T_LINK8_TCP, FINGER_CLOSED, FINGER_OPEN
 
-    # pwkit.plan's end effector: the same pinch point, turned -pi/2 about z (Robotiq base_link
-    # axes) where pwkit.control and pwkit.sim use the pinch site's axes (turned pi)
-    if getattr(planner.ik, "ee_link", "panda_link8") != "panda_link8":
-        raise ConfigError(f"mppi_callback: expected a planner whose IK ends at panda_link8, got {planner.ik.ee_link!r}")
-    T_plan_tcp = np.linalg.inv(np.asarray(planner.ik.T_link_ee, float)) @ T_LINK8_TCP
+    if getattr(planner.ik, "ee_link", "panda_link8") != "panda_link8" or not np.allclose(
+        planner.ik.T_link_ee, DROID_T_LINK8_TCP
+    ):
+        raise ConfigError("mppi_callback: expected a planner whose IK aims pwkit.robot's tool frame "
+                          f"(panda_link8 @ DROID_T_LINK8_TCP), got {planner.ik.ee_link!r}")  # fmt: skip
 
     def plan(points: np.ndarray, groups: list[GoalGroup]) -> dict:
         goals = [PointGoal(g.indices, g.goal_points(points)) for g in groups]
         q0 = driver.state().joint_vector
         res = planner.plan(points, q0, goals)
-        T = res.T_ee[1:].detach().cpu().numpy().astype(np.float64) @ T_plan_tcp
+        T = res.T_ee[1:].detach().cpu().numpy().astype(np.float64)
         joints = res.joints[1:].detach().cpu().numpy()
         return {"predicted_points": res.flows[1:].detach().cpu().numpy(), "ee_plan": T,
-                "gripper": np.clip(joints[:, 7], 0.0, 0.8), "joint_plan": joints, "result": res}  # fmt: skip
+                "gripper": np.clip(joints[:, 7], FINGER_OPEN, FINGER_CLOSED), "joint_plan": joints, "result": res}  # fmt: skip
 
     return plan
 

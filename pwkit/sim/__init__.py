@@ -26,7 +26,6 @@ _LAZY = {
     "CameraSpec": "_scene",
     "sample_scene": "_scene",
     "build_model": "_scene",
-    "HOME_Q": "_scene",
     "TabletopEnv": "_env",
     "make_env": "_env",
     "PRESETS": "_env",

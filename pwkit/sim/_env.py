@@ -17,9 +17,8 @@ import numpy as np
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.sim._backend import select_gl_backend
 from pwkit.sim._math import R_CV_MJ, T_to_pose7, make_T
+from pwkit.robot import FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._scene import (
-    FINGER_CLOSED,
-    HOME_Q,
     SceneConfig,
     SceneSpec,
     as_rng,
@@ -124,7 +123,7 @@ class TabletopEnv:
         self.data = mujoco.MjData(self.model)
         self._ik_data = mujoco.MjData(self.model)
         self.n_substeps = int(round(1.0 / (self.config.control_hz * self.model.opt.timestep)))
-        self.set_joint_positions(np.array([*HOME_Q, 0.0]))
+        self.set_joint_positions(np.array([*PANDA_HOME, 0.0]))
         self.time_index = 0
         self._settle(self.config.settle_s)
         return scene
@@ -226,7 +225,7 @@ class TabletopEnv:
         return self.body_pose(self.info.link8_body)
 
     def tcp_pose(self) -> np.ndarray:
-        """(4, 4) pose of the pinch point between the fingers."""
+        """(4, 4) pose of the tool frame (:data:`pwkit.robot.DROID_T_LINK8_TCP`)."""
         s = self.info.tcp_site
         return make_T(self.data.site_xmat[s].reshape(3, 3), self.data.site_xpos[s])
 
@@ -413,10 +412,10 @@ class TabletopEnv:
     # -- inverse kinematics ----------------------------------------------------------------
 
     def solve_ik(self, T_world_tcp, *, q_init=None, iters: int = 100, tol: float = 1e-4):
-        """Arm joints (7,) placing the pinch point at ``T_world_tcp`` (4, 4).
+        """Arm joints (7,) placing the tool frame at ``T_world_tcp`` (4, 4).
 
-        Damped least squares with a pull toward the home posture in the null space; joint limits
-        are enforced by clipping. Returns ``(q, err)`` with the final position error in metres.
+        pwkit's one IK (:class:`pwkit.robot.IKSolver`), inside the simulated arm's joint ranges.
+        Returns ``(q, err)`` with the final position error in metres.
         """
         from pwkit.sim._ik import solve_ik
 

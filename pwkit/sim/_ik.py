@@ -1,47 +1,23 @@
-"""Damped-least-squares inverse kinematics on the MuJoCo model (pinch site, 6 DoF)."""
+"""The simulator's IK: pwkit.robot's solver, kept inside the MuJoCo model's joint ranges."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from pwkit.sim._math import rotation_error
-from pwkit.sim._scene import HOME_Q
 
-
-def solve_ik(env, T_target: np.ndarray, *, q_init=None, iters: int = 100, tol: float = 1e-4,
-             damping: float = 1e-3, posture_gain: float = 0.05):
+def solve_ik(env, T_target: np.ndarray, *, q_init=None, iters: int = 100, tol: float = 1e-4):
     """See :meth:`pwkit.sim.TabletopEnv.solve_ik`. Returns ``(q (7,), position error m)``."""
-    import mujoco
+    from pwkit.robot import IKSolver
 
-    m, d, info = env.model, env._ik_data, env.info
-    lo = m.jnt_range[[m.dof_jntid[i] for i in info.arm_dof], 0]
-    hi = m.jnt_range[[m.dof_jntid[i] for i in info.arm_dof], 1]
-    q = np.array(env.data.qpos[info.arm_qpos] if q_init is None else q_init, dtype=np.float64)
-    d.qpos[:] = env.data.qpos
-    jacp = np.zeros((3, m.nv))
-    jacr = np.zeros((3, m.nv))
-    home = np.asarray(HOME_Q)
-    R_t, p_t = T_target[:3, :3], T_target[:3, 3]
-    err_p = np.inf
-    for _ in range(iters):
-        d.qpos[info.arm_qpos] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        s = info.tcp_site
-        p = d.site_xpos[s]
-        R = d.site_xmat[s].reshape(3, 3)
-        e = np.concatenate([p_t - p, rotation_error(R_t, R)])
-        err_p = float(np.linalg.norm(e[:3]))
-        if err_p < tol and np.linalg.norm(e[3:]) < 10 * tol:
-            break
-        mujoco.mj_jacSite(m, d, jacp, jacr, s)
-        J = np.vstack([jacp[:, info.arm_dof], jacr[:, info.arm_dof]])
-        JJt = J @ J.T + damping * np.eye(6)
-        dq = J.T @ np.linalg.solve(JJt, e)
-        N = np.eye(7) - J.T @ np.linalg.solve(JJt, J)
-        dq += N @ (posture_gain * (home - q))
-        n = np.linalg.norm(dq)
-        if n > 0.3:
-            dq *= 0.3 / n
-        q = np.clip(q + dq, lo + 1e-3, hi - 1e-3)
-    return q, err_p
+    m, info = env.model, env.info
+    lo = m.jnt_range[[m.dof_jntid[i] for i in info.arm_dof], 0] + 1e-3
+    hi = m.jnt_range[[m.dof_jntid[i] for i in info.arm_dof], 1] - 1e-3
+    q = np.zeros(8)
+    q[:7] = env.data.qpos[info.arm_qpos] if q_init is None else np.asarray(q_init, dtype=np.float64)[:7]
+    solver = getattr(env, "_ik_solver", None)
+    if solver is None:
+        # unit rotation weight: keyframes fix the gripper's orientation as firmly as its position
+        solver = env._ik_solver = IKSolver(rot_weight=1.0, damping=1e-2, max_step=0.3, limit_margin=0.0)
+    r = solver.solve(np.asarray(T_target, dtype=np.float64), q, iters=iters, pos_tol=tol, rot_tol=10 * tol,
+                     lower=lo, upper=hi)  # fmt: skip
+    return r.q.numpy()[:7].copy(), float(r.pos_err)

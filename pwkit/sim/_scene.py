@@ -21,24 +21,18 @@ from typing import Literal
 import numpy as np
 
 from pwkit.errors import AssetError, ConfigError
+from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP, FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._math import R_CV_MJ, look_at_cv, matrix_to_quat_wxyz, rotz
 
 ObjectKind = Literal["box", "cylinder", "drawer"]
 
-#: Arm joints then the gripper joint, named as in ``pwkit.robot.franka_robotiq_2f85()``.
-ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 #: The Menagerie driver joint plays the role of the URDF ``finger_joint`` (0 open, 0.8 closed).
 FINGER_JOINT = "right_driver_joint"
-#: DROID-style home configuration (rad).
-HOME_Q = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 #: Placement of the Menagerie ``base_mount`` in ``panda_link8``: 10.8 mm down and yawed -pi/2,
 #: so that the Menagerie ``base`` body sits exactly at the URDF ``base_link`` origin with the
 #: orientation of URDF ``base_link_inertia`` (tested against pwkit.robot).
 GRIPPER_MOUNT_Z = -0.0108
 GRIPPER_MOUNT_YAW = -math.pi / 2
-#: Tool centre point (Menagerie ``pinch`` site) offset along panda_link8 z, m.
-TCP_OFFSET_Z = 0.145
-FINGER_CLOSED = 0.8
 
 _ARM_KP = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
 _ARM_KV = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 200.0)
@@ -494,6 +488,10 @@ def build_spec(
                 mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = ""
                 mat.rgba = [0.92, 0.92, 0.92, 1.0]
     link8 = panda.body("panda_link8")
+    # pwkit's one tool frame (pwkit.robot.DROID_T_LINK8_TCP) as a site: skills, IK and the
+    # planner's oracle all aim this point.
+    link8.add_site(name="tcp", pos=[float(v) for v in DROID_T_LINK8_TCP[:3, 3]], quat=[1, 0, 0, 0],
+                   size=[0.002, 0.002, 0.002], group=5)
     mount = link8.add_frame()
     mount.pos = [0, 0, GRIPPER_MOUNT_Z]
     mount.quat = [math.cos(GRIPPER_MOUNT_YAW / 2), 0, 0, math.sin(GRIPPER_MOUNT_YAW / 2)]
@@ -629,7 +627,7 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
             [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"act_{n}") for n in ARM_JOINTS]
         ),
         grip_act=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, "fingers_actuator"),
-        tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "pinch"),
+        tcp_site=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, "tcp"),
         link8_body=bid("panda_link8"),
         robot_bodies=np.array(robot),
         object_bodies=obj_b,

@@ -18,7 +18,8 @@ import numpy as np
 
 from pwkit.errors import ConfigError
 from pwkit.sim._math import axis_angle_to_matrix, make_T, rotation_error
-from pwkit.sim._scene import FINGER_CLOSED, as_rng
+from pwkit.robot import FINGER_CLOSED
+from pwkit.sim._scene import as_rng
 
 SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
 SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss")
