@@ -53,11 +53,12 @@ class TaskSpec:
 
 
 def _topdown(u: np.ndarray) -> np.ndarray:
-    """End-effector rotation pointing down with its y axis along the push direction u, so the
-    fingers (closing along x) sit side by side across the push: a wide, thin pusher."""
+    """Tool-frame rotation pointing down with its x axis along the push direction u, so the
+    fingers (which close along the tool frame's y) sit side by side across the push: a wide,
+    thin pusher."""
     z = np.array([0.0, 0.0, -1.0])
-    y = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
-    x = np.cross(y, z)
+    x = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
+    y = np.cross(z, x)
     return np.stack([x, y, z], 1)
 
 
