@@ -1,7 +1,9 @@
 """Integrity check of WDS shards and H5 clip files: the first bad file, key and reason.
 
 Conventions: a check reads every member, decodes it and validates each clip against the released
-contract (`pwkit.data._schema`); for a WDS root it also compares the clip count with
+contract (`pwkit.data._schema`, NaN/inf included); pickled members are read with the data-only
+unpickler (`pwkit.data._safe_pickle`), so checking a file from elsewhere never runs code from it;
+for a WDS root it also compares the clip count with
 ``metadata_rank*.json``. It stops at the first problem.
 """
 
@@ -75,10 +77,10 @@ def check_integrity(path: str | os.PathLike, *, check_metadata: bool = True) -> 
     for n_files, f in enumerate(files, start=1):
         key = None
         try:
-            it = iter_h5_clips(f) if f.suffix in (".h5", ".hdf5") else iter_wds_samples(f)
+            it = iter_h5_clips(f, validate=False) if f.suffix in (".h5", ".hdf5") else iter_wds_samples(f, validate=False)
             for sample in it:
                 key = sample.get(K.KEY)
-                validate_sample(sample, where=str(f), rgb_encoded_ok=False)
+                validate_sample(sample, where=str(f), rgb_encoded_ok=False, finite=True)
                 if key in seen:
                     raise FormatError(f"duplicate {K.KEY} {key!r}")
                 seen.add(key)

@@ -8,12 +8,18 @@ per clip (the clip key; DROID uses ``"start:end"``) holding the clip-level datas
 JPEG bytes). Every dataset carries ``write_complete = True``. The WDS ``__key__`` of a clip is
 ``f"{uuid}-{clip_key}"``. The official integrity check and H5-to-WDS converter only consider
 clip groups whose name contains ':' (the ``"start:end"`` convention), so name clips that way.
+
+Safety: nothing is unpickled with the plain pickle module. Values outside the released layout
+(scalars, nested lists) are written as JSON text datasets (attribute ``json = True``); datasets
+marked ``pickled`` (written by earlier pwkit versions) are read with
+`pwkit.data._safe_pickle.safe_loads`, which builds only plain data and raises `FormatError`
+naming file, clip and dataset for anything else.
 """
 
 from __future__ import annotations
 
+import json
 import os
-import pickle
 import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -25,6 +31,7 @@ from pwkit.errors import FormatError
 
 from . import _keys as K
 from ._io_wds import JPEG_QUALITY, decode_rgb_image, encode_rgb_jpeg
+from ._safe_pickle import safe_dumps, safe_loads
 from ._schema import validate_sample
 
 
@@ -79,8 +86,16 @@ def _write_group(f, sample: dict, uuid: str, *, jpeg_quality: int) -> None:
         elif isinstance(v, (list, tuple)) and all(isinstance(s, str) for s in v):
             ds = parent.create_dataset(name, data=np.array([s.encode() for s in v], dtype=object), dtype=h5py.string_dtype())
         else:
-            ds = parent.create_dataset(name, data=np.void(pickle.dumps(v)))
-            ds.attrs["pickled"] = True
+            try:
+                text = json.dumps(v, allow_nan=True)
+            except (TypeError, ValueError):
+                text = None
+            if text is not None:
+                ds = parent.create_dataset(name, data=text, dtype=h5py.string_dtype())
+                ds.attrs["json"] = True
+            else:  # e.g. a list of arrays: a data-only pickle, as the released .pyd members
+                ds = parent.create_dataset(name, data=np.void(safe_dumps(v, where=f"clip {key!r}: key {k!r}")))
+                ds.attrs["pickled"] = True
         ds.attrs["write_complete"] = True
     g.attrs["clip_complete"] = True
     if K.JOINT_POSITIONS in sample:
@@ -155,7 +170,10 @@ def _read_dataset(ds, where: str, decode_rgb: bool) -> Any:
             data = bytes(np.asarray(ds[0], dtype=np.uint8))
             return decode_rgb_image(data, where=where) if decode_rgb else data
         if ds.attrs.get("pickled", False):
-            return pickle.loads(ds[()].tobytes())
+            return safe_loads(ds[()].tobytes(), where=f"{where}: dataset marked 'pickled'")
+        if ds.attrs.get("json", False):
+            raw = ds[()]
+            return json.loads(raw.decode() if isinstance(raw, bytes) else str(raw))
         if ds.dtype.kind == "O" or ds.dtype.kind == "S":
             return [x.decode() if isinstance(x, bytes) else str(x) for x in ds[()]]
         return ds[()]
@@ -207,26 +225,40 @@ def clip_keys_h5(path: str | os.PathLike) -> list[str]:
         return sorted(k for k in f.keys())
 
 
-def iter_h5_clips(path: str | os.PathLike, *, decode_rgb: bool = True) -> Iterator[dict]:
-    """Yield every clip of an H5 file as a raw sample dict (arrays as stored, RGB decoded)."""
+def _checked(sample: dict, path: Path, decode_rgb: bool, validate: bool) -> dict:
+    if validate:
+        validate_sample(sample, where=str(path), rgb_encoded_ok=not decode_rgb, finite=True)
+    return sample
+
+
+def iter_h5_clips(path: str | os.PathLike, *, decode_rgb: bool = True, validate: bool = True) -> Iterator[dict]:
+    """Yield every clip of an H5 file as a raw sample dict (arrays as stored, RGB decoded).
+
+    With ``validate`` each clip is checked against the released contract (missing datasets,
+    dtypes, shapes, NaN/inf) first; errors name the file, the clip key and the key.
+    """
     path = Path(path)
     with _open_h5(path) as f:
         uuid = f.attrs.get("uuid", path.stem)
         uuid = uuid.decode() if isinstance(uuid, bytes) else str(uuid)
         for ck in sorted(f.keys()):
-            yield _read_group(f[ck], uuid, str(path), decode_rgb)
+            yield _checked(_read_group(f[ck], uuid, str(path), decode_rgb), path, decode_rgb, validate)
 
 
-def read_clip_h5(path: str | os.PathLike, *, clip_key: str | None = None, decode_rgb: bool = True) -> dict:
+def read_clip_h5(
+    path: str | os.PathLike, *, clip_key: str | None = None, decode_rgb: bool = True, validate: bool = True
+) -> dict:
     """Read one clip of an H5 file as the raw sample dict that `write_clip_h5` takes.
 
     Args:
         path: the ``.h5`` file.
         clip_key: the clip group; may be omitted when the file holds exactly one clip.
         decode_rgb: decode the JPEG to (180, 320, 3) uint8 RGB (else keep the bytes).
+        validate: check the clip against the released contract (missing keys, NaN/inf, ...).
 
     Raises:
-        FormatError: unreadable file, unknown or ambiguous clip, corrupt dataset.
+        FormatError: unreadable file, unknown or ambiguous clip, corrupt dataset, a clip that
+            breaks the contract (ShapeError for dtypes / shapes).
     """
     path = Path(path)
     with _open_h5(path) as f:
@@ -239,4 +271,4 @@ def read_clip_h5(path: str | os.PathLike, *, clip_key: str | None = None, decode
             raise FormatError(f"{path}: no clip {clip_key!r}; clips are {keys[:10]}")
         uuid = f.attrs.get("uuid", path.stem)
         uuid = uuid.decode() if isinstance(uuid, bytes) else str(uuid)
-        return _read_group(f[clip_key], uuid, str(path), decode_rgb)
+        return _checked(_read_group(f[clip_key], uuid, str(path), decode_rgb), path, decode_rgb, validate)

@@ -5,6 +5,12 @@ plus ``<root>/metadata_rank<R>.json`` with ``{split: {"processed_count": n, ...}
 is a group of tar members ``<__key__>.<flat key>.<ext>``: arrays as ``np.save`` bytes (``.npy``),
 the RGB image as JPEG (``camera_*_initial_rgb.jpg``), dicts and lists pickled (``.pyd``).
 Note that the official loader skips shard files under 1 MiB.
+
+Safety: ``.pyd`` / ``.pkl`` members are read with `pwkit.data._safe_pickle.safe_loads`, which
+builds only plain containers, numbers, strings and numpy arrays and raises `FormatError` (naming
+shard and member) for anything else, so a shard from elsewhere cannot run code. The writer keeps
+``.pyd`` for dicts, lists and tuples (the released layout; only values that reader accepts) and
+writes other plain values (str, int, float, bool, None) as ``.json``.
 """
 
 from __future__ import annotations
@@ -12,7 +18,6 @@ from __future__ import annotations
 import io
 import json
 import os
-import pickle
 import tarfile
 import tempfile
 from collections.abc import Iterable, Iterator
@@ -24,6 +29,7 @@ import numpy as np
 from pwkit.errors import ConfigError, FormatError
 
 from . import _keys as K
+from ._safe_pickle import safe_dumps, safe_loads
 from ._schema import validate_sample
 
 JPEG_QUALITY = 95
@@ -66,8 +72,11 @@ def encode_sample(sample: dict, *, jpeg_quality: int = JPEG_QUALITY) -> dict[str
             out[f"{key}.{K.WDS_EXT_JPG}"] = bytes(data)
         elif isinstance(value, np.ndarray):
             out[f"{key}.{K.WDS_EXT_NPY}"] = _npy_bytes(value)
-        elif isinstance(value, (dict, list, tuple, str, int, float, bool)):
-            out[f"{key}.{K.WDS_EXT_PYD}"] = pickle.dumps(value)
+        elif isinstance(value, (dict, list, tuple)):  # the released layout pickles these (.pyd)
+            where = f"sample {sample.get(K.KEY)!r}: key {key!r}"
+            out[f"{key}.{K.WDS_EXT_PYD}"] = safe_dumps(value, where=where)
+        elif value is None or isinstance(value, (str, int, float, bool)):  # no pickle where JSON does
+            out[f"{key}.json"] = json.dumps(value, allow_nan=True).encode()
         else:
             raise FormatError(
                 f"sample {sample.get(K.KEY)!r}: key {key!r} has unsupported type {type(value).__name__}"
@@ -88,13 +97,13 @@ def decode_member(name: str, data: bytes, *, where: str, decode_rgb: bool = True
     if ext in ("jpg", "jpeg", "png"):
         return key, decode_rgb_image(data, where=f"{where}: member {name!r}") if decode_rgb else data
     if ext in (K.WDS_EXT_PYD, "pkl", "pickle"):
-        try:
-            return key, pickle.loads(data)
-        except Exception as exc:
-            raise FormatError(f"{where}: member {name!r} does not unpickle ({exc})") from exc
+        return key, safe_loads(data, where=f"{where}: member {name!r}")
     if ext in ("txt", "json", "cls"):
-        text = data.decode("utf-8")
-        return key, json.loads(text) if ext == "json" else text
+        try:
+            text = data.decode("utf-8")
+            return key, json.loads(text) if ext == "json" else text
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise FormatError(f"{where}: member {name!r} is not readable {ext} text ({exc})") from exc
     return name, data
 
 
@@ -289,6 +298,7 @@ def iter_wds_samples(
     split: str | None = None,
     decode_rgb: bool = True,
     shards: list[Path] | None = None,
+    validate: bool = True,
 ) -> Iterator[dict]:
     """Iterate over the raw samples of a shard, a split directory or a WDS root.
 
@@ -300,12 +310,15 @@ def iter_wds_samples(
         split: with a WDS root, read only ``<root>/<split>``.
         decode_rgb: decode JPEG images.
         shards: explicit shard list (overrides ``path_or_dir`` discovery).
+        validate: check each clip against the released contract (missing members, dtypes,
+            shapes, NaN/inf in float arrays) before yielding it.
 
     Yields:
         Flat sample dicts with ``__key__`` and ``__url__`` (the shard path) set.
 
     Raises:
-        FormatError: a shard or member is corrupt; the message names file and member.
+        FormatError, ShapeError: a shard or member is corrupt or a clip breaks the contract; the
+            message names the shard, the clip key and the member.
     """
     for shard in shards if shards is not None else list_shards(path_or_dir, split=split):
         for key, group in _iter_tar_groups(Path(shard)):
@@ -313,6 +326,8 @@ def iter_wds_samples(
             for suffix, data in group:
                 k, v = decode_member(suffix, data, where=f"{shard} [{key}]", decode_rgb=decode_rgb)
                 sample[k] = v
+            if validate:
+                validate_sample(sample, where=str(shard), rgb_encoded_ok=not decode_rgb, finite=True)
             yield sample
 
 

@@ -88,6 +88,10 @@ class WdsClipDataset(IterableDataset):
         return shards[slot::slots]
 
     def _prepare(self, s: dict) -> dict:
+        from ._schema import validate_sample
+
+        # validated here, not in the reader, so that skip_errors skips one bad clip, not its shard
+        validate_sample(s, where=str(s.get("__url__", "shard")), finite=True)
         if self.raw:
             return s
         from ._pipeline import prepare_sample
@@ -113,7 +117,7 @@ class WdsClipDataset(IterableDataset):
 
         for shard in self._my_shards():
             try:
-                yield from iter_wds_samples(None, shards=[shard])
+                yield from iter_wds_samples(None, shards=[shard], validate=False)
             except FormatError as exc:
                 if not self.skip_errors:
                     raise

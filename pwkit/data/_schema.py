@@ -72,13 +72,36 @@ def detect_domain(sample: dict) -> str:
     return "droid"
 
 
-def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool = True) -> str:
+def check_finite(sample: dict, *, where: str = "sample") -> None:
+    """Raise `FormatError` when a floating-point array of ``sample`` (also inside per-mesh dicts)
+    holds NaN or inf; the message names ``where``, the clip key and the key (tar member
+    ``<__key__>.<key>.npy`` / ``.pyd``), and how many values are bad."""
+    clip = sample.get(K.KEY)
+    for k, v in sample.items():
+        if k.startswith("__"):
+            continue
+        items = v.items() if isinstance(v, dict) else [(None, v)]
+        for sub, a in items:
+            if isinstance(a, np.ndarray) and a.dtype.kind in "fc" and a.size:
+                bad = int(a.size - np.count_nonzero(np.isfinite(a)))
+                if bad:
+                    ext = "pyd" if sub is not None else "npy"
+                    inner = f" [{sub!r}]" if sub is not None else ""
+                    raise FormatError(
+                        f"{where} [{clip}]: key {k!r}{inner} (member '{clip}.{k}.{ext}') holds {bad} "
+                        f"non-finite value(s) (NaN/inf) of {a.size}"
+                    )
+
+
+def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool = True, finite: bool = False) -> str:
     """Check a raw sample against the released contract; return its domain.
 
     Args:
         sample: the flat dict of one clip (see `pwkit.data._keys`).
         where: what to name in error messages (a file, or file and member).
         rgb_encoded_ok: accept ``bytes`` (already JPEG-encoded) for ``*_initial_rgb``.
+        finite: also require every floating-point array to be finite (`check_finite`); the
+            readers and `check_integrity` ask for this.
 
     Returns:
         ``"droid"`` or ``"behavior"``.
@@ -92,7 +115,7 @@ def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool
     key = sample.get(K.KEY)
     if not isinstance(key, str) or not key:
         raise FormatError(f"{where}: missing or empty {K.KEY!r} (a non-empty str)")
-    where = f"{where} [{key}]"
+    base_where, where = where, f"{where} [{key}]"
     if "." in key or "/" in key:
         raise FormatError(f"{where}: {K.KEY!r} {key!r} may not contain '.' or '/' (tar member naming)")
     domain = detect_domain(sample)
@@ -106,7 +129,7 @@ def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool
             for mod, (dt, shape) in DROID_CAMERA_SPEC.items():
                 k = f"{cam}_{mod}"
                 if k not in sample:
-                    raise FormatError(f"{where}: missing key {k!r}")
+                    raise FormatError(f"{where}: missing key {k!r} (no member '{key}.{k}.*')")
                 _check_array(sample[k], k, dt, shape, cam_sizes, where)
             t = cam_sizes["T"]
             if clip_sizes.setdefault("T", t) != t:
@@ -117,20 +140,20 @@ def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool
             for mod in K.BEHAVIOR_SCENE_KEYS:
                 k = f"{cam}_{mod}"
                 if k not in sample:
-                    raise FormatError(f"{where}: missing key {k!r}")
+                    raise FormatError(f"{where}: missing key {k!r} (no member '{key}.{k}.*')")
                 if not isinstance(sample[k], dict):
                     raise FormatError(f"{where}: key {k!r} must be a dict mesh -> array")
         for mod, (dt, shape) in IMAGE_SPEC.items():
             k = f"{cam}_{mod}"
             if k not in sample:
-                raise FormatError(f"{where}: missing key {k!r}")
+                raise FormatError(f"{where}: missing key {k!r} (no member '{key}.{k}.*')")
             if mod == K.INITIAL_RGB and isinstance(sample[k], (bytes, bytearray)) and rgb_encoded_ok:
                 continue
             _check_array(sample[k], k, dt, shape, cam_sizes, where)
     if domain == "droid":
         for mod, (dt, shape) in DROID_CLIP_SPEC.items():
             if mod not in sample:
-                raise FormatError(f"{where}: missing key {mod!r}")
+                raise FormatError(f"{where}: missing key {mod!r} (no member '{key}.{mod}.*')")
             _check_array(sample[mod], mod, dt, shape, clip_sizes, where)
         for cam in cams:
             n = sample[f"{cam}_{K.SCENE_NORMALS}"]
@@ -138,7 +161,9 @@ def validate_sample(sample: dict, *, where: str = "sample", rgb_encoded_ok: bool
                 raise ShapeError(f"{where}: key {cam}_{K.SCENE_NORMALS!r} holds -128; expected [-127, 127]")
     else:
         if K.JOINT_POSITIONS not in sample:
-            raise FormatError(f"{where}: missing key {K.JOINT_POSITIONS!r}")
+            raise FormatError(f"{where}: missing key {K.JOINT_POSITIONS!r} (no member '{key}.{K.JOINT_POSITIONS}.*')")
+    if finite:
+        check_finite(sample, where=base_where)
     return domain
 
 
