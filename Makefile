@@ -1,5 +1,6 @@
 # pwkit: the named commands README.md and .ci/run use.
-#   make lab    set up if needed, make sample data if missing, start JupyterLab on notebooks/
+#   make lab    set up if needed, (re)make sample data if it does not match its manifest, start
+#               JupyterLab on notebooks/ (token-protected; NO_TOKEN=1 turns that off, see README)
 #   make test   set up if needed, run the test suite, then the notebooks under nbmake
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -33,13 +34,29 @@ $(STAMP): pyproject.toml constraints.txt Makefile
 sysdeps:
 	@bash scripts/sysdeps.sh
 
+# Regenerate the sample set when its files do not match data/samples/MANIFEST.json (missing,
+# changed, or a killed run); pwkit samples refuses to delete files it did not write.
 samples: setup
-	@test -f data/samples/MANIFEST.json || $(VENV)/bin/pwkit samples --out data/samples
+	@$(VENV)/bin/pwkit samples --check data/samples --quiet 2>/dev/null || { \
+	  echo "[samples] data/samples does not match its MANIFEST.json: regenerating"; \
+	  $(VENV)/bin/pwkit samples --out data/samples; }
 
+# JupyterLab keeps its login token: open the printed URL (it carries ?token=...). NO_TOKEN=1 turns
+# the token off: then any local user or web page that can reach the port can run code as you.
+NO_TOKEN ?=
 lab: setup samples
+ifeq ($(NO_TOKEN),1)
+	@echo "[lab] WARNING: NO_TOKEN=1: no token; anyone who can reach 127.0.0.1:$(PORT) can run code as $$USER"
 	@echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab"
 	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) --ServerApp.root_dir=notebooks \
-	  --IdentityProvider.token='' --ServerApp.password='' $(if $(filter 0,$(shell id -u)),--allow-root)
+	  --IdentityProvider.token='' $(if $(filter 0,$(shell id -u)),--allow-root)
+else
+	@token="$${JUPYTER_TOKEN:-$$($(PY) -c 'import secrets; print(secrets.token_hex(24))')}"; \
+	  test -n "$$token" || { echo "[lab] could not make a token" >&2; exit 1; }; \
+	  echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab?token=$$token"; \
+	  JUPYTER_TOKEN="$$token" exec $(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
+	    --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
+endif
 
 test: setup
 	$(VENV)/bin/pytest -q tests

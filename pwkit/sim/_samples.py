@@ -8,7 +8,13 @@
 - ``out/wds/{train,test}/``: M PointWorld training clips as WebDataset shards (released naming,
   ``metadata_rank0.json``), split by scene so no scene is in both;
 - ``out/h5/{train,test}/<uuid>.h5`` (with ``h5=True``): the same clips in the released H5 layout;
-- ``out/MANIFEST.json``: what was generated, from which seed, sizes and timings.
+- ``out/MANIFEST.json``: what was generated, from which seed, sizes and timings, and every file
+  under ``droid/``, ``wds/``, ``h5/`` with its size and SHA-256. It is written last: a folder
+  without it (or whose files differ from it, see :func:`check_samples`) is not a finished set.
+
+Nothing else in ``out`` is touched (the committed ``data/samples`` keeps ``checkpoints/`` and
+``README.md`` beside the generated folders), and existing ``droid/``, ``wds/``, ``h5/`` are
+replaced only when the manifest of an earlier run vouches for their content (else ``force=True``).
 """
 
 from __future__ import annotations
@@ -329,6 +335,148 @@ def _dir_size(p: Path) -> int:
     return sum(f.stat().st_size for f in p.rglob("*") if f.is_file())
 
 
+#: The folders ``pwkit samples`` writes (and may replace); nothing else in ``out`` is touched.
+SAMPLE_DIRS = ("droid", "wds", "h5")
+MANIFEST = "MANIFEST.json"
+_TMP_PREFIX = ".pwkit-samples-"
+
+
+def _sha256(path: Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _list_files(root: Path, subs=SAMPLE_DIRS) -> dict[str, dict]:
+    """``{relative path: {"bytes": n, "sha256": hex}}`` of every file under ``root/<sub>``."""
+    out: dict[str, dict] = {}
+    for sub in subs:
+        d = root / sub
+        if d.is_dir():
+            for f in sorted(q for q in d.rglob("*") if q.is_file()):
+                out[f.relative_to(root).as_posix()] = {"bytes": f.stat().st_size, "sha256": _sha256(f)}
+    return out
+
+
+def _read_manifest(out: Path) -> dict | None:
+    try:
+        m = json.loads((out / MANIFEST).read_text())
+    except (OSError, ValueError):
+        return None
+    return m if isinstance(m, dict) and m.get("generator") == "pwkit samples" else None
+
+
+def check_samples(out: str | os.PathLike, *, hashes: bool = True) -> list[str]:
+    """What is wrong with the sample set in ``out`` (an empty list: complete and unchanged).
+
+    A finished ``pwkit samples`` run leaves ``MANIFEST.json`` (written last) listing every file
+    under ``droid/``, ``wds/`` and ``h5/`` with its size and SHA-256; this compares the folder
+    with it: a missing, unreadable or foreign manifest, missing, changed or extra files, or an
+    unfinished run's leftovers are reported. A manifest of an earlier pwkit (no file list) is
+    checked by its per-folder byte totals and shard list instead.
+
+    Args:
+        out: the sample folder.
+        hashes: also compare SHA-256 (else sizes only).
+    """
+    root = Path(out)
+    if not root.is_dir():
+        return [f"{root}: no such folder"]
+    m = _read_manifest(root)
+    if m is None:
+        why = "missing" if not (root / MANIFEST).exists() else "unreadable or not written by 'pwkit samples'"
+        return [f"{root / MANIFEST}: {why} (an unfinished or foreign run)"]
+    problems: list[str] = []
+    files = m.get("files")
+    if isinstance(files, dict):
+        have = {f.relative_to(root).as_posix(): f for sub in SAMPLE_DIRS if (root / sub).is_dir()
+                for f in (root / sub).rglob("*") if f.is_file()}  # fmt: skip
+        for rel, info in sorted(files.items()):
+            f = have.pop(rel, None)
+            if f is None:
+                problems.append(f"{root / rel}: listed in {MANIFEST} but missing")
+            elif f.stat().st_size != info.get("bytes"):
+                problems.append(f"{f}: {f.stat().st_size} bytes, {MANIFEST} says {info.get('bytes')}")
+            elif hashes and _sha256(f) != info.get("sha256"):
+                problems.append(f"{f}: content differs from {MANIFEST} (sha256)")
+        problems += [f"{f}: not listed in {MANIFEST}" for _, f in sorted(have.items())]
+    else:  # an earlier pwkit's manifest: per-folder byte totals and the shard list
+        for sub, n in dict(m.get("bytes", {})).items():
+            got = _dir_size(root / sub) if (root / sub).is_dir() else None
+            if got != n:
+                problems.append(f"{root / sub}: {got} bytes, {MANIFEST} says {n}")
+        for split, shards in dict(m.get("shards", {})).items():
+            problems += [f"{root / rel}: listed in {MANIFEST} but missing" for rel in shards if not (root / rel).is_file()]
+    problems += [f"{p}: left by an unfinished 'pwkit samples' run" for p in sorted(root.glob(_TMP_PREFIX + "*"))]
+    return problems
+
+
+def _replaceable(out: Path, force: bool) -> None:
+    """Raise unless every file in the existing ``droid/``, ``wds/``, ``h5/`` of ``out`` was
+    written by an earlier run, or ``force``.
+
+    A file counts as written by pwkit samples when ``MANIFEST.json`` lists it, or the manifest
+    a killed run left in ``out/.pwkit-samples-*/`` does; a folder of an earlier pwkit's manifest
+    (no file list) counts when its byte total matches the manifest's.
+    """
+    present = [sub for sub in SAMPLE_DIRS if (out / sub).exists()]
+    if force or not present:
+        return
+    manifests = [m for m in [_read_manifest(out), *(_read_manifest(d) for d in sorted(out.glob(_TMP_PREFIX + "*"))
+                                                    if d.is_dir())] if m is not None]  # fmt: skip
+    if not manifests:
+        raise ConfigError(
+            f"{out}: holds {', '.join(s + '/' for s in present)} but no 'pwkit samples' {MANIFEST}, so they were "
+            "not written by pwkit samples: choose an empty --out, move them away, or pass --force to replace them"
+        )
+    listed = {rel for m in manifests if isinstance(m.get("files"), dict) for rel in m["files"]}
+    for sub in present:
+        d = out / sub
+        files = sorted(f.relative_to(out).as_posix() for f in d.rglob("*") if f.is_file()) if d.is_dir() else [sub]
+        foreign = [rel for rel in files if rel not in listed]
+        if not foreign:
+            continue
+        if any(not isinstance(m.get("files"), dict) and dict(m.get("bytes", {})).get(sub) == _dir_size(d)
+               for m in manifests):  # an earlier pwkit's manifest, and nothing added since
+            continue
+        raise ConfigError(
+            f"{out / foreign[0]}: not written by pwkit samples (not in {MANIFEST}"
+            f"{f'; {len(foreign) - 1} more such files in {sub}/' if len(foreign) > 1 else ''}); replacing {sub}/ "
+            "would delete it: move it away or pass --force"
+        )
+
+
+def _swap_in(out: Path, new: Path, manifest: dict) -> None:
+    """Move ``new/<sub>`` into ``out`` in place of ``out/<sub>``, then write the manifest last.
+
+    The old manifest goes first, so a run killed during the swap leaves no ``MANIFEST.json``
+    (and ``check_samples`` says so); the replaced folders wait in ``out/.pwkit-samples-old-*``
+    until the new manifest is written.
+    """
+    import shutil
+    import tempfile
+
+    # the new set's manifest waits beside it: a run killed during the swap leaves it, so the next
+    # run knows the moved-in files are its own
+    (new / MANIFEST).write_text(json.dumps(manifest, indent=2) + "\n")
+    old = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + "old-", dir=out))
+    if (out / MANIFEST).exists():
+        os.replace(out / MANIFEST, old / MANIFEST)
+    for sub in SAMPLE_DIRS:
+        if (out / sub).exists():
+            os.replace(out / sub, old / sub)
+        if (new / sub).exists():
+            os.replace(new / sub, out / sub)
+    tmp = out / f".{MANIFEST}.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    os.replace(tmp, out / MANIFEST)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def generate_samples(
     out: str | os.PathLike,
     *,
@@ -337,22 +485,31 @@ def generate_samples(
     clips: int | None = None,
     config: SampleConfig | None = None,
     log=print,
+    force: bool = False,
 ) -> dict:
     """Regenerate the sample set under ``out`` (see module docstring); return the manifest.
 
+    Everything is written to ``out/.pwkit-samples-new-*`` first; only a finished run moves its
+    ``droid/``, ``wds/`` (and ``h5/``) into place and then writes ``MANIFEST.json`` (last, with
+    the size and SHA-256 of every file), so a killed run leaves the previous set intact or no
+    manifest at all (see :func:`check_samples`). Other files in ``out`` are never touched.
+
     Args:
-        out: output folder (created); existing ``droid/`` and ``wds/`` content is replaced.
+        out: output folder (created).
         seed: everything is drawn from this seed.
         episodes: DROID episodes (overrides ``config.episodes``).
         clips: training clips (overrides ``config.clips``).
         config: sizes; defaults to :class:`SampleConfig`.
         log: progress printer (None for quiet).
+        force: replace existing ``droid/``, ``wds/``, ``h5/`` even when they are not exactly
+            an earlier run's output (user files inside them are then deleted).
+
+    Raises:
+        ConfigError: ``out`` holds ``droid/``, ``wds/`` or ``h5/`` that an earlier run's
+            manifest does not vouch for, and not ``force``.
     """
     import shutil
-
-    from pwkit.data import write_h5_clips, write_wds_shards
-    from pwkit.data.droid import write_droid_episode
-    from pwkit.sim._backend import render_backend
+    import tempfile
 
     cfg = config or SampleConfig()
     if episodes is not None or clips is not None:
@@ -360,11 +517,33 @@ def generate_samples(
 
         cfg = dataclasses.replace(cfg, episodes=cfg.episodes if episodes is None else episodes,
                                   clips=cfg.clips if clips is None else clips)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    for sub in ("droid", "wds", "h5"):
-        if (out / sub).exists():
-            shutil.rmtree(out / sub)
+    final = Path(out)
+    if final.exists() and not final.is_dir():
+        raise ConfigError(f"--out {final}: exists and is not a folder")
+    final.mkdir(parents=True, exist_ok=True)
+    _replaceable(final, force)
+    for left in final.glob(_TMP_PREFIX + "*"):  # an earlier killed run's leftovers (only ever ours)
+        shutil.rmtree(left, ignore_errors=True)
+    work = Path(tempfile.mkdtemp(prefix=_TMP_PREFIX + "new-", dir=final))
+    try:
+        manifest = _generate_into(work, cfg, seed, log)
+        manifest["files"] = _list_files(work)
+        _swap_in(final, work, manifest)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if log:
+        log(f"[samples] done: {manifest['clips']} clips, {len(manifest['droid_episodes'])} episodes, "
+            f"{sum(manifest['bytes'].values()) / 1e6:.1f} MB in {sum(manifest['seconds'].values()):.0f} s -> {final}")
+    return manifest
+
+
+def _generate_into(out: Path, cfg: SampleConfig, seed: int, log) -> dict:
+    """Write the sample set into the (empty, temporary) folder ``out``; return the manifest
+    without its file list."""
+    from pwkit.data import write_h5_clips, write_wds_shards
+    from pwkit.data.droid import write_droid_episode
+    from pwkit.sim._backend import render_backend
+
     t0 = time.perf_counter()
     eps = []
     for k in range(cfg.episodes):
@@ -406,10 +585,4 @@ def generate_samples(
         "bytes": {k: _dir_size(out / k) for k in ("droid", "wds", "h5") if (out / k).exists()},
         "seconds": {"droid": round(t_eps, 1), "clips": round(t_clips, 1)},
     }
-    tmp = out / ".MANIFEST.json.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, out / "MANIFEST.json")
-    if log:
-        log(f"[samples] done: {manifest['clips']} clips, {len(eps)} episodes, "
-            f"{sum(manifest['bytes'].values()) / 1e6:.1f} MB in {t_eps + t_clips:.0f} s")
     return manifest
