@@ -113,6 +113,26 @@ class Timings:
         return d
 
 
+def resume_key(episode_dir: str | os.PathLike, config: AnnotateConfig, output_format: str) -> dict:
+    """What an episode's recorded result depends on: the source folder (resolved), the options
+    and the pwkit version. `annotate_batch` skips an episode only when its status file carries
+    the same key (and its output still exists)."""
+    from pwkit import __version__
+
+    return {"source": str(Path(episode_dir).resolve()), "config": config.to_dict(),
+            "output_format": output_format, "pwkit": __version__}
+
+
+def _remove_output(path: Path) -> None:
+    """Remove an earlier run's output of this episode (``<uuid>.h5`` or ``wds/<uuid>/``)."""
+    import shutil
+
+    if path.is_dir():
+        shutil.rmtree(path)
+    elif path.exists():
+        path.unlink()
+
+
 def _write_json(path: Path, obj: Any) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -152,6 +172,7 @@ class EpisodeResult:
     metrics: dict
     extrinsics: dict
     error: str | None = None
+    resume_key: dict | None = None
     samples: list[dict] | None = None  # in memory only (never serialised)
 
     def to_dict(self) -> dict:
@@ -300,16 +321,29 @@ def annotate_episode(
                 clip_meta[spec.key] = meta
         h5_path = None
         with tm("write"):
-            if samples:
-                if output_format == "h5":
-                    from pwkit.data import write_h5_clips
+            # this episode's output of an earlier run (same format) is replaced or, with no clips
+            # now, removed: never a stale file beside a status that says 0 clips
+            h5_target, wds_target = out / f"{ep.uuid}.h5", out / "wds" / ep.uuid
+            if samples and output_format == "h5":
+                from pwkit.data import write_h5_clips
 
-                    h5_path = str(write_h5_clips(samples, out / f"{ep.uuid}.h5", uuid=ep.uuid, domain="droid"))
-                else:
-                    from pwkit.data import write_wds_shards
+                h5_path = str(write_h5_clips(samples, h5_target, uuid=ep.uuid, domain="droid"))
+            elif samples:
+                import shutil
 
-                    paths = write_wds_shards(samples, out / "wds" / ep.uuid, split="train", warn_small=False)
-                    h5_path = str(paths[0].parent) if paths else None
+                from pwkit.data import write_wds_shards
+
+                wds_target.parent.mkdir(parents=True, exist_ok=True)
+                tmp_dir = Path(tempfile.mkdtemp(prefix=f".{ep.uuid}.", suffix=".tmp", dir=wds_target.parent))
+                try:
+                    paths = write_wds_shards(samples, tmp_dir, split="train", warn_small=False)
+                    _remove_output(wds_target)
+                    os.replace(tmp_dir, wds_target)
+                finally:
+                    shutil.rmtree(tmp_dir, ignore_errors=True)
+                h5_path = str(wds_target / paths[0].parent.name) if paths else None
+            if h5_path is None:  # no clips this time (rejected, or none kept)
+                _remove_output(h5_target if output_format == "h5" else wds_target)
         with tm("metrics"):
             metrics = _episode_metrics(ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr)
         metrics["clips"] = {"total": len(specs), "kept": len(kept),
@@ -318,6 +352,7 @@ def annotate_episode(
             uuid=ep.uuid, path=str(ep.path), status=status, h5=h5_path, clips=[c.key for c in kept] if samples else [],
             timings=tm.as_dict(), metrics=metrics,
             extrinsics={s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()} for s in serials},
+            resume_key=resume_key(episode_dir, cfg, output_format),
             samples=samples if keep_samples else None,
         )
         _write_json(out / STATUS_DIR / f"{ep.uuid}.json", result.to_dict())
@@ -501,6 +536,19 @@ def _episode_uuid(episode_dir: Path) -> str:
     return str(meta.get("uuid") or metas[0].stem[len("metadata_"):])
 
 
+def _earlier_episodes(path: Path) -> dict:
+    """The episodes of an existing ``report.json`` (their ``skipped`` marks dropped)."""
+    if not path.exists():
+        return {}
+    try:
+        eps = json.loads(path.read_text()).get("episodes", {})
+    except (OSError, ValueError, AttributeError) as e:
+        raise FormatError(f"{path}: unreadable report of an earlier batch ({e}); move it away to start a new one") from e
+    if not isinstance(eps, dict):
+        raise FormatError(f"{path}: 'episodes' is not a mapping; move the file away to start a new report")
+    return {k: {f: v for f, v in e.items() if f != "skipped"} for k, e in eps.items() if isinstance(e, dict)}
+
+
 def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
     """The recorded status of an episode in ``out_dir`` (None when never finished)."""
     p = Path(out_dir) / STATUS_DIR / f"{uuid}.json"
@@ -525,15 +573,21 @@ def annotate_batch(
 ) -> dict:
     """Annotate many episodes; returns (and writes to ``<out>/report.json``) the batch report.
 
-    Episodes whose status file says ``done`` or ``rejected`` (and whose output exists) are
-    skipped when ``resume``; a failing episode is recorded with its error and the batch goes on.
+    Episodes whose status file says ``done`` or ``rejected``, was written for the same source
+    folder, options and pwkit version (:func:`resume_key`), and whose output exists are skipped
+    when ``resume``; any other is annotated again. A failing episode is recorded with its error
+    and the batch goes on. ``report.json`` accumulates: episodes of earlier batches into the same
+    ``out_dir`` stay in it (this batch's entries replace theirs) and the summary counts them all.
     """
     cfg = config or AnnotateConfig()
+    if output_format not in ("h5", "wds"):
+        raise ConfigError(f"output_format: unknown {output_format!r}; choose from ['h5', 'wds']")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dirs = [Path(d) for d in episode_dirs]
-    report: dict = {"config": cfg.to_dict(), "episodes": {}, "summary": {}}
+    report: dict = {"config": cfg.to_dict(), "episodes": _earlier_episodes(out / "report.json"), "summary": {}}
     t0 = time.perf_counter()
+    this_batch: list[str] = []
     it = dirs
     if progress:
         from tqdm.auto import tqdm
@@ -544,13 +598,17 @@ def annotate_batch(
             uuid = _episode_uuid(d)
         except PwkitError as e:
             report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
+            this_batch.append(str(d))
             continue
+        this_batch.append(uuid)
         prev = episode_status(out, uuid) if resume else None
-        if prev and prev.get("status") in ("done", "rejected") and (prev.get("h5") is None or Path(prev["h5"]).exists()):
+        same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
+        if (same and prev.get("status") in ("done", "rejected")
+                and (prev.get("h5") is None or Path(prev["h5"]).exists())):  # fmt: skip
             prev["skipped"] = True
             report["episodes"][uuid] = prev
             continue
-        if prev and prev.get("status") == "failed" and not retry_failed:
+        if same and prev.get("status") == "failed" and not retry_failed:
             report["episodes"][uuid] = prev
             continue
         try:
@@ -558,24 +616,26 @@ def annotate_batch(
             rd = r.to_dict()
         except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
             rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
-                  "traceback": traceback.format_exc(limit=5)}
+                  "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, cfg, output_format)}
             _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
             r = None
         report["episodes"][uuid] = rd
         if on_episode is not None and r is not None:
             on_episode(r)
-    eps = report["episodes"].values()
-    report["summary"] = {
-        "episodes": len(report["episodes"]),
-        "done": sum(e.get("status") == "done" for e in eps),
-        "rejected": sum(e.get("status") == "rejected" for e in eps),
-        "failed": sum(e.get("status") == "failed" for e in eps),
-        "skipped": sum(bool(e.get("skipped")) for e in eps),
-        "clips": sum(len(e.get("clips", [])) for e in eps),
-        "seconds": round(time.perf_counter() - t0, 2),
-    }
+    def counts(eps) -> dict:
+        eps = list(eps)
+        return {"episodes": len(eps),
+                "done": sum(e.get("status") == "done" for e in eps),
+                "rejected": sum(e.get("status") == "rejected" for e in eps),
+                "failed": sum(e.get("status") == "failed" for e in eps),
+                "skipped": sum(bool(e.get("skipped")) for e in eps),
+                "clips": sum(len(e.get("clips", [])) for e in eps)}  # fmt: skip
+
+    report["summary"] = {**counts(report["episodes"].values()), "seconds": round(time.perf_counter() - t0, 2),
+                         "this_batch": counts(report["episodes"][k] for k in this_batch)}
     _write_json(out / "report.json", report)
     return report
 
 
-__all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status"]
+__all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status",
+           "resume_key"]

@@ -74,6 +74,13 @@ def run(args: argparse.Namespace) -> int:
     from pwkit.annotate import AnnotateConfig, ClipConfig, LiftConfig, annotate_batch
     from pwkit.errors import ConfigError
 
+    import math
+
+    if args.max_clips is not None and args.max_clips < 1:
+        raise ConfigError(f"--max-clips: expected >= 1 (or leave it out for all clips), got {args.max_clips}")
+    for flag, v in (("--perturb-m", args.perturb_m), ("--perturb-deg", args.perturb_deg)):
+        if not math.isfinite(v) or v < 0:
+            raise ConfigError(f"{flag}: expected a finite value >= 0, got {v}")
     dirs = _expand(args.episodes)
     depth_opts = {}
     if args.depth == "foundation_stereo":
@@ -101,10 +108,12 @@ def run(args: argparse.Namespace) -> int:
     )
     rep = annotate_batch(dirs, args.out, config=cfg, resume=not args.no_resume, progress=not args.quiet,
                          output_format=args.format)
-    s = rep["summary"]
+    s = rep["summary"]["this_batch"]
     if not args.quiet:
+        total = rep["summary"]
         print(f"pwkit annotate: {s['episodes']} episodes ({s['done']} done, {s['rejected']} rejected, "
-              f"{s['failed']} failed, {s['skipped']} skipped), {s['clips']} clips in {s['seconds']} s -> {args.out}")
+              f"{s['failed']} failed, {s['skipped']} skipped), {s['clips']} clips in {total['seconds']} s -> {args.out}"
+              f" (report.json: {total['episodes']} episodes, {total['clips']} clips in all)")
         for uuid, e in rep["episodes"].items():
             if e.get("status") == "failed":
                 print(f"  {uuid}: FAILED {e.get('error')}")
