@@ -33,3 +33,25 @@ def parse_name_values(text: str, option: str, *, names: Collection[str] | None =
     if not pairs:
         raise ConfigError(f"{option}: no NAME=VALUE items given")
     return pairs
+
+
+def check_number(value, option: str, *, minimum: float | None = None, above: float | None = None,
+                 optional: bool = True) -> None:
+    """Raise `ConfigError` naming ``option`` unless ``value`` is finite and ``>= minimum`` /
+    ``> above`` (``None`` passes when ``optional``: the option was not given)."""
+    import math
+
+    if value is None:
+        if optional:
+            return
+        raise ConfigError(f"{option}: a value is required")
+    ok = math.isfinite(float(value))
+    ok = ok and (minimum is None or value >= minimum) and (above is None or value > above)
+    if not ok:
+        want = f">= {minimum}" if minimum is not None else f"> {above}" if above is not None else "finite"
+        raise ConfigError(f"{option}: expected a finite number {want}, got {value!r}")
+
+
+def given_or(value, default):
+    """``value`` unless the option was not given (None); never replaces 0 or '' by ``default``."""
+    return default if value is None else value

@@ -3,6 +3,10 @@
 Usage:
     pwkit eval --checkpoint data/samples/checkpoints/tiny-droid-sim/model-last.pt --data data/samples/wds --split test --out runs/eval
 
+Values are checked (``--batch-size 0`` is an error), a split that gives no batch is an error, and
+NaN/inf per-batch values are counted under ``<metric>/nonfinite`` (a metric never finite has
+``count`` 0 and a null mean) and reported on stderr.
+
 metrics.json holds ``full_eval/<split>/<metric>`` (the release's names, e.g.
 ``full_eval/test/l2_moved/mean``) and the same metrics for two baselines on the same clips:
 ``baseline_zero/<split>/...`` (no motion) and ``baseline_rigid/<split>/...`` (every scene point
@@ -55,13 +59,21 @@ def run(args: argparse.Namespace) -> int:
     from pwkit.train.data import WdsBatches
     from pwkit.train.evaluate import evaluate
 
-    if args.threads:
+    from pwkit.cli._options import check_number, given_or
+
+    for flag, v in (("--batch-size", args.batch_size), ("--max-batches", args.max_batches),
+                    ("--max-scene-points", args.max_scene_points), ("--threads", args.threads)):  # fmt: skip
+        check_number(v, flag, minimum=1)
+    check_number(args.rigid_radius, "--rigid-radius", above=0)
+    if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
     model, ck_args = load_model(args.checkpoint, device=device)
     domains = list(model.domains)
-    max_points = args.max_scene_points or int(ck_args.get("max_scene_points", 12000) or 12000)
-    robot_points = int(ck_args.get("max_robot_points", 500) or 500)
+    # the checkpoint's own settings fill in what was not given (a value it lacks or stores as None
+    # means the release default); a given option always wins
+    max_points = given_or(args.max_scene_points, int(given_or(ck_args.get("max_scene_points"), 12000)))
+    robot_points = int(given_or(ck_args.get("max_robot_points"), 500))
     from pwkit.data import PipelineConfig
 
     src = WdsBatches([args.data], args.split, domains, batch_size=args.batch_size, train=False, seed=args.seed,
@@ -84,6 +96,13 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if conf is not None:
             conf.close()
+    bad = {k: v for k, v in res.items() if k.endswith("/nonfinite") and v}
+    if bad:
+        import sys
+
+        worst = max(bad, key=bad.get)
+        print(f"pwkit eval: warning: {sum(bad.values())} non-finite metric values (NaN/inf) left out of the means, "
+              f"e.g. {worst} = {bad[worst]} batches; see the '/nonfinite' keys in metrics.json", file=sys.stderr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")

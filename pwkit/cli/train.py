@@ -61,7 +61,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _norm_stats(args, domains, pipeline_config, out: Path) -> dict:
     if args.norm_stats:
-        return json.loads(Path(args.norm_stats).read_text())
+        from pwkit.errors import FormatError
+
+        try:
+            return json.loads(Path(args.norm_stats).read_text())
+        except (OSError, ValueError) as e:
+            raise FormatError(f"--norm-stats {args.norm_stats}: not a readable norm_stats JSON ({e})") from e
     from pwkit import data as pdata
     from pwkit.train.data import WdsBatches
 
@@ -73,9 +78,36 @@ def _norm_stats(args, domains, pipeline_config, out: Path) -> dict:
     return stats
 
 
+def validate_args(args: argparse.Namespace) -> None:
+    """Reject out-of-range values before anything runs (a given value is never replaced by a
+    preset default: ``--steps 0`` is an error, not the preset's step count)."""
+    from pwkit.cli._options import check_number
+    from pwkit.errors import ConfigError
+
+    for flag, v in (("--steps", args.steps), ("--batch-size", args.batch_size), ("--max-scene-points", args.max_scene_points),
+                    ("--max-robot-points", args.max_robot_points), ("--max-samples", args.max_samples),
+                    ("--eval-batches", args.eval_batches), ("--log-every", args.log_every), ("--threads", args.threads)):  # fmt: skip
+        check_number(v, flag, minimum=1)
+    for flag, v in (("--eval-every", args.eval_every), ("--save-every", args.save_every), ("--warmup", args.warmup),
+                    ("--weight-decay", args.weight_decay)):  # fmt: skip
+        check_number(v, flag, minimum=0)
+    check_number(args.lr, "--lr", above=0)
+    check_number(args.grad_clip, "--grad-clip")
+    if args.mix is not None:
+        if len(args.mix) != len(args.data):
+            raise ConfigError(f"--mix: {len(args.mix)} weights for {len(args.data)} --data folders")
+        for w in args.mix:
+            check_number(w, "--mix", minimum=0)
+        if sum(args.mix) <= 0:
+            raise ConfigError(f"--mix: weights must have a positive sum, got {args.mix}")
+    if not [d for d in args.domains.split(",") if d.strip()]:
+        raise ConfigError(f"--domains: expected comma-separated domain names, got {args.domains!r}")
+
+
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from pwkit.cli._options import given_or
     from pwkit.errors import ConfigError
     from pwkit.train import ddp
     from pwkit.train.data import WdsBatches
@@ -84,13 +116,14 @@ def run(args: argparse.Namespace) -> int:
     from pwkit.train.presets import get_preset, make_model
     from pwkit.train.trainer import TrainConfig, Trainer
 
-    if args.threads:
+    validate_args(args)
+    if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = ddp.init_from_env(args.device)
     preset = get_preset(args.preset)
     domains = [d.strip() for d in args.domains.split(",") if d.strip()]
     out = Path(args.out)
-    max_points = args.max_scene_points or preset.max_scene_points
+    max_points = given_or(args.max_scene_points, preset.max_scene_points)
     from pwkit.data import PipelineConfig
 
     pcfg = PipelineConfig(max_scene_points=max_points, max_robot_points=args.max_robot_points)
@@ -105,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
         from pwkit.train.token_cache import cache_patch_tokens
 
         cache_patch_tokens(model)
-    bs = args.batch_size or preset.batch_size
+    bs = given_or(args.batch_size, preset.batch_size)
     train_src = WdsBatches(args.data, args.split, domains, batch_size=bs, train=True, seed=args.seed, mix=args.mix,
                            rank=ddp.rank(), world_size=ddp.world_size(), max_samples=args.max_samples,
                            cache=args.cache, pipeline_config=pcfg)
@@ -121,9 +154,9 @@ def run(args: argparse.Namespace) -> int:
                             norm_mean=trainer.norm_mean, norm_var=trainer.norm_var, device=trainer.device,
                             baselines=False, max_batches=args.eval_batches)
 
-    cfg = TrainConfig(lr=args.lr or preset.lr, lr_schedule=args.lr_schedule, warmup_steps=args.warmup,
+    cfg = TrainConfig(lr=given_or(args.lr, preset.lr), lr_schedule=args.lr_schedule, warmup_steps=args.warmup,
                       weight_decay=args.weight_decay, grad_clip=args.grad_clip,
-                      max_steps=args.steps or preset.max_steps, amp=args.amp, seed=args.seed,
+                      max_steps=given_or(args.steps, preset.max_steps), amp=args.amp, seed=args.seed,
                       deterministic=args.deterministic, log_every=args.log_every, save_every=args.save_every,
                       eval_every=args.eval_every, out_dir=str(out), exp_name=out.name,
                       progress=not args.no_progress, tensorboard=args.tensorboard)

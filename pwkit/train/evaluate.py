@@ -20,7 +20,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import torch
 
-from pwkit.errors import UnknownNameError
+from pwkit.errors import ConfigError, UnknownNameError
 from pwkit.train.losses import (
     LossConfig,
     domain_indices_for,
@@ -125,10 +125,18 @@ def evaluate(
         max_batches: stop after this many batches.
 
     Returns:
-        The merged result dict.
+        The merged result dict. Per-batch metric values that are NaN/inf are left out of the
+        means (as the official evaluator does) and counted under ``<metric>/nonfinite`` and
+        ``<prefix>/<split>/_meta/nonfinite_values``.
+
+    Raises:
+        ConfigError: no batch at all (an empty split, ``max_batches`` < 1, or no model and no
+            baselines).
     """
     from pwkit.train.trainer import batch_to_device
 
+    if max_batches is not None and max_batches < 1:
+        raise ConfigError(f"evaluate: max_batches must be >= 1 (or None), got {max_batches!r}")
     dev = torch.device(device)
     cfg = loss_config or LossConfig()
     accs: dict[str, EvalAccumulator] = {}
@@ -170,6 +178,10 @@ def evaluate(
                 outputs, batch, norm_mean, norm_var, domains=domains, training=False, config=cfg, seed=seed
             )
             acc.update(res.log_dict, doms, num_frames=T, kept_predictions=kept, total_predictions=total)
+    n_batches = max((acc.total_batches for acc in accs.values()), default=0)
+    if n_batches == 0:
+        raise ConfigError(f"evaluate: split {split!r} gave no batches (no clips in it, or max_batches=0); "
+                          "metrics of zero clips would be meaningless")
     out: dict[str, float | int] = {}
     for acc in accs.values():
         out.update(acc.result())

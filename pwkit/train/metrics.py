@@ -202,13 +202,21 @@ class _WeightedStat:
         )
 
 
+def _never_finite() -> dict[str, float | int]:
+    nan = float("nan")
+    return {"mean": nan, "count": 0, "std": nan, "std_err": nan, "min": nan, "max": nan}
+
+
 class EvalAccumulator:
     """Average per-batch metric dicts over a split, as the official evaluator does.
 
     Each metric is weighted by the number of samples in the batch (or, for a metric whose name
-    has a domain component, by that domain's samples). Non-finite values are skipped. For every
-    metric ``<name>/mean`` (or a metric without ``/mean``) the details ``count``, ``std``,
-    ``std_err``, ``min`` and ``max`` over batches are written under ``<name>/``.
+    has a domain component, by that domain's samples). Non-finite values are skipped, as the
+    official evaluator does, but counted: ``<name>/nonfinite`` (batches whose value was NaN/inf,
+    written when > 0; a metric that was never finite gets ``count`` 0 and a NaN mean) and
+    ``_meta/nonfinite_values`` (all of them). For every metric ``<name>/mean`` (or a metric
+    without ``/mean``) the details ``count``, ``std``, ``std_err``, ``min`` and ``max`` over
+    batches are written under ``<name>/``.
 
     Args:
         split: the split name used in the keys.
@@ -226,6 +234,7 @@ class EvalAccumulator:
         self.total_frames = 0
         self.conf_kept = 0
         self.conf_total = 0
+        self.nonfinite: dict[str, int] = defaultdict(int)
 
     def update(
         self,
@@ -250,7 +259,12 @@ class EvalAccumulator:
                 if v.numel() != 1:
                     continue
                 v = float(v.item())
-            if not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            if not isinstance(v, (int, float)):
+                continue
+            if not math.isfinite(float(v)):
+                if k not in self._stats and k not in self.nonfinite:
+                    self._order.append(k)
+                self.nonfinite[k] += 1
                 continue
             w = float(len(doms))
             for part in k.split("/"):
@@ -270,13 +284,15 @@ class EvalAccumulator:
         out: dict[str, float | int] = {}
         done: set[str] = set()
         for name in self._order:
-            summ = self._stats[name].summary()
+            summ = self._stats[name].summary() if name in self._stats else _never_finite()
             out[f"{base}/{name}"] = summ["mean"]
             stem = name.rsplit("/", 1)[0] if name.endswith("/mean") else name
             if name.rsplit("/", 1)[-1] not in {"max", "min"} and stem not in done:
                 for key in ("count", "std", "std_err", "min", "max"):
                     out[f"{base}/{stem}/{key}"] = summ[key]
                 done.add(stem)
+            if self.nonfinite.get(name):
+                out[f"{base}/{stem}/nonfinite" if name.endswith("/mean") else f"{base}/{name}/nonfinite"] = self.nonfinite[name]
         meta = f"{base}/_meta"
         out[f"{meta}/total_batches"] = self.total_batches
         out[f"{meta}/total_sequences"] = self.total_sequences
@@ -284,6 +300,7 @@ class EvalAccumulator:
         out[f"{meta}/confidence/total_predictions"] = self.conf_total
         out[f"{meta}/confidence/kept_predictions"] = self.conf_kept
         out[f"{meta}/confidence/keep_fraction"] = self.conf_kept / self.conf_total if self.conf_total else 0.0
+        out[f"{meta}/nonfinite_values"] = int(sum(self.nonfinite.values()))
         return out
 
 

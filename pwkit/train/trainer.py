@@ -102,9 +102,15 @@ class TrainConfig:
     """Also log to TensorBoard under out_dir/tb when tensorboard is installed."""
 
     def __post_init__(self) -> None:
+        for name in ("lr", "weight_decay", "grad_clip", "min_lr_ratio"):
+            if not math.isfinite(getattr(self, name)):
+                raise ConfigError(f"TrainConfig.{name} must be finite, got {getattr(self, name)!r}")
         for name in ("lr", "max_steps", "max_consecutive_nonfinite", "log_every"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"TrainConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("save_every", "eval_every"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"TrainConfig.{name} must be >= 0 (0: only at the end), got {getattr(self, name)!r}")
         if self.weight_decay < 0:
             raise ConfigError(f"TrainConfig.weight_decay must be >= 0, got {self.weight_decay!r}")
         if self.amp not in ("auto", "bf16", "off"):
