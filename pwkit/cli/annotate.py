@@ -70,11 +70,10 @@ def _expand(items: list[str]):
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
+    import math
 
     from pwkit.annotate import AnnotateConfig, ClipConfig, LiftConfig, annotate_batch
     from pwkit.errors import ConfigError
-
-    import math
 
     if args.max_clips is not None and args.max_clips < 1:
         raise ConfigError(f"--max-clips: expected >= 1 (or leave it out for all clips), got {args.max_clips}")

@@ -49,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from pwkit.cli._options import check_number, given_or
     from pwkit.train._checkpoint import load_model
     from pwkit.train.confidence import (
         ExpertConfidenceFile,
@@ -58,8 +59,6 @@ def run(args: argparse.Namespace) -> int:
     )
     from pwkit.train.data import WdsBatches
     from pwkit.train.evaluate import evaluate
-
-    from pwkit.cli._options import check_number, given_or
 
     for flag, v in (("--batch-size", args.batch_size), ("--max-batches", args.max_batches),
                     ("--max-scene-points", args.max_scene_points), ("--threads", args.threads)):  # fmt: skip

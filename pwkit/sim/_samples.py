@@ -409,7 +409,7 @@ def check_samples(out: str | os.PathLike, *, hashes: bool = True) -> list[str]:
             got = _dir_size(root / sub) if (root / sub).is_dir() else None
             if got != n:
                 problems.append(f"{root / sub}: {got} bytes, {MANIFEST} says {n}")
-        for split, shards in dict(m.get("shards", {})).items():
+        for shards in dict(m.get("shards", {})).values():
             problems += [f"{root / rel}: listed in {MANIFEST} but missing" for rel in shards if not (root / rel).is_file()]
     problems += [f"{p}: left by an unfinished 'pwkit samples' run" for p in sorted(root.glob(_TMP_PREFIX + "*"))]
     return problems

@@ -9,8 +9,8 @@ import types
 
 import numpy as np
 
-from pwkit.annotate import annotate_batch, load_episode
 from pwkit.annotate import _pipeline as P
+from pwkit.annotate import annotate_batch, load_episode
 
 from .conftest import write_synthetic_episode
 from .test_pipeline import FAST

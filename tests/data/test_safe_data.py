@@ -9,13 +9,18 @@ import tarfile
 
 import numpy as np
 import pytest
+from test_behavior_and_robot import behavior_clip  # tests/data is on sys.path (rootdir-less layout)
 
-from pwkit.data import check_integrity, iter_wds_samples, read_clip_h5, write_clip_h5, write_wds_shards
+from pwkit.data import (
+    check_integrity,
+    iter_wds_samples,
+    read_clip_h5,
+    write_clip_h5,
+    write_wds_shards,
+)
 from pwkit.data._io_wds import encode_sample
 from pwkit.data._safe_pickle import safe_dumps, safe_loads
 from pwkit.errors import FormatError
-
-from test_behavior_and_robot import behavior_clip  # tests/data is on sys.path (rootdir-less layout)
 
 
 class _Planted:
