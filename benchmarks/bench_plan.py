@@ -39,7 +39,7 @@ def _scene(kind: str, ik, checkpoint: str | None = None):
         return (lambda: FollowGripperDynamics(ik=ik)), pts, q0, PointGoal.translate(pts, np.arange(200), [0.1, 0, 0])
     import pwkit.sim as S
     from pwkit.plan import SimDynamics, WorldModelDynamics
-    from pwkit.plan._tasks import goal_for, label_points, make_task, observe_points, setup_env
+    from pwkit.tasks import goal_for, label_points, make_task, observe_points, setup_env
 
     task = make_task("push", 0)
     env = S.TabletopEnv(scene=task.scene)

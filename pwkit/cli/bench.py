@@ -100,7 +100,7 @@ def _worker_init(model: str, device: str, threads: int | None) -> None:
 
 
 def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:
-    from pwkit.plan._tasks import make_task, run_episode
+    from pwkit.tasks import make_task, run_episode
 
     try:
         r = run_episode(make_task(name, seed), model=_WORKER["dyn"], config=cfg, max_plans=max_plans,
@@ -125,7 +125,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
     import numpy as np
 
     from pwkit.plan import MPPIConfig
-    from pwkit.plan._tasks import TASKS
+    from pwkit.tasks import TASKS
 
     for t in tasks:
         if t not in TASKS:

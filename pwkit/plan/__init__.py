@@ -4,7 +4,7 @@ What it gives (IK and the tool frame are :mod:`pwkit.robot`'s): the :class:`Dyna
 (:class:`FollowGripperDynamics`), the simulator oracle (:class:`SimDynamics`) and the world
 model (:class:`WorldModelDynamics`), cubic-spline noise (:class:`SplineNoise`), costs
 (:class:`PointGoal`, :class:`CostWeights`), the planner (:class:`MPPIPlanner`,
-:class:`MPPIConfig`) and closed-loop benchmark tasks in pwkit.sim (:func:`run_episode`).
+:class:`MPPIConfig`). Closed-loop tasks that use it live in :mod:`pwkit.tasks`.
 
 Conventions: world = robot base, metres, radians; joint vectors are the embodiment's
 (``panda_joint1..7``, ``finger_joint``); flows (B, 1 + H, N, 3) with step 0 the current points.
@@ -35,11 +35,6 @@ _LAZY = {
     "plan_to_joint_targets": "_mppi",
     "SimDynamics": "_sim_oracle",
     "WorldModelDynamics": "_model",
-    "TASKS": "_tasks",
-    "TaskSpec": "_tasks",
-    "make_task": "_tasks",
-    "run_episode": "_tasks",
-    "EpisodeResult": "_tasks",
     "plot_plan_topdown": "_plot",
 }
 

@@ -14,7 +14,7 @@ from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 @pytest.fixture(scope="module")
 def push_env(ik):
     import pwkit.sim as S
-    from pwkit.plan._tasks import make_task, observe_points, setup_env
+    from pwkit.tasks import make_task, observe_points, setup_env
 
     task = make_task("push", 0)
     env = S.TabletopEnv(scene=task.scene)
@@ -25,13 +25,13 @@ def push_env(ik):
 
 
 def _scripted_push(ik, env, dist=0.12):
-    """Joints (31, 8): hold, then push the gripper ``dist`` along its y axis (the goal direction)."""
+    """Joints (31, 8): hold, then push the gripper ``dist`` along its x axis (the goal direction)."""
     q0 = env.joint_positions()
     T0 = ik.fk(q0).numpy()
     Ts = []
     for t in range(1, 31):
         T = T0.copy()
-        T[:3, 3] += T0[:3, 1] * dist * min(1.0, max(0.0, (t - 3) / 25))
+        T[:3, 3] += T0[:3, 0] * dist * min(1.0, max(0.0, (t - 3) / 25))
         Ts.append(T)
     q = ik.solve(np.stack(Ts), q0, iters=50).q.numpy()
     q[:, 7] = q0[7]
@@ -39,7 +39,7 @@ def _scripted_push(ik, env, dist=0.12):
 
 
 def test_tasks_are_seeded_and_segmented(push_env, ik):
-    from pwkit.plan._tasks import TASKS, goal_for, label_points, make_task
+    from pwkit.tasks import TASKS, goal_for, label_points, make_task
 
     task, env, pts, ids, cams = push_env
     a, b = make_task("push", 3), make_task("push", 3)
@@ -89,8 +89,9 @@ def test_oracle_predicts_execution_in_chunks(push_env, ik):
 
 
 def test_smoke_closed_loop_push_with_the_oracle(ik):
-    from pwkit.plan import MPPIConfig, run_episode
-    from pwkit.plan._tasks import make_task
+    from pwkit.plan import MPPIConfig
+    from pwkit.tasks import run_episode
+    from pwkit.tasks import make_task
 
     seen = []
 
@@ -152,7 +153,7 @@ def test_bench_plan_workers_match_a_single_process(tmp_path):
 
 
 def test_bench_plan_records_a_failing_episode_and_goes_on(monkeypatch):
-    import pwkit.plan._tasks as tasks
+    import pwkit.tasks as tasks
     from pwkit.cli.bench import run_plan_bench
 
     real = tasks.run_episode

@@ -1,5 +1,9 @@
 """Closed-loop planning tasks in pwkit.sim: seeded scenes, goals, success tests, the episode loop.
 
+Execution goes through :class:`pwkit.control.SimFranka` (the checks of a real run: limits,
+velocities, the plan's start against the measured state); a plan it refuses ends the episode,
+with the reason in :attr:`EpisodeResult.refused`.
+
 Tasks (``TASKS``): ``push`` (a box to a goal 10 cm away), ``push_cylinder`` (a cylinder to a
 goal 10 cm away past an obstacle box beside its path) and ``close_drawer`` (a drawer opened
 6-8 cm, to be pushed shut). Each episode: observe RGB-D of the two external cameras, fuse the
@@ -22,8 +26,7 @@ from typing import Any, Literal
 import numpy as np
 
 from pwkit.errors import ConfigError, UnknownNameError
-from pwkit.plan._costs import PointGoal
-from pwkit.plan._dynamics import as_generator
+from pwkit.plan import PointGoal
 
 TaskName = Literal["push", "push_cylinder", "close_drawer"]
 TASKS: tuple[str, ...] = ("push", "push_cylinder", "close_drawer")
@@ -60,6 +63,10 @@ def _topdown(u: np.ndarray) -> np.ndarray:
     x = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
     y = np.cross(z, x)
     return np.stack([x, y, z], 1)
+
+
+def _generator(rng) -> np.random.Generator:
+    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
 def _in_workspace(p) -> bool:
@@ -185,7 +192,7 @@ def observe_points(env, *, cameras=("ext1_left", "ext2_left"), voxel: float = 0.
     _, first = np.unique(key, axis=0, return_index=True)
     first = np.sort(first)
     if len(first) > max_points:
-        first = np.sort(as_generator(rng).choice(first, max_points, replace=False))
+        first = np.sort(_generator(rng).choice(first, max_points, replace=False))
     return p[first].astype(np.float32), b[first].astype(np.int64), cams
 
 
@@ -240,6 +247,8 @@ class EpisodeResult:
     steps: int = 0
     #: object-to-goal distance after each executed plan, m (shows near misses vs stalls)
     distances: list[float] = field(default_factory=list)
+    #: why pwkit.control refused the last plan (the episode stopped there); None when none was
+    refused: str | None = None
     extras: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
@@ -247,7 +256,8 @@ class EpisodeResult:
                 "final_distance": self.final_distance, "initial_distance": self.initial_distance,
                 "plans": self.plans, "steps": self.steps,
                 "plan_seconds_mean": float(np.mean(self.plan_seconds)) if self.plan_seconds else None,
-                "plan_seconds": self.plan_seconds, "distances": self.distances}  # fmt: skip
+                "plan_seconds": self.plan_seconds, "distances": self.distances,
+                "refused": self.refused}  # fmt: skip
 
 
 def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", config=None,
@@ -267,9 +277,8 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
     """
     import dataclasses
 
-    from pwkit.plan._model import WorldModelDynamics
-    from pwkit.plan._mppi import MPPIConfig, MPPIPlanner
-    from pwkit.plan._sim_oracle import SimDynamics, execute_joint_targets
+    from pwkit.control import SimFranka, UnsafePlanError
+    from pwkit.plan import MPPIConfig, MPPIPlanner, SimDynamics, WorldModelDynamics
     from pwkit.robot import IKSolver
     from pwkit.sim import TabletopEnv
 
@@ -277,8 +286,11 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
     config = dataclasses.replace(config or MPPIConfig(), action_mask=task.action_mask)
     own = env is None
     env = env or TabletopEnv(scene=task.scene)
+    # one planning step = step_frames control periods, held by nothing after the last reference
+    driver = SimFranka(env, plan_dt=step_frames * env.dt, settle_s=0.0)
     try:
         setup_env(env, task, ik)
+        driver.connect()
         d0 = task_distance(env, task)
         out = EpisodeResult(task.name, task.seed, False, d0, d0, 0)
         prev = None
@@ -304,7 +316,11 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             out.plans += 1
             if on_plan is not None:
                 on_plan(k, env, pts, res)
-            execute_joint_targets(env, res.joints[1 : 1 + execute_steps].numpy(), step_frames=step_frames)
+            try:
+                driver.execute_joint_plan(res.joints[1 : 1 + execute_steps].numpy().astype(np.float64))
+            except UnsafePlanError as e:
+                out.refused = str(e)
+                break
             out.steps += execute_steps
             out.distances.append(task_distance(env, task))
             prev = res
@@ -314,9 +330,10 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
         out.success = task_success(env, task)
         return out
     finally:
+        driver.disconnect()
         if own:
             env.close()
 
 
-__all__ = ["TASKS", "EpisodeResult", "TaskSpec", "goal_for", "label_points", "make_task", "observe_points",
-           "run_episode", "setup_env", "task_distance", "task_success"]
+__all__ = ["TASKS", "EpisodeResult", "TaskSpec", "goal_for", "label_points", "make_task", "object_position",
+           "observe_points", "run_episode", "setup_env", "task_distance", "task_success"]
