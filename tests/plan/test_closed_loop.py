@@ -90,8 +90,7 @@ def test_oracle_predicts_execution_in_chunks(push_env, ik):
 
 def test_smoke_closed_loop_push_with_the_oracle(ik):
     from pwkit.plan import MPPIConfig
-    from pwkit.tasks import run_episode
-    from pwkit.tasks import make_task
+    from pwkit.tasks import make_task, run_episode
 
     seen = []
 
