@@ -593,14 +593,14 @@ def section_latency(ctx: Context, rows: list) -> None:
                 continue
             try:
                 with torch.inference_mode(), autocast(ctx.device, precision):
-                    full = lambda: model(batch)  # noqa: E731
+                    full = lambda m=model, b=batch: m(b)  # noqa: E731
                     full()  # first call (allocator, kernels) outside the timing
                     sync(ctx.device)
                     reset_peak(ctx.device)
                     ms = time_ms(full, ctx.device, warmup=p.warmup, repeats=p.repeats)
                     row["peak_mem_mib"] = round(peak_mib(ctx.device) or float("nan"), 1)
                     enc = model.encode_scene(batch)
-                    dyn = lambda: model(batch, encoded_scene_feat0=enc)  # noqa: E731
+                    dyn = lambda m=model, b=batch, e=enc: m(b, encoded_scene_feat0=e)  # noqa: E731
                     dms = time_ms(dyn, ctx.device, warmup=p.warmup, repeats=p.repeats)
                 row.update(full_median_ms=round(_median(ms), 3), full_min_ms=round(min(ms), 3),
                            dynamics_median_ms=round(_median(dms), 3), dynamics_min_ms=round(min(dms), 3),
@@ -795,7 +795,7 @@ def merge_reports(paths: list[str]) -> dict:
     out = {k: v for k, v in docs[0].items() if k != "sections"}
     out.update(merged_from=[str(p) for p in paths], sections={},
                runs=[{"file": str(p), "argv": d.get("argv"), "device_name": d.get("env", {}).get("device_name"),
-                      "torch": d.get("env", {}).get("torch"), "total_s": d.get("total_s")} for p, d in zip(paths, docs)],
+                      "torch": d.get("env", {}).get("torch"), "total_s": d.get("total_s")} for p, d in zip(paths, docs, strict=True)],
                total_s=round(sum(d.get("total_s") or 0 for d in docs), 2))
     if len({r["device_name"] for r in out["runs"]}) > 1:
         out["warning"] = "the merged runs ran on different devices"
@@ -869,34 +869,37 @@ def _fmt(v, unit: str = "", digits: int = 3) -> str:
 
 
 def table_rows(doc: dict) -> list[tuple[str, str, str, str]]:
-    """(section, item, value, status) lines of the summary table."""
+    """(section, item, value, status) lines of the summary table (rows may be partial)."""
     out = []
     secs = doc.get("sections", {})
+    g = lambda r, k: r.get(k, "?")  # noqa: E731
     for r in secs.get("parity", {}).get("rows", []):
-        item = f"{r['component']} conv={r['backend']} {r['precision']} ({r['device']})"
+        item = f"{g(r, 'component')} conv={g(r, 'backend')} {g(r, 'precision')} ({g(r, 'device')})"
         val = f"max abs diff {_fmt(r.get('max_abs_diff'))}" + (f" (tol {r['tolerance']:.0e})" if r.get("tolerance") else "")
         out.append(("parity", item, val if "max_abs_diff" in r else "-", r.get("status", "?")))
     for r in secs.get("latency", {}).get("rows", []):
         if "what" in r:
-            out.append(("latency", f"{r['preset']} {r['what']}", f"{r.get('state_dict_tensors')} tensors",
+            out.append(("latency", f"{g(r, 'preset')} {r['what']}", f"{r.get('state_dict_tensors')} tensors",
                         r.get("status", "?")))
             continue
-        item = f"{r['preset']} {r.get('precision', '')} ({r['device']}) {r['scene_points']}+11x{r['robot_points_per_step']} pts"
+        item = (f"{g(r, 'preset')} {r.get('precision', '')} ({g(r, 'device')}) "
+                f"{g(r, 'scene_points')}+11x{g(r, 'robot_points_per_step')} pts")
         val = (f"full {_fmt(r.get('full_median_ms'), ' ms')}, dynamics {_fmt(r.get('dynamics_median_ms'), ' ms')}, "
                f"peak {_fmt(r.get('peak_mem_mib'), ' MiB', 4)}")
         out.append(("latency", item, val, r.get("status", "?")))
     for r in secs.get("plan", {}).get("rows", []):
-        item = (f"{r['preset']} {r.get('precision', '')} ({r['device']}) {r['num_samples']}x{r['num_iterations']}"
-                f"x{r['chunks']} chunks, {r['scene_points']} pts")
+        item = (f"{g(r, 'preset')} {r.get('precision', '')} ({g(r, 'device')}) {g(r, 'num_samples')}x"
+                f"{g(r, 'num_iterations')}x{g(r, 'chunks')} chunks, {g(r, 'scene_points')} pts")
         val = (f"{_fmt(r.get('plan_s'), ' s')}/plan ({_fmt(r.get('seconds_per_iteration_median'), ' s')}/it)"
                if "plan_s" in r else f"projected {_fmt(r.get('projected_plan_s'), ' s')}/plan")
         out.append(("plan", item, val, r.get("status", "?")))
     for r in secs.get("train", {}).get("rows", []):
-        item = f"{r['preset']} {r.get('precision', '')} ({r['device']}) batch {r['batch_size']}, {r.get('steps_done', 0)} steps"
+        item = (f"{g(r, 'preset')} {r.get('precision', '')} ({g(r, 'device')}) batch {g(r, 'batch_size')}, "
+                f"{r.get('steps_done', 0)} steps")
         out.append(("train", item, f"{_fmt(r.get('samples_per_s'))} samples/s", r.get("status", "?")))
-    for name, s in secs.items():
-        if s.get("status") in ("error", "skipped") and s.get("error"):
-            out.append((name, "section", "-", f"{s['status']}: {s['error']}"))
+    for name, sec in secs.items():
+        if sec.get("status") in ("error", "skipped") and sec.get("error"):
+            out.append((name, "section", "-", f"{sec['status']}: {sec['error']}"))
     return out
 
 
@@ -939,7 +942,10 @@ def _watchdog(ctx: Context, limit: float) -> threading.Timer:
     return t
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
+    """Run the check; returns 0 when every section ran and no fp32 parity row or layout check
+    failed, 1 otherwise, 2 when CUDA is missing outside ``--cpu-smoke``. ``watchdog=False``
+    (in-process callers) drops the thread that ends the process at ``--time-limit``."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0], formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n".join(__doc__.splitlines()[2:8]))
     ap.add_argument("--out", required=True, help="folder for gpu_check.json and gpu_check.md")
@@ -994,7 +1000,7 @@ def main(argv: list[str] | None = None) -> int:
            "profile": asdict(profile), "env": {}, "sections": {}}
     report = Report(Path(args.out), doc)
     ctx = Context(args, profile, device, report, t_start)
-    timer = _watchdog(ctx, args.time_limit)
+    timer = _watchdog(ctx, args.time_limit) if watchdog else None
     try:
         try:
             doc["env"] = section_env(ctx)
@@ -1017,7 +1023,8 @@ def main(argv: list[str] | None = None) -> int:
         (Path(args.out) / "gpu_check.md").write_text(markdown(doc))
         del text
     finally:
-        timer.cancel()
+        if timer is not None:
+            timer.cancel()
     if doc.get("error"):
         return 2
     failed = [n for n, s in doc["sections"].items() if s["status"] == "error"]
