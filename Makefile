@@ -53,3 +53,37 @@ bench: setup
 
 clean-venv:
 	rm -rf $(VENV)
+
+# ---- CUDA (opt-in; `setup` above stays the CPU default) ---------------------------------------
+#   make setup-cuda   a CUDA torch build + the `cuda` extra (spconv/cumm for CUDA 12.x) in the same venv
+#   make gpu-check    benchmarks/gpu_check.py on the GPU -> $(GPU_CHECK_OUT)/gpu_check.json (<= 8 min)
+#   make gpu-check-smoke   the same script with tiny sizes on the CPU (what CI tests)
+# Pick the wheel index of your driver's CUDA (cu126, cu128, ...). On a machine whose Python already
+# has a CUDA torch (and no network), skip setup-cuda and run `make gpu-check PY=python3`.
+CUDA_TORCH_SPEC ?= $(TORCH_SPEC)
+CUDA_TORCH_INDEX ?= https://download.pytorch.org/whl/cu128
+GPU_CHECK_OUT ?= /tmp/pwkit-gpu-check
+GPU_CHECK_ARGS ?=
+
+.PHONY: setup-cuda gpu-check gpu-check-smoke
+
+setup-cuda:
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	@$(PIP) install -q --upgrade pip
+	@if ! $(PY) -c "import sys, torch; sys.exit(0 if torch.version.cuda else 1)" 2>/dev/null; then \
+	  echo "[setup-cuda] installing $(CUDA_TORCH_SPEC) from $(CUDA_TORCH_INDEX) (replaces a CPU build)"; \
+	  $(PY) -m pip uninstall -q -y torch 2>/dev/null || true; \
+	  $(PIP) install -q $(CUDA_TORCH_SPEC) --index-url $(CUDA_TORCH_INDEX); \
+	fi
+	@$(MAKE) --no-print-directory setup TORCH_CONSTRAINT=
+	@echo "[setup-cuda] installing the cuda extra (spconv-cu126, cumm-cu126)"
+	@$(PIP) install -q -e '.[cuda]'
+	@$(PY) -c "import torch; print('[setup-cuda] ok: torch', torch.__version__, 'CUDA', torch.version.cuda, \
+	  'GPU available:', torch.cuda.is_available())"
+
+gpu-check:
+	@$(PY) -c "import torch" 2>/dev/null || { echo "[gpu-check] no torch in $(PY): run make setup-cuda (or pass PY=python3)"; exit 1; }
+	$(PY) benchmarks/gpu_check.py --out $(GPU_CHECK_OUT) $(GPU_CHECK_ARGS)
+
+gpu-check-smoke: setup
+	$(PY) benchmarks/gpu_check.py --cpu-smoke --out $(GPU_CHECK_OUT) $(GPU_CHECK_ARGS)

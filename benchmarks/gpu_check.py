@@ -86,7 +86,7 @@ class Profile:
 
 GPU = Profile("gpu", ("small", "base", "large"), ("large",), 12000, 190, 3, 10,
               "small", 256, 20, ("bf16", "fp32"), "small", 20, 2, None, None,
-              {"parity": 60, "latency": 200, "plan": 110, "train": 80}, 470.0)
+              {"parity": 50, "latency": 190, "plan": 110, "train": 80}, 470.0)
 CPU_SMOKE = Profile("cpu-smoke", ("tiny",), ("tiny",), 2000, 64, 1, 2,
                     "tiny", 2, 2, ("fp32",), "tiny", 2, 1, 2, 4,
                     {"parity": 40, "latency": 30, "plan": 40, "train": 40}, 170.0)
@@ -374,7 +374,7 @@ def section_parity(ctx: Context, rows: list) -> None:
     if ctx.golden is None:
         why = f"skipped: golden not found (tried {', '.join(ctx.golden_tried)}; pass --golden PATH)"
         rows += [{"component": c, "backend": b, "precision": p, "device": dev, "status": why} for c, b, p in combos]
-        raise _Skip(why)
+        raise _Skip(why.removeprefix("skipped: "))
     has_spconv = sc.spconv_available()
     old_backend = sc._BACKEND["name"]
     threads = torch.get_num_threads()
