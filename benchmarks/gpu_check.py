@@ -653,6 +653,9 @@ def section_plan(ctx: Context, rows: list) -> None:
     for precision in p.plan_precisions:
         row = {**base, "precision": precision if precision == "fp32" else "bf16 autocast"}
         rows.append(row)
+        if ctx.left() < 5:
+            row["status"] = "skipped: section time budget used up"
+            continue
         try:
             wm.dtype = torch.bfloat16 if precision == "bf16" else None
             one = MPPIPlanner(dyn, dataclasses.replace(cfg, num_iterations=1), ik=ik)
@@ -742,7 +745,8 @@ def section_train(ctx: Context, rows: list) -> None:
                samples_per_s=round(done * bs / dt, 3) if done else None,
                s_per_step=round(dt / done, 4) if done else None, loss_first=losses[0] if losses else None,
                loss_last=losses[-1] if losses else None, peak_mem_mib=round(peak_mib(ctx.device) or float("nan"), 1),
-               status="ok" if done == p.train_steps else f"ok: stopped by the time budget after {done} steps")
+               status="ok" if done == p.train_steps else (f"ok: stopped by the time budget after {done} steps" if done
+                                                          else "skipped: section time budget used up before the first step"))
     log(f"train {preset.name}: {row['samples_per_s']} samples/s {row['status']}")
     del tr, model, batches, samples
     free_memory(ctx.device)
@@ -841,6 +845,8 @@ def run_section(ctx: Context, name: str) -> None:
     ctx.deadline = min(t0 + budget, ctx.hard_deadline)
     log(f"section {name} (budget {budget:.0f} s)")
     try:
+        if ctx.hard_deadline - t0 < 5:
+            raise _Skip(f"the whole-run time limit ({ctx.args.time_limit:.0f} s) is used up")
         RUNNERS[name](ctx, sec["rows"])
         sec["status"] = "ok"
     except _Skip as e:
@@ -930,6 +936,9 @@ def _watchdog(ctx: Context, limit: float) -> threading.Timer:
         for s in doc["sections"].values():
             if s.get("status") == "running":
                 s["status"], s["error"] = "error", f"aborted: whole-run time limit of {limit:.0f} s reached"
+        for name in getattr(ctx, "sections", []):
+            doc["sections"].setdefault(name, {"status": "skipped", "error": "not reached before the time limit",
+                                              "rows": [], "seconds": 0.0})
         doc["total_s"] = round(time.perf_counter() - ctx.t_start, 2)
         with contextlib.suppress(Exception):
             ctx.report.write()
@@ -1000,6 +1009,7 @@ def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
            "profile": asdict(profile), "env": {}, "sections": {}}
     report = Report(Path(args.out), doc)
     ctx = Context(args, profile, device, report, t_start)
+    ctx.sections = sections
     timer = _watchdog(ctx, args.time_limit) if watchdog else None
     try:
         try:
