@@ -9,6 +9,7 @@ disconnects on exit. Nothing connects in a constructor.
 from __future__ import annotations
 
 import abc
+import functools
 import threading
 import time
 from collections.abc import Callable
@@ -24,9 +25,12 @@ from pwkit.control._safety import (
     ExecutionConfig,
     JointLimits,
     Trajectory,
+    check_plan_dt,
     joint_move_plan,
     prepare_ee_plan,
     prepare_joint_plan,
+    recovery_trajectory,
+    validate_trajectory,
 )
 from pwkit.errors import ConfigError, PwkitError, ShapeError
 
@@ -156,6 +160,13 @@ class FrankaDriver(abc.ABC):
     Subclasses implement the ``_``-prefixed backend hooks; everything users call lives here,
     so every backend clips, interpolates, solves IK and checks limits the same way.
 
+    Every reference a backend streams passes :func:`pwkit.control.validate_trajectory` against
+    freshly measured joints immediately before the backend's ``_stream`` runs: each subclass's
+    ``_stream`` is wrapped on class creation, so no path (``execute_trajectory``, plans,
+    ``move_to_joints``, the recovery, or a backend's own code) can stream an unchecked
+    reference. An arm outside its position limits less ``position_margin`` accepts only the
+    slow :meth:`recover_into_limits`.
+
     Args:
         config: workspace box, interpolation and limit settings.
         plan_dt: default seconds between plan targets (pwkit's model step, 0.1 s).
@@ -166,11 +177,25 @@ class FrankaDriver(abc.ABC):
     #: A short backend name.
     backend: str = "abstract"
 
+    def __init_subclass__(cls, **kw) -> None:
+        super().__init_subclass__(**kw)
+        raw = cls.__dict__.get("_stream")
+        if raw is None or getattr(raw, "_pwkit_checked", False) or getattr(raw, "__isabstractmethod__", False):
+            return
+
+        @functools.wraps(raw)
+        def _stream(self, traj: Trajectory, measured, *args, **kwargs):
+            self._check_before_stream(traj)
+            return raw(self, traj, measured, *args, **kwargs)
+
+        _stream._pwkit_checked = True  # type: ignore[attr-defined]
+        cls._stream = _stream  # type: ignore[method-assign]
+
     def __init__(self, *, config: ExecutionConfig | None = None, plan_dt: float = 0.1) -> None:
-        if not plan_dt > 0:
-            raise ConfigError(f"plan_dt: expected > 0 s, got {plan_dt!r}")
+        if config is not None and not isinstance(config, ExecutionConfig):
+            raise ConfigError(f"config: expected a pwkit.control.ExecutionConfig, got {type(config).__name__}")
         self.config = config or ExecutionConfig()
-        self.plan_dt = float(plan_dt)
+        self.plan_dt = check_plan_dt(plan_dt)
         self._connected = False
         self._stop = threading.Event()
         self._motion_lock = threading.Lock()
@@ -230,7 +255,7 @@ class FrankaDriver(abc.ABC):
         """
         self._require("prepare")
         st = self.state()
-        dt = self.plan_dt if plan_dt is None else float(plan_dt)
+        dt = self.plan_dt if plan_dt is None else check_plan_dt(plan_dt)
         if kind == "joint":
             if gripper is not None:
                 raise ConfigError("gripper: pass the gripper as the 8th column of a joint plan")
@@ -279,14 +304,48 @@ class FrankaDriver(abc.ABC):
         traj = self.prepare(plan, kind="joint", plan_dt=dt)
         return self.execute_trajectory(traj, wait=wait)
 
+    def recover_into_limits(self, speed: float = 0.1, *, inset: float = 0.01, wait: bool = True):
+        """Slowly bring an arm that is outside its position limits less ``position_margin`` (but
+        inside the hard limits) back inside; the only motion such an arm accepts.
+
+        Each joint outside moves straight inward to ``inset`` rad inside the margin on a
+        minimum-jerk profile with a peak of ``speed`` rad/s (at most
+        :data:`~pwkit.control.RECOVERY_MAX_SPEED`, 0.25 rad/s); the other joints and the gripper
+        hold still. The move is checked like every motion (the recovery rules of
+        :func:`~pwkit.control.validate_trajectory`: hard limits, only inward, slowly, the end
+        effector never farther out of the workspace box) and can be stopped with ``stop()``.
+
+        Returns:
+            The :class:`ExecutionReport` (a handle with ``wait=False``), or ``None`` when every
+            joint is already inside (nothing moves).
+
+        Raises:
+            ConfigError: ``speed`` or ``inset`` out of range.
+            UnsafePlanError: a joint is outside the hard limits (use the robot's own recovery).
+        """
+        self._require("recover_into_limits")
+        st = self.state()
+        traj = recovery_trajectory(st.q, st.gripper, limits=self.limits, config=self.config, speed=speed,
+                                   inset=inset, dt=min(0.01, 1.0 / self.config.min_stream_hz))  # fmt: skip
+        if traj is None:
+            return None
+        return self.execute_trajectory(traj, wait=wait)
+
     def execute_trajectory(self, traj: Trajectory, *, wait: bool = True,
                            on_step: Callable[[int, np.ndarray], None] | None = None):  # fmt: skip
-        """Stream an already checked :class:`Trajectory` (from :meth:`prepare`)."""
+        """Stream a :class:`Trajectory` (from :meth:`prepare`). It is checked again against the
+        measured state (:func:`~pwkit.control.validate_trajectory`) before anything moves, so a
+        stale or hand-built one that breaks a limit is refused with :class:`UnsafePlanError`."""
         self._require("execute")
         if not isinstance(traj, Trajectory):
             raise ShapeError(f"traj: expected a Trajectory from prepare(), got {type(traj).__name__}")
         if not self._motion_lock.acquire(blocking=False):
             raise RobotBusyError(f"{type(self).__name__}: a motion is already running; stop() it first")
+        try:  # refuse synchronously (also with wait=False); checked again right before streaming
+            self._check_before_stream(traj)
+        except BaseException:
+            self._motion_lock.release()
+            raise
         self._stop.clear()
 
         def run() -> ExecutionReport:
@@ -336,6 +395,12 @@ class FrankaDriver(abc.ABC):
             except ConnectionError:
                 pass
         return rep
+
+    def _check_before_stream(self, traj: Trajectory) -> None:
+        """:func:`validate_trajectory` against freshly measured joints (every ``_stream`` call
+        runs this first)."""
+        q, _, _, _ = self._read_state()
+        validate_trajectory(traj, q_now=np.asarray(q, float), limits=self.limits, config=self.config)
 
     def stop(self) -> None:
         """Stop the running motion as soon as possible (safe from any thread; a no-op when idle

@@ -99,7 +99,7 @@ def test_joint_plan_refusals_name_step_joint_and_limit():
     low6 = np.tile(HOME, (1, 1))
     low6[0, 5] = 0.3
     with pytest.raises(UnsafePlanError, match="panda_joint6 .* fr3 limits"):
-        prepare_joint_plan(low6, q_start=low6[0], gripper_start=0.0, plan_dt=0.1, limits=FR3_LIMITS, config=CFG)
+        prepare_joint_plan(low6, q_start=HOME, gripper_start=0.0, plan_dt=0.1, limits=FR3_LIMITS, config=CFG)
 
 
 def test_joint_plan_dense_steps_within_5mm_and_1deg():
