@@ -4,8 +4,12 @@ What it gives: the :class:`FrankaDriver` interface (connect, state, move to join
 joint or end-effector plan, gripper, stop; a context manager) and its backends
 :class:`SimFranka` (``pwkit.sim``) and :class:`FrankyFranka` (franky-control, FR3). Every backend shares the same checks
 (:class:`ExecutionConfig`): end-effector targets clipped to a workspace box, interpolation in
-steps of at most 5 mm / 1 degree, IK per interpolated pose, joint position and velocity limits
-before anything moves; an unsafe plan raises :class:`UnsafePlanError` with the reason.
+steps of at most 5 mm / 1 degree, IK per interpolated pose, joint position, velocity and
+acceleration limits before anything moves; an unsafe plan raises :class:`UnsafePlanError` with
+the reason. Every reference a backend streams is checked again right before streaming
+(:func:`validate_trajectory`, against the measured joints: a stale or hand-built trajectory is
+refused). An arm outside its position limits less ``position_margin`` accepts only the slow
+``driver.recover_into_limits(speed=0.1)``, which moves the joints that are outside back in.
 Goal picking helpers (:class:`GoalGroup`, :func:`nearest_point_to_ray`,
 :func:`points_in_rect`) serve ``widgets.GoalPicker``.
 
@@ -40,6 +44,13 @@ _LAZY = {
     "UnsafePlanError": "._safety",
     "prepare_ee_plan": "._safety",
     "prepare_joint_plan": "._safety",
+    "validate_trajectory": "._safety",
+    "recovery_trajectory": "._safety",
+    "check_start_inside": "._safety",
+    "CONFIG_RANGES": "._safety",
+    "RECOVERY_MAX_SPEED": "._safety",
+    "ACCEL_WINDOW_S": "._safety",
+    "FRANKA_ACCELERATION": "._safety",
     "pose7_to_matrix": "._safety",
     "T_LINK8_TCP": "._kinematics",
     "forward_kinematics": "._kinematics",

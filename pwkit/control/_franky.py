@@ -19,12 +19,14 @@ import numpy as np
 
 from pwkit.control._driver import ConnectionLostError, FrankaDriver
 from pwkit.control._optional import require_package
-from pwkit.control._safety import FINGER_CLOSED, FR3_LIMITS, ExecutionConfig, Trajectory
+from pwkit.control._safety import FINGER_CLOSED, FR3_LIMITS, ExecutionConfig, Trajectory, check_number
 from pwkit.errors import ConfigError
 
 #: libfranka's joint impedance example gains (Nm/rad): stiff shoulder, soft wrist.
 DEFAULT_STIFFNESS = (600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0)
 HAND_MAX_WIDTH = 0.08
+#: The stiffest joint impedance accepted (Nm/rad): libfranka's examples stay at or below 600.
+MAX_STIFFNESS = 1500.0
 
 
 def _seconds(t) -> float:
@@ -60,10 +62,15 @@ class FrankyFranka(FrankaDriver):
         if gripper not in ("franka_hand", None):
             raise ConfigError(f"gripper {gripper!r} unknown; choose from ['franka_hand', None]")
         self.address, self.realtime, self.gripper_kind = address, realtime, gripper
-        self.stiffness = np.asarray(stiffness, float)
-        if self.stiffness.shape != (7,):
-            raise ConfigError(f"stiffness: expected 7 values, got {stiffness!r}")
-        self.settle_s = float(settle_s)
+        try:
+            self.stiffness = np.asarray(stiffness, float)
+        except (TypeError, ValueError):
+            raise ConfigError(f"stiffness: expected 7 numbers (Nm/rad), got {stiffness!r}") from None
+        if self.stiffness.shape != (7,) or not np.all(np.isfinite(self.stiffness)) or np.any(self.stiffness <= 0) \
+                or np.any(self.stiffness > MAX_STIFFNESS):
+            raise ConfigError(f"stiffness: expected 7 finite values with 0 < stiffness <= {MAX_STIFFNESS} Nm/rad, "
+                              f"got {stiffness!r}")  # fmt: skip
+        self.settle_s = check_number("settle_s", settle_s, 0.0, 10.0, unit="s")
         self._robot = None
         self._hand = None
         self._tracker = None
@@ -184,4 +191,4 @@ class FrankyFranka(FrankaDriver):
         self._finger = finger_joint
 
 
-__all__ = ["DEFAULT_STIFFNESS", "FrankyFranka"]
+__all__ = ["DEFAULT_STIFFNESS", "MAX_STIFFNESS", "FrankyFranka"]

@@ -489,7 +489,7 @@ def validate_trajectory(traj: Trajectory, *, q_now, limits: JointLimits, config:
     bad = (g < FINGER_OPEN - 1e-9) | (g > FINGER_CLOSED + 1e-9)
     if bad.any():
         k = int(np.argmax(bad))
-        raise UnsafePlanError(f"{where(k)}: finger_joint {g[k]!r} outside [{FINGER_OPEN}, {FINGER_CLOSED}] rad")
+        raise UnsafePlanError(f"{where(k)}: finger_joint {float(g[k])!r} outside [{FINGER_OPEN}, {FINGER_CLOSED}] rad")
 
     if not traj.recovery:
         check_start_inside(qn, limits, cfg)

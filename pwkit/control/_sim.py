@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 
 from pwkit.control._driver import FrankaDriver
-from pwkit.control._safety import PANDA_LIMITS, ExecutionConfig, Trajectory
+from pwkit.control._safety import PANDA_LIMITS, ExecutionConfig, Trajectory, check_number
 from pwkit.errors import UnknownNameError
 
 
@@ -40,8 +40,9 @@ class SimFranka(FrankaDriver):
         super().__init__(config=config, plan_dt=plan_dt)
         self._env = env
         self._own_env = env is None
-        self.seed, self.control_hz, self.realtime = seed, float(control_hz), bool(realtime)
-        self.settle_s = float(settle_s)
+        self.seed, self.realtime = seed, bool(realtime)
+        self.control_hz = check_number("control_hz", control_hz, 10.0, 2000.0, unit="Hz")
+        self.settle_s = check_number("settle_s", settle_s, 0.0, 10.0, unit="s")
 
     @property
     def env(self):

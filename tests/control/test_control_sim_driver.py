@@ -82,3 +82,47 @@ def test_one_motion_at_a_time(robot):
     finally:
         robot.realtime = False
     np.testing.assert_allclose(robot.state().q[6], plan[-1, 6], atol=0.01)
+
+
+REACH = np.array([0.0, 1.0, 0.0, -0.3, 0.0, 1.0, 0.785])  # leaning forward, the TCP inside the box
+
+
+def test_stale_and_hand_built_trajectories_refused_on_the_simulator(robot):
+    from pwkit.control import Trajectory, forward_kinematics
+
+    robot.move_to_joints(REACH)
+    q0 = robot.state().q
+    stale = robot.prepare(q0 + np.outer(np.linspace(0, 0.1, 6)[1:], [1.0, 0, 0, 0, 0, 0, 0]), kind="joint")
+    robot.move_to_joints(q0 + [0.3, 0, 0, 0, 0, 0, 0])  # the arm moves on; the prepared trajectory is now stale
+    q1 = robot.state().q
+    with pytest.raises(UnsafePlanError, match=r"stale trajectory: it starts 0\.(29|30)\d\d rad away"):
+        robot.execute_trajectory(stale)
+    # hand-built: joint 4 driven slowly past its datasheet limit (-0.0698 rad)
+    K = 200
+    q = np.tile(q1, (K, 1))
+    q[:, 3] = np.linspace(q1[3], -0.02, K + 1)[1:]
+    hand = Trajectory(0.01 * np.arange(1, K + 1), q, np.zeros((K, 7)), np.zeros(K), forward_kinematics(q), np.arange(K))
+    with pytest.raises(UnsafePlanError, match=r"panda_joint4 = -0\.\d+ rad is outside the panda limits"):
+        robot.execute_trajectory(hand)
+    np.testing.assert_allclose(robot.state().q, q1, atol=1e-6)  # nothing moved
+
+
+def test_recovery_from_outside_the_margin(robot):
+    robot.move_to_joints(REACH)
+    q_out = REACH.copy()
+    q_out[3] = -0.08  # between the margin (-0.0898) and the hard limit (-0.0698)
+    robot.env.set_joint_positions(np.r_[q_out, 0.0])
+    robot.env.step(np.r_[q_out, 0.0], n_frames=20)
+    assert -0.0898 < robot.state().q[3] < -0.0698
+    with pytest.raises(UnsafePlanError, match=r"recover_into_limits\(\)"):
+        robot.move_to_joints(REACH)
+    with pytest.raises(UnsafePlanError, match=r"recover_into_limits\(\)"):
+        robot.execute_ee_plan(robot.state().ee_pose[None])
+    rep = robot.recover_into_limits(speed=0.1)
+    assert rep.n_sent == rep.n_references and not rep.stopped
+    q = robot.state().q
+    assert q[3] < -0.0898 and abs(q[3] - (-0.0998)) < 0.005
+    np.testing.assert_allclose(np.delete(q, 3), np.delete(q_out, 3), atol=0.01)  # only joint 4 moved
+    assert robot.recover_into_limits() is None
+    robot.move_to_joints(REACH)  # plans run again
+    np.testing.assert_allclose(robot.state().q, REACH, atol=0.01)
