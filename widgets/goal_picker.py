@@ -1,15 +1,24 @@
 """GoalPicker: pick object points and their goals in a live 3D view, plan, execute.
 
 A viser server on 127.0.0.1 (background threads, nothing blocks) shows the scene points; the
-notebook embeds it as an IFrame. In the view:
+notebook embeds it as an IFrame. The view selects goals and previews plans; it cannot move the
+arm. viser's websocket accepts any client from any origin, without authentication, so nothing
+that moves the robot is reachable through it: the command that executes comes through the
+Jupyter kernel only, as the **Execute** button of :attr:`GoalPicker.controls` (ipywidgets,
+displayed under the view by ``show()``) or the Python call ``picker.execute()``. In the view:
 
 - **click** an object: the scene point nearest the click ray is found (points themselves take no
   clicks in viser), and the object it belongs to (its ``labels`` segment, or the points connected
   to it within ``grow_radius``) becomes a new goal group;
 - **shift + drag** a rectangle: the points inside it become a new group;
 - **drag the gizmo** of a group (or type its "goal offset" in the panel) to place the group's goal;
-- buttons **Plan** (calls your ``planner``; the predicted rollout is drawn), **Execute** (runs the
-  plan on your ``driver`` or ``executor``), **Stop** (the driver's ``stop()``) and **Reset**.
+- buttons **Plan** (calls your ``planner``; the predicted rollout is drawn), **Stop** (the
+  driver's ``stop()``: it only ever holds the arm still) and **Reset**.
+
+In the notebook, under the view: **Execute** (runs the previewed plan on your ``driver`` or
+``executor``) and **Stop**. Execute refuses a plan whose goals changed after it was made (press
+Plan again). Callbacks registered with ``on_change`` / ``on_plan`` run for events from any viser
+client: never execute from them.
 
 Everything is readable and settable from Python (``value``, ``add_group``, ``set_goal``,
 ``plan()``, ``execute()``), so SMOKE runs and tests drive it without a mouse. The picking math
@@ -60,6 +69,16 @@ def _get(result: Any, name: str):
     return getattr(result, name, None)
 
 
+def _same_groups(a: list[GoalGroup] | None, b: list[GoalGroup]) -> bool:
+    if a is None or len(a) != len(b):
+        return False
+    return all(
+        np.array_equal(x.indices, y.indices) and np.allclose(x.translation, y.translation, atol=1e-9)
+        and np.allclose(x.rotation, y.rotation, atol=1e-9)
+        for x, y in zip(a, b)
+    )  # fmt: skip
+
+
 def _R_to_wxyz(R: np.ndarray) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
@@ -85,8 +104,8 @@ class GoalPicker:
         planner: ``planner(points (N, 3), groups: list[GoalGroup]) -> result``; ``result`` (an
             object or dict) may carry ``predicted_points`` (T, N, 3), ``robot_points`` (T, R, 3),
             ``ee_plan`` (T, 7) with ``gripper`` (T,), or ``joint_plan`` (T, 7|8).
-        driver: a connected ``pwkit.control.FrankaDriver``; Execute runs the result's
-            ``ee_plan`` (or ``joint_plan``) on it.
+        driver: a connected ``pwkit.control.FrankaDriver``; Execute (kernel side only) runs the
+            result's ``ee_plan`` (or ``joint_plan``) on it.
         executor: instead of ``driver``, ``executor(result) -> report``.
         ignore_below_z: points below this height (m) are never picked (e.g. the table top).
         grow_radius: neighbour distance (m) for region growing.
@@ -125,6 +144,8 @@ class GoalPicker:
         self._nodes: dict[str, Any] = {}
         self._gizmos: list[Any] = []
         self.last_plan: Any = None
+        self._plan_groups: list[GoalGroup] | None = None
+        self._controls: Any = None
         self.last_report: Any = None
         self.last_error: BaseException | None = None
         self.timings: dict[str, float] = {}
@@ -239,6 +260,7 @@ class GoalPicker:
         with self._lock:
             self._groups = []
             self.last_plan = None
+            self._plan_groups = None
             self._remove("rollout", "rollout_robot")
             self._redraw_groups()
             self._status("cleared")
@@ -278,6 +300,7 @@ class GoalPicker:
         self.timings["plan_end"] = time.perf_counter()
         with self._lock:
             self.last_plan = result
+            self._plan_groups = groups
             self._draw_rollout(result)
         self._status(f"planned in {self.timings['plan_end'] - self.timings['plan_start']:.2f} s")
         for fn in list(self._plan_callbacks):
@@ -285,8 +308,15 @@ class GoalPicker:
         return result
 
     def execute(self):
-        """Run the last plan (``driver`` or ``executor``); returns the execution report."""
-        result = self.last_plan
+        """Run the last plan (``driver`` or ``executor``); returns the execution report.
+
+        Reachable only from the kernel (this call, or the Execute button of :attr:`controls`),
+        never from the viser page. Refuses a plan whose goals changed after it was made."""
+        with self._lock:
+            result, planned_for = self.last_plan, self._plan_groups
+            if result is not None and not _same_groups(planned_for, self._groups):
+                raise ConfigError("GoalPicker.execute(): the goals changed after the last plan; "
+                                  "press Plan (or call plan()) again, then execute")  # fmt: skip
         if result is None:
             raise ConfigError("GoalPicker.execute(): no plan yet; press Plan or call plan()")
         self._status("executing ...")
@@ -444,16 +474,15 @@ class GoalPicker:
         self._updating_gui = False
         self._gui = {
             "help": gui.add_markdown("Click an object (or shift-drag a box) to select it; drag its gizmo "
-                                     "or type its goal offset; then Plan and Execute."),  # fmt: skip
+                                     "or type its goal offset; then Plan. Execute from the notebook "
+                                     "(the Execute button under this view, or picker.execute())."),  # fmt: skip
             "offset": gui.add_vector3("goal offset (m)", initial_value=(0.0, 0.0, 0.0), step=0.01),
             "plan": gui.add_button("Plan"),
-            "execute": gui.add_button("Execute"),
             "stop": gui.add_button("Stop", color="red"),
             "reset": gui.add_button("Reset"),
             "status": gui.add_markdown("status: ready"),
         }
         self._gui["plan"].on_click(lambda _: self._guarded(self.plan))
-        self._gui["execute"].on_click(lambda _: self._guarded(self.execute))
         self._gui["reset"].on_click(lambda _: self._guarded(self.reset))
         self._gui["stop"].on_click(lambda _: self.stop())
 
@@ -468,6 +497,46 @@ class GoalPicker:
         node = getattr(self, "_gui", {}).get("status")
         if node is not None:
             node.content = f"status: {text}"
+        controls = getattr(self, "_controls", None)
+        if controls is not None:
+            controls.children[-1].value = f"status: {text}"
+
+    # -- kernel-side controls (the only way to execute) --------------------------------------
+    @property
+    def controls(self):
+        """The kernel-side panel (ipywidgets ``HBox``): **Execute** (runs :meth:`execute` in a
+        worker thread, so Stop stays responsive; errors land in ``last_error`` and the status),
+        **Stop** and a status line. Its events reach Python through the Jupyter kernel, whose
+        connection is authenticated, unlike the viser page's."""
+        if self._controls is None:
+            import ipywidgets as ipw
+
+            execute = ipw.Button(description="Execute", button_style="warning", icon="play",
+                                 tooltip="Run the previewed plan on the robot")  # fmt: skip
+            stop = ipw.Button(description="Stop", button_style="danger", icon="stop")
+            status = ipw.Label("status: ready")
+            execute.on_click(lambda _: self._guarded(self.execute))
+            stop.on_click(lambda _: self.stop())
+            self._controls = ipw.HBox([execute, stop, status])
+        return self._controls
+
+    @property
+    def execute_button(self):
+        """The kernel-side Execute button (``ipywidgets.Button``; ``.click()`` presses it)."""
+        return self.controls.children[0]
+
+    @property
+    def stop_button(self):
+        """The kernel-side Stop button."""
+        return self.controls.children[1]
+
+    def wait_idle(self, timeout: float = 60.0) -> None:
+        """Block until the action started by a button (Plan, Execute, Reset) has finished."""
+        t0 = time.monotonic()
+        while self._busy.is_set():
+            if time.monotonic() - t0 > timeout:
+                raise TimeoutError(f"GoalPicker: the running action did not finish within {timeout} s")
+            time.sleep(0.01)
 
     # -- notebook ----------------------------------------------------------------------------
     def _repr_html_(self) -> str:
@@ -478,12 +547,15 @@ class GoalPicker:
         return (f'<iframe src="{_html.escape(self.url)}" style="width:100%;height:{int(height)}px;border:0" '
                 'allow="fullscreen"></iframe>')  # fmt: skip
 
-    def show(self, height: int = 520):
-        """Display the live view in the notebook (an IFrame to the 127.0.0.1 server)."""
+    def show(self, height: int = 520, *, controls: bool = True):
+        """Display the live view in the notebook (an IFrame to the 127.0.0.1 server) and, under
+        it, the kernel-side :attr:`controls` (Execute, Stop)."""
         from IPython.display import HTML, display
 
         obj = HTML(self.iframe_html(height))
         display(obj)
+        if controls:
+            display(self.controls)
         return obj
 
     def close(self) -> None:
@@ -491,6 +563,10 @@ class GoalPicker:
         server, self.server = getattr(self, "server", None), None
         if server is not None:
             server.stop()
+        controls, self._controls = getattr(self, "_controls", None), None
+        if controls is not None:
+            for w in (*controls.children, controls):
+                w.close()
 
     def __enter__(self) -> GoalPicker:
         return self
