@@ -1,7 +1,9 @@
 """GoalPicker in a real browser: headless Chromium (Debian's) opens the live viser page, clicks
 the pixel where the target object is drawn, and Python receives that object's points; then the
-goal is typed into the page's panel, Plan and Execute are pressed in the page, and the plan runs
-on SimFranka. Prints the click-to-executed time as JSON (``-s`` shows it).
+goal is typed into the page's panel and Plan is pressed in the page. The page has no Execute
+button (the viser websocket is unauthenticated): Execute is the kernel-side ipywidgets button,
+pressed here as Jupyter would deliver it, and the plan runs on SimFranka. Prints the
+click-to-executed time as JSON (``-s`` shows it).
 """
 
 from __future__ import annotations
@@ -119,7 +121,8 @@ def test_click_object_set_goal_plan_execute_in_browser(browser_page, scene):
     assert "rollout" in picker._nodes or picker.last_plan["predicted_points"] is not None
     q_before = robot.state().q
 
-    page.get_by_role("button", name="Execute").click()
+    assert page.get_by_role("button", name="Execute").count() == 0  # the view cannot execute
+    picker.execute_button.click()  # the notebook's Execute (an ipywidgets button, via the kernel)
     _wait(lambda: picker.last_report is not None or picker.last_error is not None, 120, "the execution")
     assert picker.last_error is None, picker.last_error
     t_done = time.perf_counter()
