@@ -9,6 +9,7 @@ disconnects on exit. Nothing connects in a constructor.
 from __future__ import annotations
 
 import abc
+import dataclasses
 import functools
 import threading
 import time
@@ -154,6 +155,20 @@ class ExecutionHandle:
         return self._report
 
 
+def _frozen_copy(traj: Trajectory) -> Trajectory:
+    """A copy of ``traj`` with read-only arrays (anything else is left for the check to refuse)."""
+    if not isinstance(traj, Trajectory):
+        return traj
+    kw = {}
+    for f in dataclasses.fields(traj):
+        v = getattr(traj, f.name)
+        if isinstance(v, np.ndarray):
+            v = v.copy()
+            v.flags.writeable = False
+        kw[f.name] = v
+    return Trajectory(**kw)
+
+
 class FrankaDriver(abc.ABC):
     """A Franka arm (simulated or real) that executes checked plans.
 
@@ -185,6 +200,7 @@ class FrankaDriver(abc.ABC):
 
         @functools.wraps(raw)
         def _stream(self, traj: Trajectory, measured, *args, **kwargs):
+            traj = _frozen_copy(traj)  # what is checked is exactly what streams, even if the caller edits traj
             self._check_before_stream(traj)
             return raw(self, traj, measured, *args, **kwargs)
 

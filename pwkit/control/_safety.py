@@ -286,6 +286,8 @@ def _as_gripper(gripper, T: int, current: float) -> np.ndarray:
     g = np.asarray(gripper, dtype=np.float64).reshape(-1)
     if g.shape != (T,):
         raise ShapeError(f"gripper: expected shape ({T},) (finger_joint rad per plan step), got {np.shape(gripper)}")
+    if not np.all(np.isfinite(g)):
+        raise ShapeError("gripper: contains NaN or inf")
     if np.any(g < FINGER_OPEN - 1e-9) or np.any(g > FINGER_CLOSED + 1e-9):
         k = int(np.argmax((g < FINGER_OPEN) | (g > FINGER_CLOSED)))
         raise UnsafePlanError(f"gripper step {k}: finger_joint {g[k]!r} outside [{FINGER_OPEN}, {FINGER_CLOSED}] rad")

@@ -137,3 +137,34 @@ def test_gripper_moves_the_franka_hand(robot):
     assert abs(robot._hand.width - 0.04) < 0.005
     robot.gripper_open()
     assert robot._hand.width > 0.07 and robot.state().gripper == 0.0
+
+
+def test_stale_trajectory_refused_and_recovery_on_franky_sim(robot):
+    """The stream check and the slow recovery on the libfranka-protocol backend: joint 7 is put
+    just inside the normal margin, then a stricter margin (0.3 rad) leaves it outside: plans are
+    refused naming the recovery, and recover_into_limits() brings it back slowly."""
+    from pwkit.control import ExecutionConfig
+
+    robot.move_to_joints(HOME)
+    stale = robot.prepare(HOME + np.outer(np.linspace(0, 0.05, 6)[1:], [1.0, 0, 0, 0, 0, 0, 0]), kind="joint")
+    q7 = HOME.copy()
+    q7[6] = 2.85  # FR3 joint 7 hard limit 3.0159
+    robot.move_to_joints(q7)
+    with pytest.raises(UnsafePlanError, match=r"stale trajectory: it starts \d\.\d+ rad away"):
+        robot.execute_trajectory(stale)
+    cfg = robot.config
+    robot.config = ExecutionConfig(position_margin=0.3)  # joint 7 allowed up to 2.7159 now
+    try:
+        with pytest.raises(UnsafePlanError, match=r"panda_joint7 = 2.8\d+ rad.*recover_into_limits\(\)"):
+            robot.move_to_joints(HOME)
+        rep = robot.recover_into_limits(speed=0.15)
+        print(json.dumps({"franky_sim_recover_into_limits": rep.summary()}))
+        time.sleep(0.2)
+        q = robot.state().q
+        assert q[6] < 3.0159 - 0.3 + 0.005 and rep.n_sent == rep.n_references
+        np.testing.assert_allclose(q[:6], q7[:6], atol=0.01)
+        assert robot.recover_into_limits() is None  # inside now: nothing to do
+    finally:
+        robot.config = cfg
+    robot.move_to_joints(HOME)
+    assert np.abs(robot.state().q - HOME).max() < 0.01

@@ -295,3 +295,21 @@ def test_recovery_rules_hold_for_hand_made_recovery_trajectories(arm):
     assert arm.streamed == []
     arm.execute_trajectory(good)
     assert arm.q[3] < -0.0898
+
+
+def test_what_is_checked_is_what_streams():
+    """Editing a trajectory after the check (e.g. from another thread while wait=False starts)
+    cannot change what streams: the backend gets a read-only copy of what was checked."""
+    seen = []
+
+    class Peek(FakeArm):
+        def _stream(self, traj, measured):
+            seen.append(traj)
+            assert not traj.q.flags.writeable
+            super()._stream(traj, measured)
+
+    arm = Peek().connect()
+    tr = hand_built(HOME, ramp(HOME, 0, 0.1, 1.0))
+    arm.execute_trajectory(tr)
+    assert seen[0] is not tr
+    np.testing.assert_array_equal(seen[0].q, tr.q)
