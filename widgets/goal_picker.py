@@ -75,7 +75,7 @@ def _same_groups(a: list[GoalGroup] | None, b: list[GoalGroup]) -> bool:
     return all(
         np.array_equal(x.indices, y.indices) and np.allclose(x.translation, y.translation, atol=1e-9)
         and np.allclose(x.rotation, y.rotation, atol=1e-9)
-        for x, y in zip(a, b)
+        for x, y in zip(a, b, strict=True)
     )  # fmt: skip
 
 

@@ -19,7 +19,13 @@ import numpy as np
 
 from pwkit.control._driver import ConnectionLostError, FrankaDriver
 from pwkit.control._optional import require_package
-from pwkit.control._safety import FINGER_CLOSED, FR3_LIMITS, ExecutionConfig, Trajectory, check_number
+from pwkit.control._safety import (
+    FINGER_CLOSED,
+    FR3_LIMITS,
+    ExecutionConfig,
+    Trajectory,
+    check_number,
+)
 from pwkit.errors import ConfigError
 
 #: libfranka's joint impedance example gains (Nm/rad): stiff shoulder, soft wrist.
