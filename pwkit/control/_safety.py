@@ -23,10 +23,7 @@ import numpy as np
 from pwkit.control._kinematics import EEFrame, forward_kinematics, rotation_error, solve_ik
 from pwkit.errors import ConfigError, PwkitError, ShapeError
 from pwkit.geometry import pose7_to_matrix as _geometry_pose7_to_matrix
-
-FINGER_OPEN = 0.0
-#: ``finger_joint`` of the closed Robotiq 2F-85 (rad), as in ``pwkit.robot`` and ``pwkit.sim``.
-FINGER_CLOSED = 0.8
+from pwkit.robot import FINGER_CLOSED, FINGER_OPEN  # the gripper range every backend accepts
 
 
 class UnsafePlanError(PwkitError, ValueError):
