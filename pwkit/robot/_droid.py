@@ -26,6 +26,10 @@ PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
 FINGER_OPEN = 0.0
 FINGER_CLOSED = 0.8
 
+#: How far inside the URDF's joint limits planned joints stay, rad: more than pwkit.control's
+#: default execution margin (0.02 rad), so the executor never refuses a plan for touching a limit.
+PLAN_LIMIT_MARGIN = 0.03
+
 #: The DROID tool frame in ``panda_link8`` (see the module docstring): 0.15 m along z.
 DROID_T_LINK8_TCP = np.array(
     [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.15], [0.0, 0.0, 0.0, 1.0]]

@@ -369,6 +369,13 @@ class Embodiment:
                 self._meshes.update(_load_visual_meshes(self.urdf_path, missing))
             return {name: self._meshes[name] for name in links}
 
+    def visual_meshes(self, links=None) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+        """The URDF's visual geometry per link, ``{link: [(vertices (V, 3) float64 in the link
+        frame, faces (F, 3) int64), ...]}`` (visual origins and scales applied; links without
+        visuals map to ``[]``). Loaded on first use and cached (the DROID arm's COLLADA meshes
+        take a few seconds)."""
+        return {k: [(m.vertices, m.faces) for m in v] for k, v in self._link_meshes(links).items()}
+
     def sample_surface(
         self,
         n: int = 500,

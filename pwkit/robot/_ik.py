@@ -20,7 +20,7 @@ import torch
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.geometry import so3_exp, so3_log
-from pwkit.robot._droid import DROID_T_LINK8_TCP
+from pwkit.robot._droid import DROID_T_LINK8_TCP, PLAN_LIMIT_MARGIN
 
 
 def _rpy(r: float, p: float, y: float) -> np.ndarray:
@@ -59,12 +59,13 @@ class IKSolver:
         damping: lambda of ``dq = J^T (J J^T + lambda^2 I)^-1 e``.
         rot_weight: metres per radian when mixing rotation and position errors.
         max_step: largest joint step per iteration (rad, norm over the chain).
-        limit_margin: solutions stay this far inside the joint limits, rad.
+        limit_margin: solutions stay this far inside the joint limits, rad (default
+            :data:`PLAN_LIMIT_MARGIN`, inside the margin pwkit.control keeps at execution).
     """
 
     def __init__(self, embodiment=None, *, ee_link: str = "panda_link8", T_link_ee=None,
                  damping: float = 0.02, rot_weight: float = 0.2, max_step: float = 0.5,
-                 limit_margin: float = 1e-3) -> None:  # fmt: skip
+                 limit_margin: float = PLAN_LIMIT_MARGIN) -> None:  # fmt: skip
         if embodiment is None:
             from pwkit.robot import franka_robotiq_2f85
 

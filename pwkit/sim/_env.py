@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
+from pwkit.robot import FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._backend import select_gl_backend
 from pwkit.sim._math import R_CV_MJ, T_to_pose7, make_T
-from pwkit.robot import FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._scene import (
     SceneConfig,
     SceneSpec,
@@ -357,6 +357,13 @@ class TabletopEnv:
                 ) from e
         return self._renderers[key]
 
+    def _pose_robot_visuals(self) -> None:
+        """Pose the released robot meshes (what cameras see) at the current joints."""
+        from pwkit.sim._robot_visual import pose_released_robot
+
+        pose_released_robot(self.model, self.data, self.info.visual_mocap, list(self.info.visual_links),
+                            self.joint_positions())  # fmt: skip
+
     def render(
         self,
         name: str,
@@ -374,6 +381,7 @@ class TabletopEnv:
         h = height or self.config.height
         cam = self._cam_id(name)
         r = self._renderer(w, h)
+        self._pose_robot_visuals()
         out = CameraObservation(name, self.intrinsic(name, w, h), self.extrinsic(name))
         r.update_scene(self.data, camera=cam)
         if rgb:

@@ -21,7 +21,7 @@ from typing import Literal
 import numpy as np
 
 from pwkit.errors import AssetError, ConfigError
-from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP, FINGER_CLOSED, PANDA_HOME
+from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
 from pwkit.sim._math import R_CV_MJ, look_at_cv, matrix_to_quat_wxyz, rotz
 
 ObjectKind = Literal["box", "cylinder", "drawer"]
@@ -323,6 +323,9 @@ class ModelInfo:
     object_qpos: dict[str, int]
     drawer_joint_qpos: int | None
     cameras: dict[str, int] = field(default_factory=dict)
+    #: mocap ids and links of the released robot's visual meshes (what cameras see)
+    visual_mocap: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    visual_links: tuple[str, ...] = ()
 
 
 def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0)):
@@ -499,6 +502,10 @@ def build_spec(
         mount.attach_body(grip.body("base_mount"), "", "")
         robot_frame = world.add_frame()
         robot_frame.attach_body(panda.body("panda_link0"), "", "")
+    # Cameras see the released DROID robot (pwkit.robot's geometry), physics the models above.
+    from pwkit.sim._robot_visual import add_released_robot
+
+    add_released_robot(spec, "panda_link0", max_faces=render_max_faces)
     # Exclude gripper-arm self contacts near the flange.
     for b1, b2 in (("panda_link7", "base_mount"), ("panda_link7", "base"), ("panda_link6", "base")):
         ex = spec.add_exclude()
@@ -608,7 +615,10 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
 
     arm_j = [jid(n) for n in ARM_JOINTS]
     link0 = bid("panda_link0")
-    robot = [b for b in range(model.nbody) if _has_ancestor(model, b, link0)]
+    from pwkit.sim._robot_visual import visual_bodies
+
+    mocap, links = visual_bodies(model)
+    robot = [b for b in range(model.nbody) if _has_ancestor(model, b, link0) or model.body_mocapid[b] in set(mocap.tolist())]
     obj_b, obj_q = {}, {}
     drawer_q = None
     for o in scene.objects:
@@ -634,6 +644,8 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
         object_qpos=obj_q,
         drawer_joint_qpos=drawer_q,
         cameras=cams,
+        visual_mocap=mocap,
+        visual_links=tuple(links),
     )
 
 
