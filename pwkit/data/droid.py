@@ -38,11 +38,13 @@ from pathlib import Path
 import numpy as np
 
 from pwkit.errors import ConfigError, FormatError, ShapeError
+from pwkit.robot import DROID_GRIPPER_TO_FINGER_JOINT
 
 #: ZED resolutions by conf section suffix (width, height).
 ZED_RESOLUTIONS = {"2K": (2208, 1242), "FHD": (1920, 1080), "HD": (1280, 720), "VGA": (672, 376)}
 CAMERA_ROLES = ("ext1", "ext2", "wrist")
-FINGER_JOINT_PER_GRIPPER = 0.725
+#: DROID gripper_position -> Robotiq finger_joint (pwkit.robot's constant).
+FINGER_JOINT_PER_GRIPPER = DROID_GRIPPER_TO_FINGER_JOINT
 
 H5_JOINT_POSITIONS = "observation/robot_state/joint_positions"
 H5_CARTESIAN_POSITION = "observation/robot_state/cartesian_position"

@@ -25,6 +25,7 @@ from pwkit.geometry import so3_exp, so3_log
 from pwkit.plan._costs import CostWeights, PointGoal, total_cost
 from pwkit.plan._dynamics import Dynamics
 from pwkit.plan._spline import SplineNoise, noise_schedule
+from pwkit.robot import FINGER_CLOSED
 
 
 @dataclass(frozen=True)
@@ -56,8 +57,8 @@ class MPPIConfig:
     """Metres per normalised unit of position."""
     rot_scale: float = 0.3
     """Radians per normalised unit of rotation."""
-    grip_scale: float = 0.8
-    """Finger-joint radians per normalised unit."""
+    grip_scale: float = FINGER_CLOSED
+    """Finger-joint radians per normalised unit (default: open to closed)."""
     action_mask: tuple[bool, ...] = (True,) * 7
     """Which of (x, y, z, rx, ry, rz, gripper) are planned; masked ones stay at the nominal."""
     ik_iters: int = 3

@@ -11,15 +11,13 @@ import functools
 from pathlib import Path
 
 from pwkit.robot._droid import ARM_JOINTS as ARM_JOINTS
+from pwkit.robot._droid import DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT
 from pwkit.robot._droid import DROID_T_LINK8_TCP as DROID_T_LINK8_TCP
 from pwkit.robot._droid import FINGER_CLOSED as FINGER_CLOSED
 from pwkit.robot._droid import FINGER_JOINT as FINGER_JOINT
 from pwkit.robot._droid import FINGER_OPEN as FINGER_OPEN
 from pwkit.robot._droid import PANDA_HOME as PANDA_HOME
 from pwkit.robot._droid import tool_pose as tool_pose
-from pwkit.robot._embodiment import (
-    DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT,
-)
 from pwkit.robot._embodiment import Embodiment as Embodiment
 from pwkit.robot._embodiment import Mimic as Mimic
 from pwkit.robot._embodiment import SurfaceSamples as SurfaceSamples

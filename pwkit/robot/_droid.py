@@ -22,6 +22,9 @@ ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINT = "finger_joint"
 #: The DROID "home" configuration of the Panda (7 arm joints), rad.
 PANDA_HOME = (0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785)
+#: DROID records the Robotiq 2F-85 opening as ``gripper_position`` in [0, 1] (0 open, 1 closed);
+#: closed corresponds to ``finger_joint = 0.725`` rad.
+DROID_GRIPPER_TO_FINGER_JOINT = 0.725
 #: ``finger_joint`` fully open and fully closed, rad (the range every backend accepts).
 FINGER_OPEN = 0.0
 FINGER_CLOSED = 0.8

@@ -28,9 +28,7 @@ from pwkit.robot._surface import allocate_counts, release_link_order, sample_tri
 if TYPE_CHECKING:
     import torch
 
-# DROID records the Robotiq 2F-85 opening as gripper_position in [0, 1] (0 open, 1 closed);
-# the closed gripper corresponds to finger_joint = 0.725 rad.
-DROID_GRIPPER_TO_FINGER_JOINT = 0.725
+from pwkit.robot._droid import DROID_GRIPPER_TO_FINGER_JOINT
 
 
 @dataclass(frozen=True)
