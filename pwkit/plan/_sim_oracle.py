@@ -3,7 +3,8 @@
 Conventions: a planning step lasts ``step_frames`` control periods of the environment (15 Hz);
 the default 2 gives 7.5 Hz, the rate of pwkit.sim's training clips. Within a step the servo
 targets ramp linearly from the previous step's joints to this step's, exactly as
-:func:`execute_joint_targets` drives the environment, so the oracle predicts what execution does.
+:class:`pwkit.control.SimFranka` streams a joint plan with ``plan_dt = step_frames * env.dt``, so
+the oracle predicts what execution does.
 Scene points are labelled with the body they belong to (from the simulator's segmentation) and
 move rigidly with it; unlabelled points stay. Robot bodies are not part of the scene.
 
@@ -41,21 +42,6 @@ def _ctrl(env, q: np.ndarray) -> np.ndarray:
     u[..., info.arm_act] = q[..., :7]
     u[..., info.grip_act] = np.clip(q[..., 7] / _FINGER_CLOSED, 0.0, 1.0) * 255.0
     return u
-
-
-def execute_joint_targets(env, q_targets, *, step_frames: int = 2, on_step=None) -> None:
-    """Drive ``env`` through planned joints (T, 8), one planning step per ``step_frames`` periods,
-    ramping linearly from the current measured configuration. ``on_step(env, t)`` after step t."""
-    q_targets = np.asarray(q_targets, dtype=np.float64)
-    if q_targets.ndim != 2 or q_targets.shape[1] != 8:
-        raise ShapeError(f"q_targets: expected shape (T, 8), got {q_targets.shape}")
-    prev = env.joint_positions()
-    for t, q in enumerate(q_targets):
-        for j in range(1, step_frames + 1):
-            env.step(prev + (q - prev) * (j / step_frames))
-        prev = q
-        if on_step is not None:
-            on_step(env, t + 1)
 
 
 class SimDynamics(Dynamics):
@@ -187,4 +173,4 @@ class SimDynamics(Dynamics):
         return out, np.ascontiguousarray(states[:, -1])
 
 
-__all__ = ["SimDynamics", "execute_joint_targets"]
+__all__ = ["SimDynamics"]

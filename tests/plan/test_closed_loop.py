@@ -62,8 +62,8 @@ def test_tasks_are_seeded_and_segmented(push_env, ik):
 
 
 def test_oracle_predicts_execution_in_chunks(push_env, ik):
+    from pwkit.control import SimFranka
     from pwkit.plan import SimDynamics
-    from pwkit.plan._sim_oracle import execute_joint_targets
 
     task, env, pts, ids, _ = push_env
     box = env.info.object_bodies["target"]
@@ -80,7 +80,8 @@ def test_oracle_predicts_execution_in_chunks(push_env, ik):
     assert static.sum() > 100
     assert float((flows[:, -1, static] - flows[:, 0, static]).abs().max()) == 0.0
     c0 = env.object_pose("target")[:3]
-    execute_joint_targets(env, q[1:])
+    with SimFranka(env, plan_dt=2 * env.dt, settle_s=0.0) as driver:  # the executor, checks included
+        driver.execute_joint_plan(q[1:])
     executed = env.object_pose("target")[:3] - c0
     predicted = (flows[0, -1, sel].mean(0) - flows[0, 0, sel].mean(0)).numpy()
     assert np.linalg.norm(predicted[:2] - executed[:2]) < 0.01, (predicted, executed)
