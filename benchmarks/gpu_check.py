@@ -53,6 +53,8 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from pwkit.utils import atomic_write_json, atomic_write_text
+
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = "pwkit-gpu-check/1"
 SECTIONS = ("parity", "latency", "plan", "train")
@@ -104,10 +106,7 @@ class Report:
     def write(self) -> None:
         with self.lock:
             self.out.mkdir(parents=True, exist_ok=True)
-            path = self.out / "gpu_check.json"
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(_clean(self.doc), indent=2) + "\n")
-            os.replace(tmp, path)
+            atomic_write_json(self.out / "gpu_check.json", _clean(self.doc), indent=2)
 
 
 def _clean(x):
@@ -988,7 +987,7 @@ def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
         doc = merge_reports(args.merge)
         Report(Path(args.out), doc).write()
         print_table(doc)
-        (Path(args.out) / "gpu_check.md").write_text(markdown(doc))
+        atomic_write_text(Path(args.out) / "gpu_check.md", markdown(doc))
         return 0
     t_start = time.perf_counter()
     profile = CPU_SMOKE if args.cpu_smoke else GPU
@@ -1030,7 +1029,7 @@ def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
         doc["total_s"] = round(time.perf_counter() - t_start, 2)
         report.write()
         text = print_table(doc)
-        (Path(args.out) / "gpu_check.md").write_text(markdown(doc))
+        atomic_write_text(Path(args.out) / "gpu_check.md", markdown(doc))
         del text
     finally:
         if timer is not None:

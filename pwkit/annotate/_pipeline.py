@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from pwkit._io import atomic_write_json
 from pwkit.errors import ConfigError, FormatError, PwkitError
 
 from ._clips import ClipConfig, slice_clips
@@ -134,16 +135,7 @@ def _remove_output(path: Path) -> None:
 
 
 def _write_json(path: Path, obj: Any) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=2, default=_json_default)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_json(path, obj, indent=2, default=_json_default)
 
 
 def _json_default(o):

@@ -18,6 +18,7 @@ import os
 import time
 
 from pwkit.errors import ConfigError
+from pwkit.utils import atomic_write_json
 
 NAME = "bench"
 HELP = "benchmarks: closed-loop planning in simulation (bench plan)"
@@ -188,11 +189,7 @@ def run(args: argparse.Namespace) -> int:
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
                          device=args.device, workers=args.workers, weights=parse_weights(args.weights))  # fmt: skip
-    tmp = f"{args.json_out}.tmp"
-    os.makedirs(os.path.dirname(os.path.abspath(args.json_out)), exist_ok=True)
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=2)
-    os.replace(tmp, args.json_out)
+    atomic_write_json(args.json_out, out, indent=2, newline=False)
     print(json.dumps({"success_rate": out["success_rate"],
                       **{k: v["success_rate"] for k, v in out["tasks"].items()}}))  # fmt: skip
     return 0

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
+
+from pwkit.utils import atomic_write_json
 
 NAME = "eval"
 HELP = "evaluate a checkpoint (official full_eval metrics plus zero-motion and rigid baselines)"
@@ -104,10 +104,8 @@ def run(args: argparse.Namespace) -> int:
               f"e.g. {worst} = {bad[worst]} batches; see the '/nonfinite' keys in metrics.json", file=sys.stderr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({k: (v if v == v else None) for k, v in res.items()}, f, indent=2, sort_keys=True)
-    os.replace(tmp, out / "metrics.json")
+    atomic_write_json(out / "metrics.json", {k: (v if v == v else None) for k, v in res.items()}, indent=2,
+                      sort_keys=True, newline=False)
     summary = {p: res.get(f"{p}/{args.split}/l2_moved/mean") for p in ("full_eval", "baseline_zero", "baseline_rigid")}
     print(json.dumps({"metrics": str(out / "metrics.json"), "l2_moved": summary}))
     return 0

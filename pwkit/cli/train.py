@@ -11,6 +11,8 @@ import argparse
 import json
 from pathlib import Path
 
+from pwkit.utils import atomic_write_json
+
 NAME = "train"
 HELP = "train a PointWorld model (presets tiny/small/base/large) on WebDataset shards"
 
@@ -73,8 +75,7 @@ def _norm_stats(args, domains, pipeline_config, out: Path) -> dict:
     src = WdsBatches(args.data, args.split, domains, batch_size=1, train=False, seed=args.seed,
                      max_samples=args.max_samples, pipeline_config=pipeline_config)
     stats = pdata.compute_norm_stats(src.samples()).to_json()
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "norm_stats.json").write_text(json.dumps(stats, indent=1))
+    atomic_write_json(out / "norm_stats.json", stats, indent=1, newline=False)
     return stats
 
 

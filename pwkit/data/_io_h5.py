@@ -20,13 +20,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pwkit._io import atomic_path
 from pwkit.errors import FormatError
 
 from . import _keys as K
@@ -126,26 +126,18 @@ def write_h5_clips(
 
     path = Path(path)
     uuid = uuid or path.stem
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["uuid"] = uuid
-            n = 0
-            for i, s in enumerate(samples):
-                d = validate_sample(s, where=f"write_h5 {path} sample #{i}")
-                if "domain" not in f.attrs:
-                    f.attrs["domain"] = domain or d
-                _write_group(f, s, uuid, jpeg_quality=jpeg_quality)
-                n += 1
-            f.attrs["episode_complete"] = True
-            f.attrs["write_complete"] = True
-            f.attrs["num_clips"] = n
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["uuid"] = uuid
+        n = 0
+        for i, s in enumerate(samples):
+            d = validate_sample(s, where=f"write_h5 {path} sample #{i}")
+            if "domain" not in f.attrs:
+                f.attrs["domain"] = domain or d
+            _write_group(f, s, uuid, jpeg_quality=jpeg_quality)
+            n += 1
+        f.attrs["episode_complete"] = True
+        f.attrs["write_complete"] = True
+        f.attrs["num_clips"] = n
     return path
 
 

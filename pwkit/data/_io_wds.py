@@ -19,13 +19,13 @@ import io
 import json
 import os
 import tarfile
-import tempfile
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pwkit._io import atomic_write, atomic_write_bytes
 from pwkit.errors import ConfigError, FormatError
 
 from . import _keys as K
@@ -107,34 +107,15 @@ def decode_member(name: str, data: bytes, *, where: str, decode_rgb: bool = True
     return name, data
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _write_tar(path: Path, members: list[tuple[str, bytes]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f, tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
-            for name, data in members:
-                info = tarfile.TarInfo(name)
-                info.size = len(data)
-                info.mode = 0o444
-                info.mtime = 0
-                info.uname = info.gname = "pwkit"
-                tar.addfile(info, io.BytesIO(data))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, "wb") as f, tarfile.open(fileobj=f, mode="w", format=tarfile.USTAR_FORMAT) as tar:
+        for name, data in members:
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            info.mode = 0o444
+            info.mtime = 0
+            info.uname = info.gname = "pwkit"
+            tar.addfile(info, io.BytesIO(data))
 
 
 def write_metadata(out_dir: str | os.PathLike, split: str, count: int, *, rank: int = 0, config: dict | None = None) -> Path:
@@ -154,7 +135,7 @@ def write_metadata(out_dir: str | os.PathLike, split: str, count: int, *, rank: 
     cfg.update(config or {})
     cfg.setdefault("writer", "pwkit")
     meta["config"] = cfg
-    _atomic_write_bytes(path, (json.dumps(meta, indent=2) + "\n").encode())
+    atomic_write_bytes(path, (json.dumps(meta, indent=2) + "\n").encode())
     return path
 
 

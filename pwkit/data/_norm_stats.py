@@ -16,13 +16,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from pwkit._io import atomic_write_json
 from pwkit.errors import ConfigError, FormatError
 
 FILENAME = "norm_stats.json"
@@ -128,12 +128,7 @@ def save_norm_stats(stats: NormStats, path: str | os.PathLike) -> Path:
     p = Path(path)
     if p.suffix != ".json":
         p = p / FILENAME
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    with os.fdopen(fd, "w") as f:
-        json.dump(stats.to_json(), f, indent=2)
-    os.replace(tmp, p)
-    return p
+    return atomic_write_json(p, stats.to_json(), indent=2, newline=False)
 
 
 class _Acc:

@@ -31,12 +31,12 @@ from __future__ import annotations
 import configparser
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from pwkit._io import atomic_path, atomic_write_json, atomic_write_text
 from pwkit.errors import ConfigError, FormatError, ShapeError
 
 #: ZED resolutions by conf section suffix (width, height).
@@ -114,25 +114,8 @@ class DroidEpisode:
 # small helpers
 
 
-def _atomic_path(final: Path):
-    final.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{final.name}.", suffix=".tmp", dir=final.parent)
-    os.close(fd)
-    return Path(tmp)
-
-
-def _write_text(path: Path, text: str) -> None:
-    tmp = _atomic_path(path)
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def _write_json(path: Path, obj) -> None:
-    _write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    atomic_write_json(path, obj, indent=2, sort_keys=False)
 
 
 def _check(name: str, x: np.ndarray, shape: tuple) -> np.ndarray:
@@ -183,7 +166,7 @@ def write_zed_conf(path: str | os.PathLike, K_left: np.ndarray, K_right: np.ndar
     lines += ["[STEREO]", f"Baseline={baseline * 1000.0:.6f}"]
     for res in ZED_RESOLUTIONS:
         lines += [f"TY_{res}=0", f"TZ_{res}=0", f"CV_{res}=0", f"RX_{res}=0", f"RZ_{res}=0"]
-    _write_text(path, "\n".join(lines) + "\n")
+    atomic_write_text(path, "\n".join(lines) + "\n")
     return path
 
 
@@ -248,20 +231,13 @@ def write_mp4(path: str | os.PathLike, frames: np.ndarray, *, fps: float = 15.0)
     if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8:
         raise ShapeError(f"{path.name}: expected (T, H, W, 3) uint8 frames, got {frames.shape} {frames.dtype}")
     T, H, W, _ = frames.shape
-    tmp = _atomic_path(path).with_suffix(".mp4")
-    try:
+    with atomic_path(path, keep_suffix=True) as tmp:
         w = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (W, H))
         if not w.isOpened():
             raise FormatError(f"{path}: OpenCV cannot open an mp4v writer")
         for f in frames:
             w.write(np.ascontiguousarray(f[..., ::-1]))
         w.release()
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-        for p in path.parent.glob(f".{path.name}.*.tmp"):
-            p.unlink()
     return path
 
 
@@ -327,38 +303,32 @@ def write_droid_episode(
 
     # trajectory.h5
     h5_path = root / "trajectory.h5"
-    tmp = _atomic_path(h5_path)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f[H5_JOINT_POSITIONS] = jp.astype(np.float64)
-            f[H5_CARTESIAN_POSITION] = cp.astype(np.float64)
-            f[H5_GRIPPER_POSITION] = gp.astype(np.float64)
-            f[H5_JOINT_VELOCITIES] = np.gradient(jp, 1.0 / episode.hz, axis=0) if T > 1 else np.zeros_like(jp)
-            f[H5_READ_START] = ts - 1
-            f[H5_READ_END] = ts
-            f["observation/timestamp/robot_state/robot_timestamp_seconds"] = ts // 1000
-            f["observation/timestamp/robot_state/robot_timestamp_nanos"] = (ts % 1000) * 1_000_000
-            for c in episode.cameras.values():
-                f[f"{H5_EXTRINSICS}/{c.serial}_left"] = _check(f"{c.serial} extrinsics_left", c.extrinsics_left, (T, 6))
-                f[f"{H5_EXTRINSICS}/{c.serial}_right"] = _check(f"{c.serial} extrinsics_right", c.extrinsics_right, (T, 6))
-                f[f"{H5_CAMERA_TYPE}/{c.serial}"] = np.full(T, 0 if c.role == "wrist" else 1, dtype=np.int64)
-                f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = ts
-            for k in ("controller_on", "movement_enabled"):
-                f[f"{H5_CONTROLLER}/{k}"] = np.ones(T, dtype=bool)
-            for k in ("failure", "success"):
-                f[f"{H5_CONTROLLER}/{k}"] = np.zeros(T, dtype=bool)
-            aj = episode.action_joint_position if episode.action_joint_position is not None else jp
-            ag = episode.action_gripper_position if episode.action_gripper_position is not None else gp
-            f[f"{H5_ACTION}/joint_position"] = _check("action_joint_position", aj, (T, 7)).astype(np.float64)
-            f[f"{H5_ACTION}/gripper_position"] = _check("action_gripper_position", ag, (T,)).astype(np.float64)
-            f[f"{H5_ACTION}/cartesian_position"] = cp.astype(np.float64)
-            f[f"{H5_ACTION}/target_cartesian_position"] = cp.astype(np.float64)
-            f[f"{H5_ACTION}/target_gripper_position"] = ag.astype(np.float64)
-            f.attrs["pwkit_hz"] = float(episode.hz)
-        os.replace(tmp, h5_path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+    with atomic_path(h5_path) as tmp, h5py.File(tmp, "w") as f:
+        f[H5_JOINT_POSITIONS] = jp.astype(np.float64)
+        f[H5_CARTESIAN_POSITION] = cp.astype(np.float64)
+        f[H5_GRIPPER_POSITION] = gp.astype(np.float64)
+        f[H5_JOINT_VELOCITIES] = np.gradient(jp, 1.0 / episode.hz, axis=0) if T > 1 else np.zeros_like(jp)
+        f[H5_READ_START] = ts - 1
+        f[H5_READ_END] = ts
+        f["observation/timestamp/robot_state/robot_timestamp_seconds"] = ts // 1000
+        f["observation/timestamp/robot_state/robot_timestamp_nanos"] = (ts % 1000) * 1_000_000
+        for c in episode.cameras.values():
+            f[f"{H5_EXTRINSICS}/{c.serial}_left"] = _check(f"{c.serial} extrinsics_left", c.extrinsics_left, (T, 6))
+            f[f"{H5_EXTRINSICS}/{c.serial}_right"] = _check(f"{c.serial} extrinsics_right", c.extrinsics_right, (T, 6))
+            f[f"{H5_CAMERA_TYPE}/{c.serial}"] = np.full(T, 0 if c.role == "wrist" else 1, dtype=np.int64)
+            f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = ts
+        for k in ("controller_on", "movement_enabled"):
+            f[f"{H5_CONTROLLER}/{k}"] = np.ones(T, dtype=bool)
+        for k in ("failure", "success"):
+            f[f"{H5_CONTROLLER}/{k}"] = np.zeros(T, dtype=bool)
+        aj = episode.action_joint_position if episode.action_joint_position is not None else jp
+        ag = episode.action_gripper_position if episode.action_gripper_position is not None else gp
+        f[f"{H5_ACTION}/joint_position"] = _check("action_joint_position", aj, (T, 7)).astype(np.float64)
+        f[f"{H5_ACTION}/gripper_position"] = _check("action_gripper_position", ag, (T,)).astype(np.float64)
+        f[f"{H5_ACTION}/cartesian_position"] = cp.astype(np.float64)
+        f[f"{H5_ACTION}/target_cartesian_position"] = cp.astype(np.float64)
+        f[f"{H5_ACTION}/target_gripper_position"] = ag.astype(np.float64)
+        f.attrs["pwkit_hz"] = float(episode.hz)
 
     # videos and calibration
     mp4 = root / "recordings" / "MP4"
@@ -396,15 +366,8 @@ def write_droid_episode(
         _write_json(root / "ground_truth.json", ground_truth)
     if ground_truth_arrays:
         npz = root / "ground_truth.npz"
-        tmp = _atomic_path(npz).with_suffix(".npz")
-        try:
+        with atomic_path(npz, keep_suffix=True) as tmp:
             np.savez_compressed(tmp, **ground_truth_arrays)
-            os.replace(tmp, npz)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
-            for p in npz.parent.glob(f".{npz.name}.*.tmp"):
-                p.unlink()
     return meta_path
 
 

@@ -22,7 +22,6 @@ import json
 import os
 import pickle
 import re
-import tempfile
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -30,6 +29,7 @@ from typing import Any
 
 import torch
 
+from pwkit._io import atomic_path, atomic_write_json
 from pwkit.errors import FormatError
 
 CHECKPOINT_SCHEMA_VERSION = 1
@@ -253,19 +253,6 @@ def contract_from_args(args: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def model_contract_for(model, **overrides: Any) -> dict[str, Any]:
     """The 12-key model contract of a :class:`PointWorldModel` (``overrides`` win)."""
     cfg = getattr(model, "config", {})
@@ -337,7 +324,8 @@ def save(path: str | os.PathLike, model, *, optimizer: torch.optim.Optimizer | M
         "model_contract": mc,
         "data_contract": {"domains": domains},
     }
-    _atomic_write(path, lambda tmp: torch.save(ck, tmp))
+    with atomic_path(path) as tmp:
+        torch.save(ck, tmp)
     return path
 
 
@@ -387,9 +375,10 @@ def convert(src: str | os.PathLike, dst: str | os.PathLike, *, dtype: str = "flo
                 **({"pwkit_arch": ck.arch} if ck.arch else {}), **{
                     k: v for k, v in ck.meta.items() if isinstance(v, (int, str)) and k != "wandb_id"}}
     meta = {"pwkit_contract": json.dumps(contract)}
-    _atomic_write(dst, lambda tmp: save_file(tensors, tmp, metadata=meta))
+    with atomic_path(dst) as tmp:
+        save_file(tensors, tmp, metadata=meta)
     js = _slim_json(dst)
-    _atomic_write(js, lambda tmp: Path(tmp).write_text(json.dumps(contract, indent=2) + "\n"))
+    atomic_write_json(js, contract, indent=2)
     return dst, js
 
 

@@ -10,20 +10,21 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
 from pathlib import Path
 
+from pwkit._io import atomic_path, cache_dir
 
-def cache_dir() -> Path:
-    root = Path(os.environ.get("PWKIT_CACHE", Path.home() / ".cache" / "pwkit"))
-    return root / "sim" / "meshes"
+
+def mesh_cache_dir() -> Path:
+    """Where decimated meshes are cached: ``pwkit.utils.cache_dir("sim", "meshes")``."""
+    return cache_dir("sim", "meshes")
 
 
 def decimated(src: str | os.PathLike, max_faces: int) -> Path:
     """Path of a copy of mesh ``src`` with at most ``max_faces`` triangles (``src`` if smaller)."""
     src = Path(src)
     h = hashlib.sha1(src.read_bytes()).hexdigest()[:12]
-    out = cache_dir() / f"{src.stem}-{h}-{max_faces}.obj"
+    out = mesh_cache_dir() / f"{src.stem}-{h}-{max_faces}.obj"
     if out.exists():
         return out
     import open3d as o3d
@@ -40,20 +41,13 @@ def decimated(src: str | os.PathLike, max_faces: int) -> Path:
     with _quiet_o3d(o3d):
         s = m.simplify_quadric_decimation(int(max_faces))
     s.remove_unreferenced_vertices()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".obj", dir=out.parent)
-    os.close(fd)
-    try:
-        o3d.io.write_triangle_mesh(
-            tmp, s, write_triangle_uvs=False, write_vertex_colors=False, write_vertex_normals=False
-        )
-        os.replace(tmp, out)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        mtl = Path(tmp).with_suffix(".mtl")
-        if mtl.exists():
-            mtl.unlink()
+    with atomic_path(out, keep_suffix=True) as tmp:
+        try:
+            o3d.io.write_triangle_mesh(
+                str(tmp), s, write_triangle_uvs=False, write_vertex_colors=False, write_vertex_normals=False
+            )
+        finally:
+            tmp.with_suffix(".mtl").unlink(missing_ok=True)
     return out
 
 

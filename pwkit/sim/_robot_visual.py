@@ -14,12 +14,11 @@ mesh, cached under ``$PWKIT_CACHE/sim/meshes``).
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 
 import numpy as np
 
-from pwkit.sim._meshes import cache_dir
+from pwkit._io import atomic_path
+from pwkit.sim._meshes import mesh_cache_dir
 
 #: rgba of the released meshes (the URDF's own materials: a white arm, a black gripper)
 ARM_RGBA = (0.92, 0.92, 0.92, 1.0)
@@ -51,7 +50,7 @@ def released_visuals(max_faces: int | None = 3000) -> list[tuple[str, np.ndarray
     from pwkit.robot import DROID_URDF, franka_robotiq_2f85
 
     h = hashlib.sha1(DROID_URDF.read_bytes()).hexdigest()[:12]
-    path = cache_dir() / f"released-robot-{h}-{max_faces or 0}.npz"
+    path = mesh_cache_dir() / f"released-robot-{h}-{max_faces or 0}.npz"
     if path.exists():
         z = np.load(path, allow_pickle=False)
         links = [str(s) for s in z["links"]]
@@ -61,16 +60,9 @@ def released_visuals(max_faces: int | None = 3000) -> list[tuple[str, np.ndarray
         for verts, faces in items:
             v, f = _decimate(verts, faces, max_faces or 0)
             out.append((link, v.astype(np.float32), f.astype(np.int32)))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".npz", dir=path.parent)
-    os.close(fd)
-    try:
-        arrays = {f"v{i}": v for i, (_, v, _) in enumerate(out)} | {f"f{i}": f for i, (_, _, f) in enumerate(out)}
+    arrays = {f"v{i}": v for i, (_, v, _) in enumerate(out)} | {f"f{i}": f for i, (_, _, f) in enumerate(out)}
+    with atomic_path(path, keep_suffix=True) as tmp:
         np.savez(tmp, links=np.array([link for link, _, _ in out]), **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
     return out
 
 

@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pwkit._io import atomic_write_json
 from pwkit.errors import ConfigError
 from pwkit.sim._math import axis_angle_to_matrix, inv_T, make_T
 
@@ -471,9 +472,7 @@ def _swap_in(out: Path, new: Path, manifest: dict) -> None:
             os.replace(out / sub, old / sub)
         if (new / sub).exists():
             os.replace(new / sub, out / sub)
-    tmp = out / f".{MANIFEST}.tmp"
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, out / MANIFEST)
+    atomic_write_json(out / MANIFEST, manifest, indent=2)
     shutil.rmtree(old, ignore_errors=True)
 
 

@@ -18,12 +18,12 @@ from __future__ import annotations
 import argparse
 import os
 import random
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from pwkit._io import atomic_path
 from pwkit.errors import FormatError
 
 SCHEMA_VERSION = 1
@@ -120,16 +120,8 @@ def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", s
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Write ``payload`` atomically to ``path``."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(payload, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -21,13 +21,13 @@ the (1 - keep_frac) quantile of the sample's existing confidences over all (t, n
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from pwkit._io import atomic_path
 from pwkit.errors import ConfigError, FormatError, ShapeError, UnknownNameError
 
 __all__ = [
@@ -181,38 +181,29 @@ def write_expert_confidence(
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with h5py.File(tmp, "w") as f:
-            f.attrs["seed"] = int(seed)
-            f.attrs["dataset_dir"] = str(dataset_dir)
-            f.attrs["split"] = str(split)
-            for key, rec in records.items():
-                grp = f
-                for part in str(key).split("/"):
-                    grp = grp.require_group(part)
-                vg = grp.create_group(VOXELS)
-                for t, vox in enumerate(rec.voxels):
-                    vox = np.asarray(vox)
-                    if vox.ndim != 2 or vox.shape[1] != 3:
-                        raise ShapeError(f"record {key!r} step {t}: voxels must be (M, 3), got {vox.shape}")
-                    kw = {"compression": "gzip"} if vox.shape[0] else {}
-                    vg.create_dataset(f"t{t:03d}", data=vox.astype(np.int32), dtype="i4", **kw)
-                grp.attrs["mask_version"] = MASK_VERSION
-                grp.attrs["grid_size"] = float(rec.grid_size)
-                grp.attrs["confidence_keep_frac"] = float(rec.confidence_keep_frac)
-                grp.attrs["confidence_threshold"] = float(rec.confidence_threshold)
-                grp.attrs["num_low_voxels"] = rec.num_low_voxels
-                grp.attrs["num_scene_points"] = int(rec.num_scene_points)
-                grp.attrs["aggregation"] = "per_timestep"
-                grp.attrs["num_timesteps"] = rec.num_timesteps
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, h5py.File(tmp, "w") as f:
+        f.attrs["seed"] = int(seed)
+        f.attrs["dataset_dir"] = str(dataset_dir)
+        f.attrs["split"] = str(split)
+        for key, rec in records.items():
+            grp = f
+            for part in str(key).split("/"):
+                grp = grp.require_group(part)
+            vg = grp.create_group(VOXELS)
+            for t, vox in enumerate(rec.voxels):
+                vox = np.asarray(vox)
+                if vox.ndim != 2 or vox.shape[1] != 3:
+                    raise ShapeError(f"record {key!r} step {t}: voxels must be (M, 3), got {vox.shape}")
+                kw = {"compression": "gzip"} if vox.shape[0] else {}
+                vg.create_dataset(f"t{t:03d}", data=vox.astype(np.int32), dtype="i4", **kw)
+            grp.attrs["mask_version"] = MASK_VERSION
+            grp.attrs["grid_size"] = float(rec.grid_size)
+            grp.attrs["confidence_keep_frac"] = float(rec.confidence_keep_frac)
+            grp.attrs["confidence_threshold"] = float(rec.confidence_threshold)
+            grp.attrs["num_low_voxels"] = rec.num_low_voxels
+            grp.attrs["num_scene_points"] = int(rec.num_scene_points)
+            grp.attrs["aggregation"] = "per_timestep"
+            grp.attrs["num_timesteps"] = rec.num_timesteps
     return path
 
 
