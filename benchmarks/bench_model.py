@@ -150,7 +150,7 @@ def gemm_floor(run) -> dict:
 
 
 def main(argv: list[str] | None = None) -> None:
-    from pwkit.model import ptv3
+    from pwkit.model import runtime_options
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", default="tiny,small")
@@ -177,11 +177,8 @@ def main(argv: list[str] | None = None) -> None:
                     return model(data).feat
 
             def run_naive(run=run):
-                ptv3._REFERENCE_PATH.update(attention=True, conv=True)
-                try:
+                with runtime_options.override(reference_attention=True, reference_conv=True):
                     return run()
-                finally:
-                    ptv3._REFERENCE_PATH.update(attention=False, conv=False)
 
             out = run()  # warm-up
             ref_out = None if args.skip_baseline else run_naive()

@@ -48,7 +48,7 @@ def _scene(kind: str, ik, checkpoint: str | None = None):
     q0 = env.joint_positions()
     if kind == "oracle":
         return (lambda: SimDynamics(env, pts, ids)), pts, q0, goal_for(task, env, pts, ids)
-    from pwkit.cli.bench import load_model
+    from pwkit import load_model
 
     wm = load_model(checkpoint or "random-tiny")
     dyn = WorldModelDynamics(wm, [{k: c[k] for k in ("rgb", "depth", "intrinsic", "extrinsic")} for c in cams],

@@ -365,7 +365,7 @@ def _max_diff(out: dict, ref: dict) -> tuple[float, float, str, dict]:
 def section_parity(ctx: Context, rows: list) -> None:
     import torch
 
-    from pwkit.model import _sparse_conv as sc  # backend switch (no public re-export; noted in #22)
+    from pwkit.model import runtime_options, spconv_available
 
     dev = str(ctx.device.type)
     combos = [(c, b, p) for c in PARITY_COMPONENTS for b in (("n/a",) if c == "dinov3" else ("torch", "spconv"))
@@ -374,8 +374,8 @@ def section_parity(ctx: Context, rows: list) -> None:
         why = f"skipped: golden not found (tried {', '.join(ctx.golden_tried)}; pass --golden PATH)"
         rows += [{"component": c, "backend": b, "precision": p, "device": dev, "status": why} for c, b, p in combos]
         raise _Skip(why.removeprefix("skipped: "))
-    has_spconv = sc.spconv_available()
-    old_backend = sc._BACKEND["name"]
+    has_spconv = spconv_available()
+    old_backend = runtime_options.conv_backend
     threads = torch.get_num_threads()
     try:
         for comp in PARITY_COMPONENTS:
@@ -400,7 +400,7 @@ def section_parity(ctx: Context, rows: list) -> None:
                         case = _parity_case(comp, ctx.golden, ctx.device)
                     model, run, ref = case
                     if backend != "n/a":
-                        sc.set_conv_backend(backend)
+                        runtime_options.update(conv_backend=backend)
                     if backend == "spconv" and not ctx.cuda:
                         torch.set_num_threads(1)  # spconv's CPU build is racy with more threads
                     t0 = time.perf_counter()
@@ -417,12 +417,12 @@ def section_parity(ctx: Context, rows: list) -> None:
                     row["status"] = f"error: {_err(e)}"
                 finally:
                     torch.set_num_threads(threads)
-                    sc.set_conv_backend(old_backend)
+                    runtime_options.update(conv_backend=old_backend)
                 log(f"parity {comp:10s} {backend:6s} {precision}: {row.get('max_abs_diff', '-')} {row['status']}")
             del case
             free_memory(ctx.device)
     finally:
-        sc.set_conv_backend(old_backend)
+        runtime_options.update(conv_backend=old_backend)
 
 
 # ---------------------------------------------------------------------- latency

@@ -12,6 +12,6 @@ __version__ = "0.1.0"
 # Heavy entry points load on first use, so `import pwkit` stays light.
 from pwkit._lazy import lazy_getattr  # noqa: E402
 
-__getattr__ = lazy_getattr(__name__, {"WorldModel": ".model.api"})
+__getattr__ = lazy_getattr(__name__, {"WorldModel": ".model.api", "load_model": "._load", "MODEL_NAMES": "._load"})
 
-__all__ = ["WorldModel", "__version__"]
+__all__ = ["MODEL_NAMES", "WorldModel", "__version__", "load_model"]

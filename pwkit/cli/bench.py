@@ -70,23 +70,16 @@ def parse_weights(text: str | None) -> dict[str, float]:
     return dict(parse_name_values(text, "--weights", names={f.name for f in dataclasses.fields(CostWeights)}))
 
 
-def load_model(spec: str, *, device: str = "cpu"):
-    """'oracle' -> 'oracle'; 'random-tiny' -> a random tiny WorldModel; else a checkpoint."""
+def _dynamics(spec: str, *, device: str = "cpu"):
+    """'oracle' -> 'oracle' (the simulator as dynamics); anything else -> ``pwkit.load_model(spec)``."""
     if spec == "oracle":
         return "oracle"
-    from pwkit.model.api import WorldModel
+    from pwkit import MODEL_NAMES, load_model
 
-    if spec == "random-tiny":
-        import torch
-
-        from pwkit.train.presets import PRESETS, make_model
-
-        torch.manual_seed(0)
-        m = make_model("tiny", ["droid"], shuffle_orders=False)
-        return WorldModel(m, device=device, contract={"model_contract": {"max_scene_points": PRESETS["tiny"].max_scene_points}})
-    if not os.path.exists(spec):
-        raise ConfigError(f"--model: {spec!r} is neither 'oracle', 'random-tiny' nor an existing checkpoint file")
-    return WorldModel.from_checkpoint(spec, device=device)
+    if spec not in MODEL_NAMES and not os.path.isfile(spec):
+        raise ConfigError(f"--model: {spec!r} is neither 'oracle', {', '.join(map(repr, MODEL_NAMES))} "
+                          "nor an existing checkpoint file")
+    return load_model(spec, device=device)
 
 
 _WORKER: dict = {}
@@ -97,7 +90,7 @@ def _worker_init(model: str, device: str, threads: int | None) -> None:
         import torch
 
         torch.set_num_threads(int(threads))
-    _WORKER["dyn"] = load_model(model, device=device)
+    _WORKER["dyn"] = _dynamics(model, device=device)
 
 
 def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:

@@ -49,8 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from pwkit import load_model
     from pwkit.cli._options import check_number, given_or
-    from pwkit.train._checkpoint import load_model
     from pwkit.train.confidence import (
         ExpertConfidenceFile,
         annotate_batches,
@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, ck_args = load_model(args.checkpoint, device=device)
+    wm = load_model(args.checkpoint, device=device)
+    model, ck_args = wm.model, wm.contract.get("args", {})
     domains = list(model.domains)
     # the checkpoint's own settings fill in what was not given (a value it lacks or stores as None
     # means the release default); a given option always wins

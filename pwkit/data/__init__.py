@@ -43,6 +43,8 @@ _LAZY = {
     "load_manifest": "._convert",
     "synthetic_clip": "._synthetic",
     "synthetic_robot_surface": "._synthetic",
+    "centred_to_world": "._frames",
+    "world_to_centred": "._frames",
 }
 
 

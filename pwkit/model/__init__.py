@@ -5,43 +5,42 @@ state-dict keys, checkpoint files and numerics follow the released PointWorld co
 golden-fixture parity tests in ``tests/model``). Importing this package loads no torch; the
 names below load on first use.
 
-Public entries:
+What it gives:
 
-- ``WorldModel`` / ``Prediction``: load a checkpoint, predict scene flows for joint trajectories.
+- ``WorldModel`` / ``Prediction``: a model ready for inference; predict scene flows for joint
+  trajectories. Load one with ``pwkit.load_model(path_or_name, device=...)``.
+- ``flow_l2_metrics``: L2 errors of predicted vs ground-truth flows (all / moved points, per step).
 - ``build_model(size, predictor_dim, domains, device=...)`` -> ``PointWorldModel``.
-- ``PointTransformerV3``, ``DinoVisionTransformer``: the backbones.
-- ``checkpoint``: ``load`` / ``save`` (official format), ``convert`` (slim safetensors).
+- ``PointTransformerV3``, ``PTV3_SIZES``, ``DinoVisionTransformer``: the backbones.
+- ``checkpoint``: ``load`` / ``save`` (official format), ``convert`` (slim safetensors); also
+  ``load_checkpoint`` / ``save_checkpoint``.
+- ``RuntimeOptions`` / ``runtime_options``: how the model computes (sparse-conv backend, fused CPU
+  kernels, reference code paths); the live object starts from ``PWKIT_CONV_BACKEND`` /
+  ``PWKIT_FUSED_CPU`` and ``runtime_options.override(...)`` changes it inside a ``with`` block.
+  ``spconv_available()`` says whether the spconv backend can be chosen.
 """
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from pwkit._lazy import lazy_getattr
 
 _LAZY = {
     "WorldModel": ".api",
     "Prediction": ".api",
+    "flow_l2_metrics": ".api",
     "build_model": ".pointworld",
     "PointWorldModel": ".pointworld",
     "PointTransformerV3": ".ptv3",
     "PTV3_SIZES": ".ptv3",
     "DinoVisionTransformer": ".dinov3",
-    "load_checkpoint": ".checkpoint",
-    "save_checkpoint": ".checkpoint",
+    "load_checkpoint": ".checkpoint:load",
+    "save_checkpoint": ".checkpoint:save",
+    "RuntimeOptions": "._options",
+    "runtime_options": "._options",
+    "spconv_available": "._sparse_conv",
 }
-_RENAMED = {"load_checkpoint": "load", "save_checkpoint": "save"}
-_SUBMODULES = {"api", "checkpoint", "dinov3", "featurizer", "pointworld", "ptv3"}
+_SUBMODULES = ("api", "checkpoint", "dinov3", "featurizer", "pointworld", "ptv3")
 
+__getattr__ = lazy_getattr(__name__, _LAZY, submodules=_SUBMODULES)
 
-def __getattr__(name: str) -> Any:
-    if name in _SUBMODULES:
-        return importlib.import_module(f".{name}", __name__)
-    mod = _LAZY.get(name)
-    if mod is None:
-        raise AttributeError(f"module 'pwkit.model' has no attribute {name!r}")
-    value = getattr(importlib.import_module(mod, __name__), _RENAMED.get(name, name))
-    globals()[name] = value
-    return value
-
-
-__all__ = sorted(_LAZY)
+__all__ = sorted([*_LAZY, *_SUBMODULES])

@@ -6,29 +6,26 @@ on the 2-core machine, 1 thread: a 2048 x 128 -> 512 Linear + GELU took 2.8 ms i
 the result is bit-identical for K = 128 and differs by float rounding (a few 1e-6) for K >= 512.
 
 Used only where it is safe: CPU float32 tensors, no autograd, no autocast, the oneDNN op present
-and agreeing with eager on a probe at first use. ``PWKIT_FUSED_CPU=0`` (or
-:func:`set_fused_cpu`) turns it off; everything else falls back to the plain modules.
+and agreeing with eager on a probe at first use. ``runtime_options.fused_cpu = False``
+(:data:`pwkit.model.runtime_options`; ``PWKIT_FUSED_CPU=0`` in the environment) turns it off;
+everything else falls back to the plain modules.
 """
 
 from __future__ import annotations
-
-import os
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-_STATE: dict[str, bool | None] = {"enabled": os.environ.get("PWKIT_FUSED_CPU", "1") != "0", "works": None}
+from pwkit.model._options import runtime_options
 
-
-def set_fused_cpu(enabled: bool) -> None:
-    """Turn the fused oneDNN Linear epilogues on or off (on by default where they work)."""
-    _STATE["enabled"] = bool(enabled)
+#: whether the oneDNN ops exist here and agree with eager (a memo of the probe, not an option)
+_PROBE: dict[str, bool | None] = {"works": None}
 
 
 def _probe() -> bool:
     """Whether the oneDNN ops exist here and agree with eager (checked once)."""
-    if _STATE["works"] is None:
+    if _PROBE["works"] is None:
         ok = False
         try:
             op = torch.ops.mkldnn._linear_pointwise
@@ -40,13 +37,13 @@ def _probe() -> bool:
                           and torch.allclose(op.binary(x, r, w, b, "add"), r + F.linear(x, w, b), atol=1e-5))
         except Exception:  # no mkldnn build, or an op signature this torch does not have
             ok = False
-        _STATE["works"] = ok
-    return bool(_STATE["works"])
+        _PROBE["works"] = ok
+    return bool(_PROBE["works"])
 
 
 def fusable(x: torch.Tensor) -> bool:
     """Whether the fused kernels may be used for input ``x`` now."""
-    return bool(_STATE["enabled"] and x.device.type == "cpu" and x.dtype == torch.float32
+    return bool(runtime_options.fused_cpu and x.device.type == "cpu" and x.dtype == torch.float32
                 and not torch.is_grad_enabled() and not torch.is_autocast_enabled("cpu") and _probe())
 
 
@@ -61,4 +58,4 @@ def linear_add(x: torch.Tensor, linear: nn.Linear, residual: torch.Tensor) -> to
                                                      linear.bias, "add")
 
 
-__all__ = ["fusable", "linear_add", "linear_gelu", "set_fused_cpu"]
+__all__ = ["fusable", "linear_add", "linear_gelu"]

@@ -17,10 +17,10 @@ With unique voxels this equals the formula above (computed over the existing pai
 
 from __future__ import annotations
 
-import os
-
 import torch
 from torch import nn
+
+from pwkit.model._options import runtime_options
 
 _OFFSETS = torch.tensor([[a - 1, b - 1, c - 1] for a in range(3) for b in range(3) for c in range(3)])
 _CENTRE = 13
@@ -164,9 +164,6 @@ def submanifold_conv3d(
 
 
 # ---------------------------------------------------------------------- optional spconv backend
-#: Conv backend: "auto" (default), "torch" or "spconv"; the PWKIT_CONV_BACKEND environment
-#: variable sets the initial value.
-_BACKEND = {"name": os.environ.get("PWKIT_CONV_BACKEND", "auto")}
 _SPCONV: dict[str, object] = {}
 
 
@@ -183,28 +180,14 @@ def spconv_available() -> bool:
     return bool(_SPCONV["ok"])
 
 
-def set_conv_backend(name: str) -> None:
-    """Choose the xCPE sparse conv implementation: "auto", "torch" or "spconv".
+def _use_spconv(feat: torch.Tensor) -> bool:
+    """Whether the conv of ``feat`` goes through spconv (``runtime_options.conv_backend``).
 
     "auto" uses spconv on CUDA when it is installed and plain PyTorch otherwise: on CPU spconv
     2.3.8 was measured no faster than the PyTorch rulebook path here (single thread, small
     preset, 12k points) and its CPU build is known to write wrong rows with several threads.
-    "spconv" forces the adapter (raises if spconv is missing).
     """
-    if name not in ("auto", "torch", "spconv"):
-        from pwkit.errors import ConfigError
-
-        raise ConfigError(f"conv backend {name!r}: choose 'auto', 'torch' or 'spconv'")
-    if name == "spconv" and not spconv_available():
-        from pwkit.errors import OptionalDependencyError
-
-        raise OptionalDependencyError("conv backend 'spconv' needs the spconv package "
-                                      "(pip install spconv, or spconv-cu12x on CUDA)")
-    _BACKEND["name"] = name
-
-
-def _use_spconv(feat: torch.Tensor) -> bool:
-    name = _BACKEND["name"]
+    name = runtime_options.conv_backend
     if name == "torch":
         return False
     if name == "spconv":
@@ -273,9 +256,7 @@ class SubMConv3d(nn.Module):
                 nn.init.zeros_(self.bias)
 
     def forward(self, feat: torch.Tensor, rulebook: Rulebook) -> torch.Tensor:
-        from pwkit.model.ptv3 import _REFERENCE_PATH
-
-        if not _REFERENCE_PATH["conv"] and _use_spconv(feat):
+        if not runtime_options.reference_conv and _use_spconv(feat):
             sp_mod = self.__dict__.get("_spconv_module")
             if sp_mod is None:  # kept out of _modules: the state dict stays spconv's own layout
                 sp_mod = _SPCONV["module"].SubMConv3d(self.in_channels, self.out_channels, 3, bias=False,
@@ -283,12 +264,12 @@ class SubMConv3d(nn.Module):
                 self.__dict__["_spconv_module"] = sp_mod
             return spconv_submanifold_conv3d(feat, rulebook, self.weight, self.bias, sp_mod)
         return submanifold_conv3d(feat, rulebook, self.weight, self.bias,
-                                  dense_gather=_REFERENCE_PATH["conv"])
+                                  dense_gather=runtime_options.reference_conv)
 
     def extra_repr(self) -> str:
         return f"{self.in_channels}, {self.out_channels}, kernel_size=3, bias={self.bias is not None}"
 
 
 
-__all__ = ["Rulebook", "SubMConv3d", "set_conv_backend", "spconv_available", "spconv_submanifold_conv3d",
+__all__ = ["Rulebook", "SubMConv3d", "spconv_available", "spconv_submanifold_conv3d",
            "submanifold_conv3d"]

@@ -54,8 +54,8 @@ class Prediction:
 class WorldModel:
     """A PointWorld model ready for inference.
 
-    Build it with :meth:`from_checkpoint` (released ``model-best.pt`` or a slim ``.safetensors``)
-    or wrap a :class:`PointWorldModel`. ``predict`` takes either calibrated RGB-D cameras or an
+    Get one with :func:`pwkit.load_model` (released ``model-best.pt``, a slim ``.safetensors``
+    or a model name) or wrap a :class:`PointWorldModel`. ``predict`` takes either calibrated RGB-D cameras or an
     already prepared sample (the output of ``pwkit.data.prepare_sample``).
     """
 
@@ -86,21 +86,14 @@ class WorldModel:
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, *, device: str | torch.device = "cpu",
                         compile: bool = False, **kwargs: Any) -> WorldModel:
-        """Load a released checkpoint (``.pt``) or a slim ``.safetensors`` (see ``pwkit convert``).
+        """Deprecated: use :func:`pwkit.load_model` (same arguments, same result)."""
+        import warnings
 
-        ``compile=True`` opts into ``torch.compile`` of the backbone's dense parts
-        (:meth:`PointWorldModel.compile_backbone`; the first prediction compiles).
-        """
-        from pwkit.model import checkpoint
+        from pwkit._load import load_model
 
-        ck = checkpoint.load(path)
-        model = ck.build_model(device=device)
-        if compile:
-            model.compile_backbone()
-        contract = {"model_contract": ck.model_contract, "data_contract": ck.data_contract}
-        # sample the gripper as densely as the model was trained (the release: 500 per step)
-        kwargs.setdefault("num_robot_points", int(ck.model_contract.get("max_robot_points", 500)))
-        return cls(model, device=device, contract=contract, **kwargs)
+        warnings.warn("WorldModel.from_checkpoint is deprecated; use pwkit.load_model(path, device=...)",
+                      DeprecationWarning, stacklevel=2)
+        return load_model(path, device=device, compile=compile, **kwargs)
 
     @property
     def embodiment(self):

@@ -411,19 +411,12 @@ def _load_slim(path: Path) -> Checkpoint:
     return Checkpoint(sd, mc, dc, {}, None, extra, path, dict(arch))
 
 
-def load_model(path: str | os.PathLike | Checkpoint, *, device: str | torch.device = "cpu", **kwargs: Any):
-    """Load a checkpoint file (or :class:`Checkpoint`) and return the model in eval mode."""
-    ck = path if isinstance(path, Checkpoint) else load(path)
-    return ck.build_model(device=device, **kwargs).eval()
-
-
 __all__ = [
     "CHECKPOINT_SCHEMA_VERSION",
     "Checkpoint",
     "check_keys",
     "convert",
     "load",
-    "load_model",
     "model_contract_for",
     "save",
     "validate_data_contract",

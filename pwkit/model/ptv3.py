@@ -29,6 +29,7 @@ from torch import nn
 
 from pwkit.errors import ConfigError, ShapeError
 from pwkit.model._fused import fusable, linear_add, linear_gelu
+from pwkit.model._options import runtime_options
 from pwkit.model._serialization import MAX_DEPTH, ORDERS, encode
 from pwkit.model._sparse_conv import Rulebook, SubMConv3d
 
@@ -223,7 +224,7 @@ class SerializedAttention(nn.Module):
     def forward(self, feat: torch.Tensor, stage: _Stage, project: bool = True) -> torch.Tensor:
         """Attention of ``feat`` (N, C) within the stage's patches; ``project=False`` returns the
         output before ``proj`` (the block then fuses ``proj`` with its residual add)."""
-        if _REFERENCE_PATH["attention"]:
+        if runtime_options.reference_attention:
             out = self._forward_per_patch(feat, stage)
         elif self.use_flash_attn and feat.is_cuda:
             out = self._forward_varlen(feat, stage)
@@ -304,10 +305,6 @@ def _flash_varlen():
     return flash_attn_varlen_qkvpacked_func
 
 
-#: Switches to reference-style (slow) code paths, for the in-process benchmark baseline.
-_REFERENCE_PATH = {"attention": False, "conv": False}
-
-
 class Block(nn.Module):
     """PTv3 block: xCPE (SubMConv -> Linear -> LN), serialized attention, MLP; pre-norm by default."""
 
@@ -341,7 +338,7 @@ class Block(nn.Module):
     def _fused_ok(self, feat: torch.Tensor) -> bool:
         """Inference with the default block layout: the fused CPU kernels give the same result."""
         mlp = self.mlp[0]
-        return (not self.training and self.pre_norm and not any(_REFERENCE_PATH.values())
+        return (not self.training and self.pre_norm and not runtime_options.reference_path
                 and isinstance(self.ls1[0], nn.Identity) and isinstance(self.ls2[0], nn.Identity)
                 and isinstance(mlp.act, nn.GELU) and mlp.act.approximate == "none" and fusable(feat))
 

@@ -26,7 +26,7 @@ class WorldModelDynamics(Dynamics):
     """PointWorld predictions for candidate joint trajectories.
 
     Args:
-        model: a ``pwkit.model.api.WorldModel`` (e.g. ``WorldModel.from_checkpoint(path)``).
+        model: a :class:`pwkit.model.WorldModel` (e.g. ``pwkit.load_model(path)``).
         observation: what ``model.predict`` accepts as an observation (camera dicts with ``rgb``,
             ``depth``, ``intrinsic``, ``extrinsic``, a prepared sample, or a ``SceneSet``).
         max_batch: candidates per model call (default: all of them on a GPU,

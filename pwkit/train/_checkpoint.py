@@ -104,19 +104,6 @@ def arch_of(model: torch.nn.Module) -> dict:
     return arch
 
 
-def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", shuffle_orders: bool = False):
-    """Rebuild a PointWorld model from a checkpoint with ``pwkit.model.checkpoint`` (strict keys).
-
-    Returns:
-        (model in eval mode, the checkpoint's ``args`` as a dict).
-    """
-    from pwkit.model import checkpoint as mck
-
-    ck = mck.load(path)
-    model = ck.build_model(device=device, shuffle_orders=shuffle_orders)
-    return model.eval(), dict(ck.args)
-
-
 def save_checkpoint(path: str | os.PathLike, payload: dict) -> Path:
     """Write ``payload`` atomically to ``path``."""
     path = Path(path)

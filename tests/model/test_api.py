@@ -99,16 +99,34 @@ def test_rgbd_cameras_and_joint_trajectory(golden, world_model):
         world_model.predict(cams, q[..., :7])
 
 
-def test_from_checkpoint(golden, world_model, tmp_path):
+def test_load_model(golden, world_model, tmp_path):
+    import pwkit
+    from pwkit.errors import ConfigError
     from pwkit.model import checkpoint
 
     pw, _ = golden
-    path = checkpoint.save(tmp_path / "model-best.pt", world_model.model)
-    wm = WorldModel.from_checkpoint(path)
+    path = checkpoint.save(tmp_path / "model-best.pt", world_model.model, exp_name="t")
+    wm = pwkit.load_model(path)
+    assert isinstance(wm, WorldModel) and not wm.model.training
     assert wm.contract["data_contract"] == {"domains": ["droid"]}
+    assert wm.contract["args"] == checkpoint.load(path).args and wm.num_robot_points == 500
     sample, ns = prepared_sample(pw["batch"], 1)
     ref = pw["outputs"]["scene_flows"][1, :, :ns] - pw["batch"]["__shift_amount__"][1]
-    assert_close(wm.predict(sample, None).flows[0], ref, 1e-4, "from_checkpoint")
+    assert_close(wm.predict(sample, None).flows[0], ref, 1e-4, "load_model")
+    with pytest.warns(DeprecationWarning, match="pwkit.load_model"):
+        old = WorldModel.from_checkpoint(path)
+    assert_close(old.predict(sample, None).flows[0], ref, 1e-4, "from_checkpoint")
+    with pytest.raises(ConfigError, match="random-tiny"):
+        pwkit.load_model(tmp_path / "missing.pt")
+
+
+def test_load_model_random_tiny():
+    import pwkit
+
+    a, b = pwkit.load_model("random-tiny"), pwkit.load_model("random-tiny")
+    assert a.domain == "droid" and a.max_scene_points == 2048
+    sa, sb = a.model.state_dict(), b.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)  # seeded: the same weights every time
 
 
 @pytest.mark.slow

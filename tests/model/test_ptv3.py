@@ -208,7 +208,7 @@ def test_inference_chunking_keeps_parity(tiny, monkeypatch):
 def test_fused_cpu_kernels_keep_parity(tiny, monkeypatch):
     """The oneDNN-fused block epilogues (proj + residual, fc1 + GELU, fc2 + residual) are used in
     CPU inference, give the golden output, and match the plain modules; training never uses them."""
-    from pwkit.model import _fused, ptv3
+    from pwkit.model import _fused, ptv3, runtime_options
 
     if not _fused._probe():
         pytest.skip("torch.ops.mkldnn._linear_pointwise is not available in this torch build")
@@ -223,12 +223,10 @@ def test_fused_cpu_kernels_keep_parity(tiny, monkeypatch):
         n_blocks = sum(isinstance(m, ptv3.Block) for m in model.modules())
         assert len(calls) >= n_blocks  # every block took the fused path (row chunks may add calls)
         assert_close(fused, v["output_feat"], 1e-4, "fused inference")
-        _fused.set_fused_cpu(False)
-        try:
+        with runtime_options.override(fused_cpu=False):
             calls.clear()
             plain = model(tiny["input"]).feat
-        finally:
-            _fused.set_fused_cpu(True)
+        assert runtime_options.fused_cpu
     assert not calls
     assert (fused - plain).abs().max() < 1e-5
     model.train()
