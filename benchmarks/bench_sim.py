@@ -30,22 +30,19 @@ def main() -> None:
     args = ap.parse_args()
 
     import pwkit.sim as sim
-    from pwkit.sim import TabletopEnv, sample_scene
-    from pwkit.sim._samples import SampleConfig, generate_clips
-    from pwkit.sim._scene import _quiet, build_spec
+    from pwkit.sim import SampleConfig, TabletopEnv, build_spec, generate_clips, sample_scene
 
     scene = sample_scene(0)
     env = TabletopEnv(scene=scene)
     base = TabletopEnv(scene=scene)
-    import mujoco
+    mujoco = sim.import_mujoco()
 
     spec = build_spec(scene, render_max_faces=None)
     spec.visual.quality.shadowsize = 4096
     spec.visual.quality.offsamples = 4
     for light in spec.lights:
         light.castshadow = True
-    with _quiet():
-        base.model = spec.compile()
+    base.model = spec.compile()
     base.data = mujoco.MjData(base.model)
     mujoco.mj_forward(base.model, base.data)
     base._renderers = {}

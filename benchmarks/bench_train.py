@@ -39,8 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from pwkit.data import compute_norm_stats
-    from pwkit.train.presets import get_preset, make_model
-    from pwkit.train.trainer import TrainConfig, Trainer
+    from pwkit.train import TrainConfig, Trainer, get_preset, make_model
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--preset", default="tiny")

@@ -495,7 +495,7 @@ def check_layout(model, manifest: dict) -> dict:
 def _build(preset: str, device, **kw):
     import torch
 
-    from pwkit.train.presets import make_model
+    from pwkit.train import make_model
 
     torch.manual_seed(0)
     try:
@@ -629,7 +629,7 @@ def section_plan(ctx: Context, rows: list) -> None:
     from pwkit.model.api import WorldModel
     from pwkit.plan import IKSolver, MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
     from pwkit.robot import PANDA_HOME
-    from pwkit.train.presets import get_preset, make_model
+    from pwkit.train import get_preset, make_model
 
     p = ctx.profile
     preset = get_preset(p.plan_preset)
@@ -692,9 +692,7 @@ def section_train(ctx: Context, rows: list) -> None:
     import torch
 
     from pwkit.data import PipelineConfig, compute_norm_stats
-    from pwkit.train.data import WdsBatches
-    from pwkit.train.presets import get_preset, make_model
-    from pwkit.train.trainer import TrainConfig, Trainer
+    from pwkit.train import TrainConfig, Trainer, WdsBatches, get_preset, make_model
 
     p = ctx.profile
     preset = get_preset(p.train_preset)

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from pwkit._lazy import lazy_getattr
+from pwkit.utils import lazy_getattr
 
 _LAZY = {
     "ClipBrowser": ".clip_browser",

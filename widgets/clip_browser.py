@@ -340,8 +340,7 @@ def _scene_html(content, mode: str, frame: int) -> str:
     """A static embed of one frame in a given mode."""
     import viser
 
-    from pwkit.viz import ClipScene
-    from pwkit.viz._viser import free_port
+    from pwkit.viz import ClipScene, free_port
 
     server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
     try:

@@ -3,6 +3,8 @@
 Every stage has a default that needs no weights (OpenCV StereoSGBM, metadata extrinsics refined
 against robot depth, chained DIS optical flow) and an adapter for the learned model of the
 release (FoundationStereo, VGGT, CoTracker3) that loads local weights when configured.
+The extrinsics stage's helpers are public too: :func:`refinement_frames` (which frames it fits)
+and :func:`robot_points_world` (whole-robot surface points at joint configurations).
 
 Conventions: world = robot base, metres; extrinsics world-to-camera 4x4 (OpenCV axes); the
 annotation timeline is 7.5 Hz; clips are 11 frames; output clips follow the released H5 layout.
@@ -26,6 +28,8 @@ from ._extrinsics import VGGTInitializer as VGGTInitializer
 from ._extrinsics import perturb_extrinsic as perturb_extrinsic
 from ._extrinsics import pose_error as pose_error
 from ._extrinsics import refine_extrinsics as refine_extrinsics
+from ._extrinsics import refinement_frames as refinement_frames
+from ._extrinsics import robot_points_world as robot_points_world
 from ._io import AnnotationEpisode as AnnotationEpisode
 from ._io import load_episode as load_episode
 from ._lift import LiftConfig as LiftConfig
@@ -71,6 +75,8 @@ __all__ = [
     "perturb_extrinsic",
     "pose_error",
     "refine_extrinsics",
+    "refinement_frames",
+    "robot_points_world",
     "slice_clips",
     "track_errors_vs_truth",
     "two_view_f1",

@@ -51,14 +51,14 @@ def run(args: argparse.Namespace) -> int:
 
     from pwkit import load_model
     from pwkit.cli._options import check_number, given_or
-    from pwkit.train.confidence import (
+    from pwkit.train import (
         ExpertConfidenceFile,
+        WdsBatches,
         annotate_batches,
         confidence_file_path,
+        evaluate,
         write_expert_confidence,
     )
-    from pwkit.train.data import WdsBatches
-    from pwkit.train.evaluate import evaluate
 
     for flag, v in (("--batch-size", args.batch_size), ("--max-batches", args.max_batches),
                     ("--max-scene-points", args.max_scene_points), ("--threads", args.threads)):  # fmt: skip

@@ -21,7 +21,7 @@ HELP = "regenerate sample data: simulated DROID episodes (droid/) and training c
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from pwkit.sim._samples import SKILL_WEIGHTS, SampleConfig
+    from pwkit.sim import SKILL_WEIGHTS, SampleConfig
 
     d = SampleConfig()
     parser.add_argument("--out", default=None, help="output folder (droid/, wds/ and MANIFEST.json)")
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     import dataclasses
 
     from pwkit.errors import ConfigError
-    from pwkit.sim._samples import SampleConfig, check_samples, generate_samples
+    from pwkit.sim import SampleConfig, check_samples, generate_samples
 
     if (args.out is None) == (args.check is None):
         raise ConfigError("pass exactly one of --out DIR (generate) or --check DIR (verify)")

@@ -70,7 +70,7 @@ def _norm_stats(args, domains, pipeline_config, out: Path) -> dict:
         except (OSError, ValueError) as e:
             raise FormatError(f"--norm-stats {args.norm_stats}: not a readable norm_stats JSON ({e})") from e
     from pwkit import data as pdata
-    from pwkit.train.data import WdsBatches
+    from pwkit.train import WdsBatches
 
     src = WdsBatches(args.data, args.split, domains, batch_size=1, train=False, seed=args.seed,
                      max_samples=args.max_samples, pipeline_config=pipeline_config)
@@ -110,12 +110,16 @@ def run(args: argparse.Namespace) -> int:
 
     from pwkit.cli._options import given_or
     from pwkit.errors import ConfigError
-    from pwkit.train import ddp
-    from pwkit.train.data import WdsBatches
-    from pwkit.train.evaluate import evaluate
-    from pwkit.train.losses import LossConfig
-    from pwkit.train.presets import get_preset, make_model
-    from pwkit.train.trainer import TrainConfig, Trainer
+    from pwkit.train import (
+        LossConfig,
+        TrainConfig,
+        Trainer,
+        WdsBatches,
+        ddp,
+        evaluate,
+        get_preset,
+        make_model,
+    )
 
     validate_args(args)
     if args.threads is not None:
@@ -136,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     torch.manual_seed(args.seed)
     model = make_model(preset, domains, norm_stats=stats)
     if args.cache:
-        from pwkit.train.token_cache import cache_patch_tokens
+        from pwkit.train import cache_patch_tokens
 
         cache_patch_tokens(model)
     bs = given_or(args.batch_size, preset.batch_size)

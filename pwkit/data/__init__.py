@@ -32,6 +32,7 @@ _LAZY = {
     "decode_sample": "._pipeline",
     "prepare_sample": "._pipeline",
     "PipelineConfig": "._pipeline",
+    "robot_points_from_embodiment": "._pipeline",
     "collate": "._collate",
     "NormStats": "._norm_stats",
     "compute_norm_stats": "._norm_stats",

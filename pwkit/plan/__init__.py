@@ -13,35 +13,31 @@ Conventions: world = robot base, metres, radians; joint vectors are the embodime
 
 from __future__ import annotations
 
-import importlib
+from pwkit._lazy import lazy_getattr
 
 _LAZY = {
-    "Dynamics": "_dynamics",
-    "FollowGripperDynamics": "_dynamics",
-    "SplineNoise": "_spline",
-    "noise_schedule": "_spline",
-    "natural_cubic_matrix": "_spline",
-    "PointGoal": "_costs",
-    "CostWeights": "_costs",
-    "task_cost": "_costs",
-    "path_length": "_costs",
-    "ik_residual": "_costs",
-    "proximity": "_costs",
-    "floor_penalty": "_costs",
-    "total_cost": "_costs",
-    "MPPIConfig": "_mppi",
-    "MPPIPlanner": "_mppi",
-    "PlanResult": "_mppi",
-    "plan_to_joint_targets": "_mppi",
-    "SimDynamics": "_sim_oracle",
-    "WorldModelDynamics": "_model",
-    "plot_plan_topdown": "_plot",
+    "Dynamics": "._dynamics",
+    "FollowGripperDynamics": "._dynamics",
+    "SplineNoise": "._spline",
+    "noise_schedule": "._spline",
+    "natural_cubic_matrix": "._spline",
+    "PointGoal": "._costs",
+    "CostWeights": "._costs",
+    "task_cost": "._costs",
+    "path_length": "._costs",
+    "ik_residual": "._costs",
+    "proximity": "._costs",
+    "floor_penalty": "._costs",
+    "total_cost": "._costs",
+    "MPPIConfig": "._mppi",
+    "MPPIPlanner": "._mppi",
+    "PlanResult": "._mppi",
+    "plan_to_joint_targets": "._mppi",
+    "SimDynamics": "._sim_oracle",
+    "WorldModelDynamics": "._model",
+    "plot_plan_topdown": "._plot",
 }
 
+__getattr__ = lazy_getattr(__name__, _LAZY)
+
 __all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str):
-    if name in _LAZY:
-        return getattr(importlib.import_module(f"pwkit.plan.{_LAZY[name]}"), name)
-    raise AttributeError(f"module 'pwkit.plan' has no attribute {name!r}")

@@ -1,10 +1,13 @@
 """Headless OpenGL backend selection for MuJoCo rendering.
 
-MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is first imported. :func:`select_gl_backend`
-therefore runs when ``pwkit.sim`` is imported, before that import: it keeps a value the user
-set, otherwise picks EGL when ``libEGL`` can be loaded and OSMesa when only ``libOSMesa`` can
-(``probe=True`` instead tries each in a short subprocess). The choice is reported by
-:func:`render_backend`.
+MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is first imported. pwkit.sim therefore imports
+MuJoCo only through :func:`import_mujoco`, which first runs :func:`select_gl_backend`: it keeps
+a value the user set, otherwise picks EGL when ``libEGL`` can be loaded and OSMesa when only
+``libOSMesa`` can (``probe=True`` instead tries each in a short subprocess), and sets
+``MUJOCO_GL`` / ``PYOPENGL_PLATFORM`` accordingly. ``import pwkit.sim`` changes nothing: the
+environment is set right before the first MuJoCo import that pwkit.sim makes (if you import
+``mujoco`` yourself first, the renderer is switched to the same choice when still possible).
+The choice is reported by :func:`render_backend`.
 """
 
 from __future__ import annotations
@@ -99,9 +102,17 @@ def select_gl_backend(*, probe: bool = False) -> str:
     return _CHOSEN
 
 
+def import_mujoco():
+    """``import mujoco`` after :func:`select_gl_backend`; returns the module."""
+    select_gl_backend()
+    import mujoco
+
+    return mujoco
+
+
 def render_backend() -> str:
     """The OpenGL backend MuJoCo renders with in this process (``"egl"``, ``"osmesa"``, ...)."""
     return select_gl_backend()
 
 
-__all__ = ["render_backend", "select_gl_backend"]
+__all__ = ["import_mujoco", "render_backend", "select_gl_backend"]

@@ -16,7 +16,7 @@ import numpy as np
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.robot import FINGER_CLOSED, PANDA_HOME
-from pwkit.sim._backend import select_gl_backend
+from pwkit.sim._backend import import_mujoco, select_gl_backend
 from pwkit.sim._math import R_CV_MJ, T_to_pose7, make_T
 from pwkit.sim._scene import (
     SceneConfig,
@@ -113,7 +113,7 @@ class TabletopEnv:
         Returns:
             The scene in use.
         """
-        import mujoco
+        mujoco = import_mujoco()
 
         if scene is None:
             scene = sample_scene(seed, config=self.config.scene)
@@ -129,14 +129,14 @@ class TabletopEnv:
         return scene
 
     def _settle(self, seconds: float) -> None:
-        import mujoco
+        mujoco = import_mujoco()
 
         for _ in range(int(round(seconds / self.model.opt.timestep))):
             mujoco.mj_step(self.model, self.data)
 
     def set_joint_positions(self, q: np.ndarray) -> None:
         """Teleport the robot to ``q`` (8,) (arm + finger) with zero velocity; targets follow."""
-        import mujoco
+        mujoco = import_mujoco()
 
         q = self._check_q(q)
         d = self.data
@@ -151,7 +151,7 @@ class TabletopEnv:
         """The full integration state (1-D float64, MuJoCo ``mjSTATE_INTEGRATION``: time,
         positions, velocities, controls, warm start) plus the servo targets; after
         :meth:`set_state` the simulation continues as it did (to ~1e-6, not bit for bit)."""
-        import mujoco
+        mujoco = import_mujoco()
 
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         st = np.empty(mujoco.mj_stateSize(self.model, spec))
@@ -160,7 +160,7 @@ class TabletopEnv:
 
     def set_state(self, state: np.ndarray) -> None:
         """Restore a state from :meth:`get_state` (same scene), e.g. to branch rollouts."""
-        import mujoco
+        mujoco = import_mujoco()
 
         spec = mujoco.mjtState.mjSTATE_INTEGRATION
         n = mujoco.mj_stateSize(self.model, spec)
@@ -260,7 +260,7 @@ class TabletopEnv:
         return self.info.object_bodies[name]
 
     def _body_id(self, body: str | int) -> int:
-        import mujoco
+        mujoco = import_mujoco()
 
         if isinstance(body, (int, np.integer)):
             return int(body)
@@ -288,7 +288,7 @@ class TabletopEnv:
         The servo target ramps linearly from the previous target to ``q_target`` over the first
         period and is then held.
         """
-        import mujoco
+        mujoco = import_mujoco()
 
         q_target = self._check_q(q_target)
         m, d, info = self.model, self.data, self.info
@@ -343,7 +343,7 @@ class TabletopEnv:
         return inv_T(T_world_cam)
 
     def _renderer(self, width: int, height: int):
-        import mujoco
+        mujoco = import_mujoco()
 
         key = (width, height)
         if key not in self._renderers:
@@ -375,7 +375,7 @@ class TabletopEnv:
         segmentation: bool = False,
     ) -> CameraObservation:
         """Render one camera at the current state."""
-        import mujoco
+        mujoco = import_mujoco()
 
         w = width or self.config.width
         h = height or self.config.height

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pwkit.sim._backend import import_mujoco
+
 
 @dataclass
 class Recording:
@@ -82,7 +84,7 @@ def record_episode(
         before_frame: optional ``f(env, t)`` called just before frame t is recorded (tests use
             it to move things, e.g. an occluder).
     """
-    import mujoco
+    mujoco = import_mujoco()
 
     from pwkit.sim._math import T_to_pose7
 

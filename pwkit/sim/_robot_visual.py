@@ -18,6 +18,7 @@ import hashlib
 import numpy as np
 
 from pwkit._io import atomic_path
+from pwkit.sim._backend import import_mujoco
 from pwkit.sim._meshes import mesh_cache_dir
 
 #: rgba of the released meshes (the URDF's own materials: a white arm, a black gripper)
@@ -69,7 +70,7 @@ def released_visuals(max_faces: int | None = 3000) -> list[tuple[str, np.ndarray
 def add_released_robot(spec, robot_root: str, *, max_faces: int | None = 3000) -> None:
     """Hide the robot geoms under ``robot_root`` from cameras and add the released meshes as
     mocap bodies ``rv<i>_<link>`` (posed by :func:`pose_released_robot`)."""
-    import mujoco
+    mujoco = import_mujoco()
 
     def hide(body):
         for g in body.geoms:
@@ -115,7 +116,7 @@ def visual_bodies(model) -> tuple[np.ndarray, list[str]]:
 
 def pose_released_robot(model, data, mocap_ids: np.ndarray, links: list[str], q8: np.ndarray) -> None:
     """Set the released meshes' mocap poses from pwkit.robot FK at joints ``q8`` (8,)."""
-    import mujoco
+    mujoco = import_mujoco()
 
     from pwkit.geometry import matrix_to_quat
     from pwkit.robot import franka_robotiq_2f85

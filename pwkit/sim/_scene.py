@@ -22,6 +22,7 @@ import numpy as np
 
 from pwkit.errors import AssetError, ConfigError
 from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
+from pwkit.sim._backend import import_mujoco
 from pwkit.sim._math import R_CV_MJ, look_at_cv, matrix_to_quat_wxyz, rotz
 
 ObjectKind = Literal["box", "cylinder", "drawer"]
@@ -329,7 +330,7 @@ class ModelInfo:
 
 
 def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0)):
-    import mujoco
+    mujoco = import_mujoco()
 
     tex = spec.add_texture()
     tex.name = f"{name}_tex"
@@ -355,7 +356,7 @@ def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0
 
 
 def _add_drawer(spec, world, o: ObjectSpec, mat: str) -> None:
-    import mujoco
+    mujoco = import_mujoco()
 
     hx, hy, hz = o.size
     th = 0.008
@@ -418,7 +419,7 @@ def build_spec(
     ``render_max_faces`` decimates robot meshes above that many triangles (cached on disk) for
     render speed; None keeps the original meshes.
     """
-    import mujoco
+    mujoco = import_mujoco()
 
     spec = mujoco.MjSpec()
     spec.modelname = "pwkit_tabletop"
@@ -605,7 +606,7 @@ def build_model(
 
 
 def _model_info(model, scene: SceneSpec) -> ModelInfo:
-    import mujoco
+    mujoco = import_mujoco()
 
     def jid(n):
         return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)

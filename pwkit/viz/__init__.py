@@ -3,8 +3,9 @@
 Conventions: build a `SceneContent` (`content_from_sample` for stored clips in their world
 frame, `content_from_prepared` for pipeline outputs / batches with an optional prediction), then
 view it: `show_clip` (static offline notebook embed with a timeline), `serve_clip` (live viser
-server on 127.0.0.1), `log_clip_rerun` (``.rrd``) / `rerun_notebook`. viser and rerun load on
-first use.
+server on 127.0.0.1), `log_clip_rerun` (``.rrd``) / `rerun_notebook`. Robot point flows alone
+(a trajectory's gripper points, notebook 00): `show_robot_flows` / `robot_flows_html`.
+`free_port` gives an unused local port for a viser server. viser and rerun load on first use.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ _LAZY = {
     "serve_clip": "._viser",
     "show_clip": "._viser",
     "clip_html": "._viser",
+    "free_port": "._viser",
+    "robot_flows_html": "._viser",
+    "show_robot_flows": "._viser",
     "log_clip_rerun": "._rerun",
     "rerun_notebook": "._rerun",
     "plot_flow_histogram": "._plots",

@@ -130,7 +130,7 @@ def content_from_sample(
         robot = np.asarray(robot_surface[0], np.float32)
     elif with_robot and K.JOINT_POSITIONS in sample and K.GRIPPER_POSITIONS in sample:
         try:
-            from pwkit.data._pipeline import robot_points_from_embodiment
+            from pwkit.data import robot_points_from_embodiment
 
             robot = robot_points_from_embodiment(sample, n=500, seed=0)[0]
         except Exception:  # noqa: BLE001 - optional robot model

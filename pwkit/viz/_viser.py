@@ -13,7 +13,7 @@ from typing import Literal
 
 import numpy as np
 
-from ._content import MAGENTA, SceneContent, error_colors, flow_segments
+from ._content import MAGENTA, SceneContent, error_colors, flow_segments, turbo
 
 Mode = Literal["gt", "pred", "error"]
 
@@ -209,6 +209,75 @@ def show_clip(content: SceneContent, *, height: int = 500, **kw):
     import html as _html
 
     page = clip_html(content, **kw)
+    try:
+        from IPython.display import HTML, display
+    except ImportError:  # pragma: no cover
+        return page
+    obj = HTML(f'<iframe srcdoc="{_html.escape(page)}" style="width:100%;height:{int(height)}px;border:0"></iframe>')
+    display(obj)
+    return obj
+
+
+def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, max_lines: int = 150,
+                     step_seconds: float = 0.1, camera_position=(1.1, -0.9, 0.8), look_at=(0.4, 0.0, 0.35),
+                     port: int | None = None, dark_mode: bool = False) -> str:
+    """A self-contained HTML page (works offline) of robot point flows played on a timeline.
+
+    Draws the base frame, a flow line per step for about ``max_lines`` of the points (coloured by
+    time, turbo), the points at the current step in magenta and, optionally, context points
+    (e.g. the whole arm) in grey.
+
+    Args:
+        points: (T, N, 3) float32, m, robot base frame: one trajectory's robot points.
+        context: optional (T, M, 3) points moving with them, drawn grey.
+        max_lines: at most about this many flow lines (every k-th point).
+        step_seconds: timeline time per step.
+        camera_position / look_at: the initial view, m.
+        port: the temporary viser server's port on 127.0.0.1 (default: a free one).
+        dark_mode: the viewer's theme.
+    """
+    import viser
+
+    P = np.asarray(points, np.float32)
+    if P.ndim != 3 or P.shape[-1] != 3:
+        from pwkit.errors import ShapeError
+
+        raise ShapeError(f"points: expected (T, N, 3), got {P.shape}")
+    T, N = P.shape[:2]
+    host = "127.0.0.1"
+    server = viser.ViserServer(host=host, port=port or free_port(host), verbose=False)
+    try:
+        server.initial_camera.position = tuple(camera_position)
+        server.initial_camera.look_at = tuple(look_at)
+        server.scene.add_frame("/base", axes_length=0.15, axes_radius=0.004)
+        every = max(1, N // max(1, int(max_lines)))
+        seg = np.stack([P[:-1, ::every], P[1:, ::every]], axis=2).reshape(-1, 2, 3)
+        tcol = np.repeat(turbo(np.linspace(0, 1, max(T - 1, 1)))[: T - 1, None], P[:, ::every].shape[1], 1).reshape(-1, 3)
+        if len(seg):
+            server.scene.add_line_segments("/flows", seg, np.repeat(tcol[:, None], 2, 1), thickness=0.002)
+        ctx = None
+        if context is not None:
+            C = np.asarray(context, np.float32)
+            ctx = server.scene.add_point_cloud("/context", C[0], colors=(150, 150, 150), point_size=0.004)
+        cloud = server.scene.add_point_cloud("/points", P[0], colors=MAGENTA, point_size=0.004)
+        ser = server.get_scene_serializer()
+        for t in range(T):
+            cloud.points = P[t]
+            if ctx is not None:
+                ctx.points = C[t]
+            ser.insert_sleep(step_seconds)
+        html = ser.as_html(dark_mode)
+    finally:
+        server.stop()
+    return html
+
+
+def show_robot_flows(points: np.ndarray, *, height: int = 450, **kw):
+    """Display :func:`robot_flows_html` as a static, offline embed in a notebook (an IFrame);
+    the same arguments. Returns the IPython display object (or the HTML string outside IPython)."""
+    import html as _html
+
+    page = robot_flows_html(points, **kw)
     try:
         from IPython.display import HTML, display
     except ImportError:  # pragma: no cover

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from pwkit.sim import select_gl_backend
+
+select_gl_backend()  # before the first `import mujoco` (pwkit.sim itself sets nothing at import)
 pytest.importorskip("mujoco")
 
 
