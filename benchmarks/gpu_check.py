@@ -626,9 +626,9 @@ def section_plan(ctx: Context, rows: list) -> None:
     import torch
 
     from pwkit.data import PipelineConfig, iter_wds_samples, prepare_sample
-    from pwkit.model.api import WorldModel
-    from pwkit.plan import IKSolver, MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
-    from pwkit.robot import PANDA_HOME
+    from pwkit.model import WorldModel
+    from pwkit.plan import MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
+    from pwkit.robot import PANDA_HOME, IKSolver
     from pwkit.train import get_preset, make_model
 
     p = ctx.profile
