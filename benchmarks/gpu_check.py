@@ -53,6 +53,8 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from pwkit.utils import atomic_write_json, atomic_write_text
+
 REPO = Path(__file__).resolve().parents[1]
 SCHEMA = "pwkit-gpu-check/1"
 SECTIONS = ("parity", "latency", "plan", "train")
@@ -104,10 +106,7 @@ class Report:
     def write(self) -> None:
         with self.lock:
             self.out.mkdir(parents=True, exist_ok=True)
-            path = self.out / "gpu_check.json"
-            tmp = path.with_suffix(".json.tmp")
-            tmp.write_text(json.dumps(_clean(self.doc), indent=2) + "\n")
-            os.replace(tmp, path)
+            atomic_write_json(self.out / "gpu_check.json", _clean(self.doc), indent=2)
 
 
 def _clean(x):
@@ -366,7 +365,7 @@ def _max_diff(out: dict, ref: dict) -> tuple[float, float, str, dict]:
 def section_parity(ctx: Context, rows: list) -> None:
     import torch
 
-    from pwkit.model import _sparse_conv as sc  # backend switch (no public re-export; noted in #22)
+    from pwkit.model import runtime_options, spconv_available
 
     dev = str(ctx.device.type)
     combos = [(c, b, p) for c in PARITY_COMPONENTS for b in (("n/a",) if c == "dinov3" else ("torch", "spconv"))
@@ -375,8 +374,8 @@ def section_parity(ctx: Context, rows: list) -> None:
         why = f"skipped: golden not found (tried {', '.join(ctx.golden_tried)}; pass --golden PATH)"
         rows += [{"component": c, "backend": b, "precision": p, "device": dev, "status": why} for c, b, p in combos]
         raise _Skip(why.removeprefix("skipped: "))
-    has_spconv = sc.spconv_available()
-    old_backend = sc._BACKEND["name"]
+    has_spconv = spconv_available()
+    old_backend = runtime_options.conv_backend
     threads = torch.get_num_threads()
     try:
         for comp in PARITY_COMPONENTS:
@@ -401,7 +400,7 @@ def section_parity(ctx: Context, rows: list) -> None:
                         case = _parity_case(comp, ctx.golden, ctx.device)
                     model, run, ref = case
                     if backend != "n/a":
-                        sc.set_conv_backend(backend)
+                        runtime_options.update(conv_backend=backend)
                     if backend == "spconv" and not ctx.cuda:
                         torch.set_num_threads(1)  # spconv's CPU build is racy with more threads
                     t0 = time.perf_counter()
@@ -418,12 +417,12 @@ def section_parity(ctx: Context, rows: list) -> None:
                     row["status"] = f"error: {_err(e)}"
                 finally:
                     torch.set_num_threads(threads)
-                    sc.set_conv_backend(old_backend)
+                    runtime_options.update(conv_backend=old_backend)
                 log(f"parity {comp:10s} {backend:6s} {precision}: {row.get('max_abs_diff', '-')} {row['status']}")
             del case
             free_memory(ctx.device)
     finally:
-        sc.set_conv_backend(old_backend)
+        runtime_options.update(conv_backend=old_backend)
 
 
 # ---------------------------------------------------------------------- latency
@@ -496,7 +495,7 @@ def check_layout(model, manifest: dict) -> dict:
 def _build(preset: str, device, **kw):
     import torch
 
-    from pwkit.train.presets import make_model
+    from pwkit.train import make_model
 
     torch.manual_seed(0)
     try:
@@ -627,10 +626,10 @@ def section_plan(ctx: Context, rows: list) -> None:
     import torch
 
     from pwkit.data import PipelineConfig, iter_wds_samples, prepare_sample
-    from pwkit.model.api import WorldModel
-    from pwkit.plan import IKSolver, MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
-    from pwkit.robot import PANDA_HOME
-    from pwkit.train.presets import get_preset, make_model
+    from pwkit.model import WorldModel
+    from pwkit.plan import MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
+    from pwkit.robot import PANDA_HOME, IKSolver
+    from pwkit.train import get_preset, make_model
 
     p = ctx.profile
     preset = get_preset(p.plan_preset)
@@ -693,9 +692,7 @@ def section_train(ctx: Context, rows: list) -> None:
     import torch
 
     from pwkit.data import PipelineConfig, compute_norm_stats
-    from pwkit.train.data import WdsBatches
-    from pwkit.train.presets import get_preset, make_model
-    from pwkit.train.trainer import TrainConfig, Trainer
+    from pwkit.train import TrainConfig, Trainer, WdsBatches, get_preset, make_model
 
     p = ctx.profile
     preset = get_preset(p.train_preset)
@@ -988,7 +985,7 @@ def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
         doc = merge_reports(args.merge)
         Report(Path(args.out), doc).write()
         print_table(doc)
-        (Path(args.out) / "gpu_check.md").write_text(markdown(doc))
+        atomic_write_text(Path(args.out) / "gpu_check.md", markdown(doc))
         return 0
     t_start = time.perf_counter()
     profile = CPU_SMOKE if args.cpu_smoke else GPU
@@ -1030,7 +1027,7 @@ def main(argv: list[str] | None = None, *, watchdog: bool = True) -> int:
         doc["total_s"] = round(time.perf_counter() - t_start, 2)
         report.write()
         text = print_table(doc)
-        (Path(args.out) / "gpu_check.md").write_text(markdown(doc))
+        atomic_write_text(Path(args.out) / "gpu_check.md", markdown(doc))
         del text
     finally:
         if timer is not None:

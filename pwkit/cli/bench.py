@@ -18,6 +18,7 @@ import os
 import time
 
 from pwkit.errors import ConfigError
+from pwkit.utils import atomic_write_json
 
 NAME = "bench"
 HELP = "benchmarks: closed-loop planning in simulation (bench plan)"
@@ -69,23 +70,16 @@ def parse_weights(text: str | None) -> dict[str, float]:
     return dict(parse_name_values(text, "--weights", names={f.name for f in dataclasses.fields(CostWeights)}))
 
 
-def load_model(spec: str, *, device: str = "cpu"):
-    """'oracle' -> 'oracle'; 'random-tiny' -> a random tiny WorldModel; else a checkpoint."""
+def _dynamics(spec: str, *, device: str = "cpu"):
+    """'oracle' -> 'oracle' (the simulator as dynamics); anything else -> ``pwkit.load_model(spec)``."""
     if spec == "oracle":
         return "oracle"
-    from pwkit.model.api import WorldModel
+    from pwkit import MODEL_NAMES, load_model
 
-    if spec == "random-tiny":
-        import torch
-
-        from pwkit.train.presets import PRESETS, make_model
-
-        torch.manual_seed(0)
-        m = make_model("tiny", ["droid"], shuffle_orders=False)
-        return WorldModel(m, device=device, contract={"model_contract": {"max_scene_points": PRESETS["tiny"].max_scene_points}})
-    if not os.path.exists(spec):
-        raise ConfigError(f"--model: {spec!r} is neither 'oracle', 'random-tiny' nor an existing checkpoint file")
-    return WorldModel.from_checkpoint(spec, device=device)
+    if spec not in MODEL_NAMES and not os.path.isfile(spec):
+        raise ConfigError(f"--model: {spec!r} is neither 'oracle', {', '.join(map(repr, MODEL_NAMES))} "
+                          "nor an existing checkpoint file")
+    return load_model(spec, device=device)
 
 
 _WORKER: dict = {}
@@ -96,7 +90,7 @@ def _worker_init(model: str, device: str, threads: int | None) -> None:
         import torch
 
         torch.set_num_threads(int(threads))
-    _WORKER["dyn"] = load_model(model, device=device)
+    _WORKER["dyn"] = _dynamics(model, device=device)
 
 
 def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:
@@ -188,11 +182,7 @@ def run(args: argparse.Namespace) -> int:
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
                          device=args.device, workers=args.workers, weights=parse_weights(args.weights))  # fmt: skip
-    tmp = f"{args.json_out}.tmp"
-    os.makedirs(os.path.dirname(os.path.abspath(args.json_out)), exist_ok=True)
-    with open(tmp, "w") as f:
-        json.dump(out, f, indent=2)
-    os.replace(tmp, args.json_out)
+    atomic_write_json(args.json_out, out, indent=2, newline=False)
     print(json.dumps({"success_rate": out["success_rate"],
                       **{k: v["success_rate"] for k, v in out["tasks"].items()}}))  # fmt: skip
     return 0

@@ -18,9 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import tempfile
 from pathlib import Path
+
+from pwkit.utils import atomic_write_json
 
 NAME = "eval"
 HELP = "evaluate a checkpoint (official full_eval metrics plus zero-motion and rigid baselines)"
@@ -49,16 +49,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import torch
 
+    from pwkit import load_model
     from pwkit.cli._options import check_number, given_or
-    from pwkit.train._checkpoint import load_model
-    from pwkit.train.confidence import (
+    from pwkit.train import (
         ExpertConfidenceFile,
+        WdsBatches,
         annotate_batches,
         confidence_file_path,
+        evaluate,
         write_expert_confidence,
     )
-    from pwkit.train.data import WdsBatches
-    from pwkit.train.evaluate import evaluate
 
     for flag, v in (("--batch-size", args.batch_size), ("--max-batches", args.max_batches),
                     ("--max-scene-points", args.max_scene_points), ("--threads", args.threads)):  # fmt: skip
@@ -67,7 +67,8 @@ def run(args: argparse.Namespace) -> int:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    model, ck_args = load_model(args.checkpoint, device=device)
+    wm = load_model(args.checkpoint, device=device)
+    model, ck_args = wm.model, wm.contract.get("args", {})
     domains = list(model.domains)
     # the checkpoint's own settings fill in what was not given (a value it lacks or stores as None
     # means the release default); a given option always wins
@@ -104,10 +105,8 @@ def run(args: argparse.Namespace) -> int:
               f"e.g. {worst} = {bad[worst]} batches; see the '/nonfinite' keys in metrics.json", file=sys.stderr)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out, suffix=".tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump({k: (v if v == v else None) for k, v in res.items()}, f, indent=2, sort_keys=True)
-    os.replace(tmp, out / "metrics.json")
+    atomic_write_json(out / "metrics.json", {k: (v if v == v else None) for k, v in res.items()}, indent=2,
+                      sort_keys=True, newline=False)
     summary = {p: res.get(f"{p}/{args.split}/l2_moved/mean") for p in ("full_eval", "baseline_zero", "baseline_rigid")}
     print(json.dumps({"metrics": str(out / "metrics.json"), "l2_moved": summary}))
     return 0

@@ -32,6 +32,7 @@ _LAZY = {
     "decode_sample": "._pipeline",
     "prepare_sample": "._pipeline",
     "PipelineConfig": "._pipeline",
+    "robot_points_from_embodiment": "._pipeline",
     "collate": "._collate",
     "NormStats": "._norm_stats",
     "compute_norm_stats": "._norm_stats",
@@ -43,6 +44,8 @@ _LAZY = {
     "load_manifest": "._convert",
     "synthetic_clip": "._synthetic",
     "synthetic_robot_surface": "._synthetic",
+    "centred_to_world": "._frames",
+    "world_to_centred": "._frames",
 }
 
 
