@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 from pathlib import Path
 
+from pwkit._lazy import lazy_getattr
 from pwkit.robot._droid import ARM_JOINTS as ARM_JOINTS
 from pwkit.robot._droid import DROID_GRIPPER_TO_FINGER_JOINT as DROID_GRIPPER_TO_FINGER_JOINT
 from pwkit.robot._droid import DROID_T_LINK8_TCP as DROID_T_LINK8_TCP
@@ -73,10 +74,5 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str):
-    # IK imports torch at module level; load it on first use.
-    if name in ("IKSolver", "IKResult"):
-        from pwkit.robot import _ik
-
-        return getattr(_ik, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+# IK imports torch at module level: loaded on first use.
+__getattr__ = lazy_getattr(__name__, {"IKSolver": "._ik", "IKResult": "._ik"})
