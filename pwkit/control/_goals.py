@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pwkit.errors import ShapeError
+from pwkit.geometry import intrinsics_from_fov, invert_transform, make_transform, quat_to_matrix
+from pwkit.geometry import project_points as project_points_cv
 
 
 def _points(points) -> np.ndarray:
@@ -108,13 +110,10 @@ def project_points(points, T_world_cam, fov_y: float, aspect: float) -> tuple[np
     seen by a pinhole camera."""
     p = _points(points)
     T = np.asarray(T_world_cam, float)
-    pc = (p - T[:3, 3]) @ T[:3, :3]
-    z = pc[:, 2]
-    f = 0.5 / np.tan(fov_y / 2)  # in units of the image height
-    with np.errstate(divide="ignore", invalid="ignore"):
-        u = 0.5 + f * pc[:, 0] / z / aspect
-        v = 0.5 + f * pc[:, 1] / z
-    return np.stack([u, v], 1), z
+    # a 1 x 1 image of width ``aspect`` "pixels": normalised coordinates are pixel ones over (aspect, 1)
+    K = intrinsics_from_fov(fov_y, aspect, 1.0)
+    uv, z = project_points_cv(p, K, invert_transform(T))
+    return uv / [aspect, 1.0], z
 
 
 def points_in_rect(points, T_world_cam, fov_y: float, aspect: float, screen_min, screen_max,
@@ -155,15 +154,8 @@ def grow_region(points, seed: int, *, radius: float = 0.025, mask: np.ndarray | 
 def camera_matrix_from_viser(position, wxyz) -> np.ndarray:
     """``T_world_cam`` (4, 4) OpenCV from a viser camera's position and wxyz orientation
     (viser's camera frame is already OpenCV: x right, y down, z forward)."""
-    w, x, y, z = np.asarray(wxyz, float) / np.linalg.norm(wxyz)
-    R = np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-    ])  # fmt: skip
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, np.asarray(position, float)
-    return T
+    w, x, y, z = np.asarray(wxyz, float)
+    return make_transform(quat_to_matrix(np.array([x, y, z, w])), np.asarray(position, float))
 
 
 __all__ = [

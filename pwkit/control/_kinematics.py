@@ -18,6 +18,8 @@ from typing import Literal
 
 import numpy as np
 
+from pwkit.geometry import rotation_error  # re-exported: rotation vector taking R to R_target
+
 EEFrame = Literal["tcp", "link8"]
 
 
@@ -37,15 +39,6 @@ def forward_kinematics(q, *, ee_frame: EEFrame = "tcp") -> np.ndarray:
         return tool_pose(q)
     q8 = np.concatenate([q, np.zeros((*q.shape[:-1], 1))], -1)
     return franka_robotiq_2f85().link_pose(q8, "panda_link8")
-
-
-def rotation_error(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) taking ``R`` to ``R_target`` in the base frame (rad)."""
-    import torch
-
-    from pwkit.geometry import so3_log
-
-    return so3_log(torch.as_tensor(np.asarray(R_target) @ np.asarray(R).T)).numpy()
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pwkit.control._kinematics import EEFrame, forward_kinematics, rotation_error, solve_ik
+from pwkit.control._kinematics import EEFrame, forward_kinematics, solve_ik
 from pwkit.errors import ConfigError, PwkitError, ShapeError
 from pwkit.geometry import pose7_to_matrix as _geometry_pose7_to_matrix
+from pwkit.geometry import rotation_error
 from pwkit.robot import FINGER_CLOSED, FINGER_OPEN  # the gripper range every backend accepts
 
 

@@ -16,6 +16,7 @@ import numpy as np
 from pwkit.control._driver import FrankaDriver
 from pwkit.control._safety import PANDA_LIMITS, ExecutionConfig, Trajectory, check_number
 from pwkit.errors import UnknownNameError
+from pwkit.geometry import invert_transform, unproject_pixels, voxel_select
 
 
 class SimFranka(FrankaDriver):
@@ -116,23 +117,18 @@ class SimFranka(FrankaDriver):
         env = self.env
         P, C, B = [], [], []
         for obs in env.observe(list(cameras), segmentation=True).values():
-            H, W = obs.depth.shape
-            v, u = np.mgrid[0:H, 0:W]
-            z = obs.depth
-            ok = z > 0
-            K = obs.K
-            x = (u[ok] - K[0, 2]) / K[0, 0] * z[ok]
-            y = (v[ok] - K[1, 2]) / K[1, 1] * z[ok]
-            pc = np.stack([x, y, z[ok]], 1)
-            T_world_cam = np.linalg.inv(obs.T_cam_world)
-            P.append(pc @ T_world_cam[:3, :3].T + T_world_cam[:3, 3])
+            ok = obs.depth > 0
+            v, u = np.nonzero(ok)
+            uv = np.stack([u, v], 1).astype(np.float64)
+            P.append(unproject_pixels(uv, obs.depth[ok].astype(np.float64), np.asarray(obs.K, np.float64),
+                                      invert_transform(np.asarray(obs.T_cam_world, np.float64))))  # fmt: skip
             C.append(obs.rgb[ok])
             B.append(obs.segmentation[ok])
         P, C, B = np.concatenate(P), np.concatenate(C), np.concatenate(B)
         if bounds is not None:
             inside = np.all((P >= np.asarray(bounds[0])) & (P <= np.asarray(bounds[1])), axis=1)
             P, C, B = P[inside], C[inside], B[inside]
-        _, keep = np.unique(np.floor(P / voxel).astype(np.int64), axis=0, return_index=True)
+        keep = voxel_select(P, voxel)  # lowest index per voxel, in voxel order
         if len(keep) > max_points:
             gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
             keep = gen.choice(keep, max_points, replace=False)

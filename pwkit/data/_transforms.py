@@ -15,10 +15,10 @@ from typing import Literal
 
 import numpy as np
 
+from pwkit import geometry as G
 from pwkit.errors import ConfigError, FormatError
 
-FNV_OFFSET = np.uint64(14695981039346656037)
-FNV_PRIME = np.uint64(1099511628211)
+FNV_OFFSET, FNV_PRIME, fnv_hash_rows = G.FNV_OFFSET, G.FNV_PRIME, G.fnv_hash_rows
 
 
 def stable_seed(*parts) -> int:
@@ -29,78 +29,27 @@ def stable_seed(*parts) -> int:
     return int.from_bytes(m.digest()[:4], byteorder="little", signed=False)
 
 
-def fnv_hash_rows(coords: np.ndarray) -> np.ndarray:
-    """64-bit FNV hash of each row of a non-negative int (N, D) array, as the official voxeliser:
-    start at the offset basis, then per column ``h = (h * prime) ^ value`` (mod 2**64)."""
-    h = np.full(coords.shape[0], FNV_OFFSET, dtype=np.uint64)
-    c = coords.astype(np.uint64)
-    with np.errstate(over="ignore"):
-        for j in range(coords.shape[1]):
-            h = h * FNV_PRIME
-            h = h ^ c[:, j]
-    return h
-
-
 # ----------------------------------------------------------------------------- rotations
+# The release's exact float behaviour, from pwkit.geometry: quaternions used as given (no
+# renormalisation) and Shoemake's trace branch without a sign fix, in the dtype of the input.
 def quat_to_matrix_np(q: np.ndarray) -> np.ndarray:
     """(..., 4) xyzw quaternion to (..., 3, 3), in the dtype of ``q`` (no normalisation)."""
-    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
-    one = np.asarray(1.0, dtype=q.dtype)
-    two = np.asarray(2.0, dtype=q.dtype)
-    R = np.empty(q.shape[:-1] + (3, 3), dtype=q.dtype)
-    R[..., 0, 0] = one - two * (yy + zz)
-    R[..., 0, 1] = two * (xy - wz)
-    R[..., 0, 2] = two * (xz + wy)
-    R[..., 1, 0] = two * (xy + wz)
-    R[..., 1, 1] = one - two * (xx + zz)
-    R[..., 1, 2] = two * (yz - wx)
-    R[..., 2, 0] = two * (xz - wy)
-    R[..., 2, 1] = two * (yz + wx)
-    R[..., 2, 2] = one - two * (xx + yy)
-    return R
+    return G.quat_to_matrix(np.asarray(q), normalize=False)
 
 
 def matrix_to_quat_np(R: np.ndarray) -> np.ndarray:
     """(N, 3, 3) to (N, 4) xyzw by Shoemake's branch on the trace (w > 0 when trace > 0)."""
-    R = np.asarray(R)
-    out = np.empty(R.shape[:-2] + (4,), dtype=R.dtype)
-    flat_R = R.reshape(-1, 3, 3)
-    flat = out.reshape(-1, 4)
-    for i, m in enumerate(flat_R):
-        t = m[0, 0] + m[1, 1] + m[2, 2]
-        if t > 0.0:
-            s = 0.5 / np.sqrt(t + 1.0)
-            flat[i] = ((m[2, 1] - m[1, 2]) * s, (m[0, 2] - m[2, 0]) * s, (m[1, 0] - m[0, 1]) * s, 0.25 / s)
-        elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2])
-            flat[i] = (0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s, (m[2, 1] - m[1, 2]) / s)
-        elif m[1, 1] > m[2, 2]:
-            s = 2.0 * np.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2])
-            flat[i] = ((m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s, (m[0, 2] - m[2, 0]) / s)
-        else:
-            s = 2.0 * np.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1])
-            flat[i] = ((m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s, (m[1, 0] - m[0, 1]) / s)
-    return out
+    return G.matrix_to_quat(np.asarray(R), method="release")
 
 
 def pose7_to_mat(p: np.ndarray) -> np.ndarray:
     """(T, 7) [xyz, xyzw] to (T, 4, 4) in the dtype of ``p``."""
-    T = np.zeros(p.shape[:-1] + (4, 4), dtype=p.dtype)
-    T[..., :3, :3] = quat_to_matrix_np(p[..., 3:])
-    T[..., :3, 3] = p[..., :3]
-    T[..., 3, 3] = 1
-    return T
+    return G.pose7_to_matrix(np.asarray(p), normalize=False)
 
 
 def mat_to_pose7(T: np.ndarray) -> np.ndarray:
     """(T, 4, 4) to (T, 7) [xyz, xyzw]."""
-    out = np.empty(T.shape[:-2] + (7,), dtype=T.dtype)
-    out[..., :3] = T[..., :3, 3]
-    out[..., 3:] = matrix_to_quat_np(T[..., :3, :3])
-    return out
+    return G.matrix_to_pose7(np.asarray(T), method="release")
 
 
 def _pose_keys(ws: dict) -> list[str]:
@@ -166,26 +115,15 @@ def voxel_select(
     argsort, see `pwkit.data._avx512_argsort`; this is how the golden fixtures were made),
     ``"stable"`` takes the lowest input index (portable and faster). The voxels and their
     order are the same either way."""
-    if points.shape[0] == 0:
-        return np.zeros(0, dtype=np.int64)
-    grid = np.floor(points / np.asarray(grid_size, dtype=points.dtype)).astype(np.int64)
-    grid -= grid.min(axis=0)
-    keys = fnv_hash_rows(grid)
     if ties == "official":
         from ._avx512_argsort import numpy1_avx512_argsort
 
-        order = numpy1_avx512_argsort(keys)
+        argsort = numpy1_avx512_argsort
     elif ties == "stable":
-        order = np.argsort(keys, kind="stable")
+        argsort = None
     else:
         raise ConfigError(f"voxel ties {ties!r} unknown; choose from ['official', 'stable']")
-    _, counts = np.unique(keys[order], return_counts=True)
-    starts = np.cumsum(np.insert(counts, 0, 0)[:-1])
-    if rng is None:
-        offsets = np.zeros_like(counts)
-    else:
-        offsets = rng.integers(0, counts.max(), size=counts.shape) % counts
-    return order[starts + offsets]
+    return G.voxel_select(points, grid_size, key="fnv", rng=rng, argsort=argsort)
 
 
 def grid_sample(
@@ -286,8 +224,7 @@ def rotate_z(ws: dict, angle: float) -> None:
     """Rotate the world by ``angle`` about the z axis through the centre of the scene's t = 0
     bounding box (flows, normals, poses, extrinsics)."""
     dtype = ws["scene_flows"].dtype
-    c, s = np.cos(angle).astype(dtype), np.sin(angle).astype(dtype)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=dtype)
+    R = G.rotation_z(angle).astype(dtype)
     xyz0 = ws["scene_flows"][0]
     center = ((xyz0.min(0) + xyz0.max(0)) * 0.5).astype(dtype)
     for k in ("scene_flows", "robot_flows"):

@@ -18,7 +18,7 @@ import numpy as np
 
 from pwkit.errors import ConfigError
 from pwkit.sim._gt import compute_tracks
-from pwkit.sim._math import T_to_pose7
+from pwkit.geometry import matrix_to_pose7
 from pwkit.sim._scene import as_rng
 
 CLIP_FRAMES = 11
@@ -107,7 +107,7 @@ def build_clip(
     s["joint_positions"] = q[:, :7].astype(np.float32)
     s["gripper_positions"] = q[:, 7].astype(np.float32)
     s["gripper_open"] = (q[:, 7:8] < GRIPPER_OPEN_BELOW)
-    s["gripper_pose"] = T_to_pose7(rec.T_world_link8[frames]).astype(np.float32)
+    s["gripper_pose"] = matrix_to_pose7(rec.T_world_link8[frames]).astype(np.float32)
     return s
 
 

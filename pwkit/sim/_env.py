@@ -17,7 +17,8 @@ import numpy as np
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.robot import FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._backend import select_gl_backend
-from pwkit.sim._math import R_CV_MJ, T_to_pose7, make_T
+from pwkit.geometry import invert_transform, make_transform, matrix_to_pose7
+from pwkit.sim._math import R_CV_MJ
 from pwkit.sim._scene import (
     SceneConfig,
     SceneSpec,
@@ -214,11 +215,11 @@ class TabletopEnv:
     def body_pose(self, body: str | int) -> np.ndarray:
         """(4, 4) world pose of a body (``T_world_body``)."""
         b = self._body_id(body)
-        return make_T(self.data.xmat[b].reshape(3, 3), self.data.xpos[b])
+        return make_transform(self.data.xmat[b].reshape(3, 3), self.data.xpos[b])
 
     def body_poses(self) -> np.ndarray:
         """(nbody, 4, 4) world poses of every body."""
-        return make_T(self.data.xmat.reshape(-1, 3, 3), self.data.xpos)
+        return make_transform(self.data.xmat.reshape(-1, 3, 3), self.data.xpos)
 
     def link8_pose(self) -> np.ndarray:
         """(4, 4) ``T_world_link8`` (DROID's cartesian_position frame)."""
@@ -227,14 +228,14 @@ class TabletopEnv:
     def tcp_pose(self) -> np.ndarray:
         """(4, 4) pose of the tool frame (:data:`pwkit.robot.DROID_T_LINK8_TCP`)."""
         s = self.info.tcp_site
-        return make_T(self.data.site_xmat[s].reshape(3, 3), self.data.site_xpos[s])
+        return make_transform(self.data.site_xmat[s].reshape(3, 3), self.data.site_xpos[s])
 
     def object_names(self) -> list[str]:
         return [o.name for o in self.scene.objects]
 
     def object_pose(self, name: str) -> np.ndarray:
         """(7,) pose ``[x, y, z, qx, qy, qz, qw]`` of an object (the drawer's moving part)."""
-        return T_to_pose7(self.body_pose(self._object_body(name)))
+        return matrix_to_pose7(self.body_pose(self._object_body(name)))
 
     def object_poses(self) -> dict[str, np.ndarray]:
         """Poses (7,) of every object by name."""
@@ -337,10 +338,8 @@ class TabletopEnv:
         """(4, 4) world-to-camera ``T_cam_world`` (OpenCV axes) at the current state."""
         c = self._cam_id(name)
         R_mj = self.data.cam_xmat[c].reshape(3, 3)
-        T_world_cam = make_T(R_mj @ R_CV_MJ, self.data.cam_xpos[c])
-        from pwkit.sim._math import inv_T
-
-        return inv_T(T_world_cam)
+        T_world_cam = make_transform(R_mj @ R_CV_MJ, self.data.cam_xpos[c])
+        return invert_transform(T_world_cam)
 
     def _renderer(self, width: int, height: int):
         import mujoco

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pwkit.errors import ConfigError
-from pwkit.sim._math import inv_T
+from pwkit.geometry import backproject_depth, invert_transform, project_points, voxel_select
 from pwkit.sim._scene import as_rng
 
 
@@ -43,13 +43,8 @@ class GroundTruthTracks:
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) depth (m) -> (H, W, 3) camera-frame points (OpenCV)."""
-    H, W = depth.shape
-    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
-    z = depth.astype(np.float64)
-    x = (u - K[0, 2]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], axis=-1)
+    """(H, W) depth (m) -> (H, W, 3) float64 camera-frame points (OpenCV)."""
+    return backproject_depth(np.asarray(depth, dtype=np.float64), np.asarray(K, dtype=np.float64))
 
 
 def depth_normals(P: np.ndarray, valid: np.ndarray, seg: np.ndarray) -> np.ndarray:
@@ -86,9 +81,7 @@ def _voxel_pick(points: np.ndarray, voxel: float, rng: np.random.Generator) -> n
     if voxel <= 0:
         return np.arange(len(points))
     order = rng.permutation(len(points))
-    keys = np.floor(points[order] / voxel).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
-    return np.sort(order[first])
+    return np.sort(order[voxel_select(points[order], voxel)])
 
 
 def compute_tracks(
@@ -144,7 +137,7 @@ def compute_tracks(
     P = backproject(depth0, K)
     N_cam = depth_normals(P, depth0 > 0, seg0)
     v_idx, u_idx = np.nonzero(valid)
-    T_wc0 = inv_T(rec.T_cam_world[camera][t0])
+    T_wc0 = invert_transform(rec.T_cam_world[camera][t0])
     p_cam = P[v_idx, u_idx]
     p_w = p_cam @ T_wc0[:3, :3].T + T_wc0[:3, 3]
     movable = np.isin(seg0[v_idx, u_idx], rec.movable_bodies if rec.movable_bodies is not None else [])
@@ -168,7 +161,7 @@ def compute_tracks(
     nrm = np.empty((F, N, 3))
     vis = np.zeros((F, N), dtype=bool)
     dval = np.zeros((F, N), dtype=bool)
-    B0inv = inv_T(rec.body_poses[t0][body])  # (N, 4, 4)
+    B0inv = invert_transform(rec.body_poses[t0][body])  # (N, 4, 4)
     H, W = depth0.shape
     for i, t in enumerate(frames):
         rel = rec.body_poses[t][body] @ B0inv
@@ -178,13 +171,9 @@ def compute_tracks(
             pts[0] = p_w
             nrm[0] = n_w
         T_cw = rec.T_cam_world[camera][t]
-        pc = pts[i] @ T_cw[:3, :3].T + T_cw[:3, 3]
-        z = pc[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = K[0, 0] * pc[:, 0] / z + K[0, 2]
-            v = K[1, 1] * pc[:, 1] / z + K[1, 2]
-        ui = np.rint(np.nan_to_num(u, nan=-1e9)).astype(np.int64)
-        vi = np.rint(np.nan_to_num(v, nan=-1e9)).astype(np.int64)
+        uv, z = project_points(pts[i], K, T_cw)
+        ui = np.rint(np.clip(np.nan_to_num(uv[:, 0], nan=-1e9), -1e9, 1e9)).astype(np.int64)
+        vi = np.rint(np.clip(np.nan_to_num(uv[:, 1], nan=-1e9), -1e9, 1e9)).astype(np.int64)
         inside = (z > 1e-6) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
         d_t = rec.depth[camera][t]
         if i == 0:

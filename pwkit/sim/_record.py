@@ -84,7 +84,7 @@ def record_episode(
     """
     import mujoco
 
-    from pwkit.sim._math import T_to_pose7
+    from pwkit.geometry import matrix_to_pose7
 
     q_targets = np.asarray(q_targets, dtype=np.float64)
     n = len(q_targets) + 1
@@ -99,7 +99,7 @@ def record_episode(
         qs.append(env.joint_positions())
         l8.append(env.link8_pose())
         poses.append(env.body_poses())
-        obj.append([T_to_pose7(env.body_pose(env.info.object_bodies[nm])) for nm in names] or np.zeros((0, 7)))
+        obj.append([matrix_to_pose7(env.body_pose(env.info.object_bodies[nm])) for nm in names] or np.zeros((0, 7)))
         states.append(d.qpos.copy())
 
     env.apply_joint_targets(q_targets, on_frame=on_frame)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from pwkit.errors import ConfigError
-from pwkit.sim._math import axis_angle_to_matrix, inv_T, make_T
+from pwkit.geometry import axis_angle_to_matrix, invert_transform, make_transform
 
 #: Default skill mix for training clips (drawer skills are used only where a drawer exists).
 SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
@@ -105,7 +105,7 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
     dirn = rng.normal(size=3)
     R = axis_angle_to_matrix(axis, np.deg2rad(deg)) @ T[:3, :3]
     t = T[:3, 3] + dirn / np.linalg.norm(dirn) * m
-    return make_T(R, t)
+    return make_transform(R, t)
 
 
 def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str | None:
@@ -229,15 +229,15 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
         scene = env.scene
         serial = {c.name: c.serial for c in scene.cameras}
         baseline = {c.name: c.baseline for c in scene.cameras}
-        T_l8_wrist = inv_T(rec.T_world_link8[0]) @ inv_T(rec.video_T_cam_world["wrist_left"][0])
+        T_l8_wrist = invert_transform(rec.T_world_link8[0]) @ invert_transform(rec.video_T_cam_world["wrist_left"][0])
         T = rec.n_frames
         cams = {}
         truth_cams = {}
         arrays: dict[str, np.ndarray] = {}
         for role in ("ext1", "ext2", "wrist"):
             s = serial[role]
-            T_wc_true = inv_T(rec.video_T_cam_world[f"{role}_left"])  # (T, 4, 4)
-            offset = make_T(np.eye(3), [baseline[role], 0, 0])
+            T_wc_true = invert_transform(rec.video_T_cam_world[f"{role}_left"])  # (T, 4, 4)
+            offset = make_transform(np.eye(3), [baseline[role], 0, 0])
             if role == "wrist":
                 noisy_off = _noisy(T_l8_wrist, rng, config.calib_noise_m, config.calib_noise_deg)
                 T_wc_noisy = rec.T_world_link8 @ noisy_off

@@ -22,7 +22,8 @@ import numpy as np
 
 from pwkit.errors import AssetError, ConfigError
 from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
-from pwkit.sim._math import R_CV_MJ, look_at_cv, matrix_to_quat_wxyz, rotz
+from pwkit.geometry import look_at, quat_to_matrix, rotation_z
+from pwkit.sim._math import R_CV_MJ, matrix_to_quat_wxyz
 
 ObjectKind = Literal["box", "cylinder", "drawer"]
 
@@ -196,7 +197,7 @@ def default_cameras(
     for name, side in (("ext1", 1.0), ("ext2", -1.0)):
         pos = np.array([0.52, 0.52 * side, 0.4]) + rng.uniform(-1, 1, 3) * config.camera_jitter
         target = np.array([0.52, 0.0, 0.0]) + rng.uniform(-1, 1, 3) * np.array([0.05, 0.05, 0.02])
-        R = look_at_cv(pos, target)
+        R = look_at(pos, target)
         q = matrix_to_quat_wxyz(R)
         cams.append(
             CameraSpec(
@@ -211,7 +212,7 @@ def default_cameras(
     # Wrist: on the gripper, behind and above the fingers, looking along the approach axis.
     # panda_link8 frame: z = approach, left finger at +y; the camera sits at -x of the flange.
     pos_w = np.array([-0.09, 0.0, 0.02])
-    R_w = look_at_cv(pos_w, np.array([0.0, 0.0, 0.2]), up=(-1.0, 0.0, 0.0))
+    R_w = look_at(pos_w, np.array([0.0, 0.0, 0.2]), up=(-1.0, 0.0, 0.0))
     q = matrix_to_quat_wxyz(R_w)
     cams.append(
         CameraSpec(
@@ -362,7 +363,7 @@ def _add_drawer(spec, world, o: ObjectSpec, mat: str) -> None:
     cab = world.add_body()
     cab.name = f"{o.name}_cabinet"
     cab.pos = [o.xy[0], o.xy[1], hz]
-    cab.quat = list(matrix_to_quat_wxyz(rotz(o.yaw)))
+    cab.quat = list(matrix_to_quat_wxyz(rotation_z(o.yaw)))
     box = mujoco.mjtGeom.mjGEOM_BOX
 
     def panel(body, size, pos, name, material=mat):
@@ -530,7 +531,7 @@ def build_spec(
         b = world.add_body()
         b.name = o.name
         b.pos = [o.xy[0], o.xy[1], o.height / 2 + 0.001]
-        b.quat = list(matrix_to_quat_wxyz(rotz(o.yaw)))
+        b.quat = list(matrix_to_quat_wxyz(rotation_z(o.yaw)))
         fj = b.add_freejoint()
         fj.name = f"{o.name}_free"
         g = b.add_geom()
@@ -583,10 +584,7 @@ class _quiet:
 
 
 def _cv_rotation(c: CameraSpec) -> np.ndarray:
-    from pwkit.sim._math import quat_wxyz_to_matrix
-
-    q = c.quat_xyzw
-    return quat_wxyz_to_matrix(np.array([q[3], q[0], q[1], q[2]]))
+    return quat_to_matrix(np.asarray(c.quat_xyzw, dtype=np.float64))
 
 
 def build_model(

@@ -18,7 +18,7 @@ import numpy as np
 
 from pwkit.errors import ConfigError
 from pwkit.robot import FINGER_CLOSED
-from pwkit.sim._math import axis_angle_to_matrix, make_T, rotation_error
+from pwkit.geometry import axis_angle_to_matrix, make_transform, rotation_error
 from pwkit.sim._scene import as_rng
 
 SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
@@ -108,10 +108,10 @@ def _near_miss(o, c: np.ndarray, R_now: np.ndarray, rng: np.random.Generator) ->
         end = start - u * dist
     start[2] = end[2] = 0.028
     kfs = [
-        Keyframe(make_T(R, start + up * _HOVER), CLOSED, 1.1),
-        Keyframe(make_T(R, start), CLOSED, 0.8),
-        Keyframe(make_T(R, end), CLOSED, 1.4),
-        Keyframe(make_T(R, end + up * _HOVER), CLOSED, 0.7),
+        Keyframe(make_transform(R, start + up * _HOVER), CLOSED, 1.1),
+        Keyframe(make_transform(R, start), CLOSED, 0.8),
+        Keyframe(make_transform(R, end), CLOSED, 1.4),
+        Keyframe(make_transform(R, end + up * _HOVER), CLOSED, 0.7),
     ]
     return SkillPlan("near_miss", o.name, kfs, goal_xyz=c.copy())
 
@@ -146,7 +146,7 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
             p = np.array([rng.uniform(0.35, 0.65), rng.uniform(-0.2, 0.2), rng.uniform(0.12, 0.3)])
             yaw = rng.uniform(-0.6, 0.6)
             R = axis_angle_to_matrix([0, 0, 1], yaw) @ topdown_rotation(R_now[:, 1])
-            kfs.append(Keyframe(make_T(R, p), float(rng.choice([OPEN, CLOSED * 0.6])), 1.3))
+            kfs.append(Keyframe(make_transform(R, p), float(rng.choice([OPEN, CLOSED * 0.6])), 1.3))
         return SkillPlan(skill, None, kfs)
     if skill == "open_drawer":
         drawers = [o for o in env.scene.objects if o.kind == "drawer"]
@@ -162,11 +162,11 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
         pull = float(rng.uniform(0.07, 0.11))
         up = np.array([0, 0, 1.0])
         kfs = [
-            Keyframe(make_T(R, hook + up * _HOVER), CLOSED, 1.2),
-            Keyframe(make_T(R, hook), CLOSED, 0.9),
-            Keyframe(make_T(R, hook + u * pull), CLOSED, 1.6),
-            Keyframe(make_T(R, hook + u * (pull - 0.012)), CLOSED, 0.3),
-            Keyframe(make_T(R, hook + u * (pull - 0.012) + up * _HOVER), CLOSED, 0.8),
+            Keyframe(make_transform(R, hook + up * _HOVER), CLOSED, 1.2),
+            Keyframe(make_transform(R, hook), CLOSED, 0.9),
+            Keyframe(make_transform(R, hook + u * pull), CLOSED, 1.6),
+            Keyframe(make_transform(R, hook + u * (pull - 0.012)), CLOSED, 0.3),
+            Keyframe(make_transform(R, hook + u * (pull - 0.012) + up * _HOVER), CLOSED, 0.8),
         ]
         return SkillPlan(skill, o.name, kfs, goal_xyz=None)
     if not loose:
@@ -201,10 +201,10 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
             R_end = axis_angle_to_matrix(up, rng.uniform(-0.4, 0.4)) @ R
             start = start - v * rng.uniform(-0.02, 0.02)
         kfs = [
-            Keyframe(make_T(R, start + up * _HOVER), CLOSED, 1.1),
-            Keyframe(make_T(R, start), CLOSED, 0.8),
-            Keyframe(make_T(R_end, end), CLOSED, 1.4 if skill == "push" else 1.0),
-            Keyframe(make_T(R_end, end + up * _HOVER), CLOSED, 0.7),
+            Keyframe(make_transform(R, start + up * _HOVER), CLOSED, 1.1),
+            Keyframe(make_transform(R, start), CLOSED, 0.8),
+            Keyframe(make_transform(R_end, end), CLOSED, 1.4 if skill == "push" else 1.0),
+            Keyframe(make_transform(R_end, end + up * _HOVER), CLOSED, 0.7),
         ]
         goal = c + u * dist
         return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
@@ -215,14 +215,14 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
     z = max(top - 0.022, 0.021)
     g = np.array([c[0], c[1], z])
     kfs = [
-        Keyframe(make_T(R, g + up * _HOVER), OPEN, 1.1),
-        Keyframe(make_T(R, g), OPEN, 0.8),
-        Keyframe(make_T(R, g), CLOSED, 0.6),
+        Keyframe(make_transform(R, g + up * _HOVER), OPEN, 1.1),
+        Keyframe(make_transform(R, g), OPEN, 0.8),
+        Keyframe(make_transform(R, g), CLOSED, 0.6),
     ]
     if skill == "grasp_lift":
         lift = float(rng.uniform(0.1, 0.16))
-        kfs += [Keyframe(make_T(R, g + up * lift), CLOSED, 1.0),
-                Keyframe(make_T(R, g + up * lift), CLOSED, 0.4)]
+        kfs += [Keyframe(make_transform(R, g + up * lift), CLOSED, 1.0),
+                Keyframe(make_transform(R, g + up * lift), CLOSED, 0.4)]
         goal = c + up * lift
     else:
         a = rng.uniform(-math.pi, math.pi)
@@ -232,9 +232,9 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
             u = -u
         dist = float(rng.uniform(0.07, 0.12))
         h = g + up * 0.006
-        kfs += [Keyframe(make_T(R, h + u * dist), CLOSED, 1.4),
-                Keyframe(make_T(R, h + u * dist), OPEN, 0.4),
-                Keyframe(make_T(R, h + u * dist + up * _HOVER), OPEN, 0.7)]
+        kfs += [Keyframe(make_transform(R, h + u * dist), CLOSED, 1.4),
+                Keyframe(make_transform(R, h + u * dist), OPEN, 0.4),
+                Keyframe(make_transform(R, h + u * dist + up * _HOVER), OPEN, 0.7)]
         goal = c + u * dist
     return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
 
@@ -265,7 +265,7 @@ def keyframes_to_joint_targets(env, keyframes: list[Keyframe], *, start_q=None) 
             s = float(_minjerk(np.array(k / n)))
             p = p0 + s * (p1 - p0)
             R = (axis_angle_to_matrix(w, s * ang) if ang > 1e-9 else np.eye(3)) @ R0
-            q_arm, err = env.solve_ik(make_T(R, p), q_init=q_arm, iters=60)
+            q_arm, err = env.solve_ik(make_transform(R, p), q_init=q_arm, iters=60)
             worst = max(worst, err)
             f = f_prev + min(1.0, 2.0 * k / n) * (kf.finger - f_prev)
             out.append(np.r_[q_arm, f])

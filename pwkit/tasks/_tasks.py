@@ -173,7 +173,7 @@ def observe_points(env, *, cameras=("ext1_left", "ext2_left"), voxel: float = 0.
     x in [0.15, 0.95], |y| < 0.45) are dropped; one point per ``voxel`` cell (the first in
     pixel order), at most ``max_points`` (random subset from ``rng``).
     """
-    from pwkit.geometry import backproject_depth, invert_transform
+    from pwkit.geometry import backproject_depth, invert_transform, voxel_first
 
     obs = env.observe(list(cameras), segmentation=True)
     robot = set(env.info.robot_bodies.tolist())
@@ -188,9 +188,7 @@ def observe_points(env, *, cameras=("ext1_left", "ext2_left"), voxel: float = 0.
         cams.append({"rgb": o.rgb, "depth": o.depth, "intrinsic": o.K, "extrinsic": o.T_cam_world,
                      "segmentation": o.segmentation})  # fmt: skip
     p, b = np.concatenate(pts), np.concatenate(ids)
-    key = np.floor(p / voxel).astype(np.int64)
-    _, first = np.unique(key, axis=0, return_index=True)
-    first = np.sort(first)
+    first = voxel_first(p, voxel)
     if len(first) > max_points:
         first = np.sort(_generator(rng).choice(first, max_points, replace=False))
     return p[first].astype(np.float32), b[first].astype(np.int64), cams
