@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pwkit.errors import ConfigError, ShapeError
+from pwkit.geometry import rotation_angle
 
 GRIPPER_OPEN_BELOW = 0.1
 
@@ -63,9 +64,7 @@ def clip_starts(n_frames: int, config: ClipConfig = ClipConfig()) -> list[int]:
 
 
 def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    R = np.einsum("nij,nkj->nik", Ra, Rb)
-    c = np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)
-    return np.arccos(c)
+    return rotation_angle(np.asarray(Ra) @ np.swapaxes(np.asarray(Rb), -1, -2))
 
 
 def slice_clips(

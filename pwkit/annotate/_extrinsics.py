@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from pwkit.errors import ConfigError, FormatError, ShapeError
+from pwkit.geometry import invert_transform, project_points, quat_to_matrix, rotation_angle, so3_exp, unproject_pixels
 
 from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
 
@@ -129,22 +130,6 @@ class RefinementResult:
         }
 
 
-def _so3_exp(w):
-    """(C, 3) rotation vectors -> (C, 3, 3) (torch, differentiable, safe at 0)."""
-    import torch
-
-    th2 = (w * w).sum(-1, keepdim=True)
-    th = torch.sqrt(th2 + 1e-20)
-    K = torch.zeros(w.shape[0], 3, 3, dtype=w.dtype)
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
-    small = th2 < 1e-12
-    a = torch.where(small, 1 - th2 / 6, torch.sin(th) / th)[..., None]
-    b = torch.where(small, 0.5 - th2 / 24, (1 - torch.cos(th)) / (th2 + 1e-20))[..., None]
-    eye = torch.eye(3, dtype=w.dtype).expand_as(K)
-    return eye + a * K + b * (K @ K)
-
-
 def pose_error(E_est: np.ndarray, E_true: np.ndarray) -> tuple[float, float]:
     """Camera-centre distance (m) and rotation angle (deg) between two world-to-camera extrinsics."""
     E_est = np.asarray(E_est, dtype=np.float64)
@@ -152,15 +137,13 @@ def pose_error(E_est: np.ndarray, E_true: np.ndarray) -> tuple[float, float]:
     c1 = -E_est[:3, :3].T @ E_est[:3, 3]
     c2 = -E_true[:3, :3].T @ E_true[:3, 3]
     R = E_est[:3, :3] @ E_true[:3, :3].T
-    ang = math.degrees(math.acos(float(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+    ang = math.degrees(float(rotation_angle(R)))
     return float(np.linalg.norm(c1 - c2)), ang
 
 
 def perturb_extrinsic(E: np.ndarray, *, translation_m: float, rotation_deg: float, rng) -> np.ndarray:
     """``E`` (world-to-camera) with its camera centre moved by exactly ``translation_m`` and its
     orientation turned by exactly ``rotation_deg``, both in random directions."""
-    from scipy.spatial.transform import Rotation
-
     rng = np.random.default_rng(rng)
     E = np.asarray(E, dtype=np.float64)
     axis = rng.normal(size=3)
@@ -169,7 +152,7 @@ def perturb_extrinsic(E: np.ndarray, *, translation_m: float, rotation_deg: floa
     dirn /= np.linalg.norm(dirn)
     R_wc = E[:3, :3].T
     c = -R_wc @ E[:3, 3]
-    R_wc2 = Rotation.from_rotvec(axis * math.radians(rotation_deg)).as_matrix() @ R_wc
+    R_wc2 = so3_exp(axis * math.radians(rotation_deg)) @ R_wc
     c2 = c + dirn * translation_m
     out = np.eye(4)
     out[:3, :3] = R_wc2.T
@@ -231,10 +214,8 @@ def _procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 def _front_points(pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float) -> np.ndarray:
     """Mask (N,) of camera-frame points that are in view and in front in a coarse z-buffer."""
-    z = pc[:, 2]
-    zs = np.where(z > 1e-6, z, 1e-6)
-    u = K[0, 0] * pc[:, 0] / zs + K[0, 2]
-    v = K[1, 1] * pc[:, 1] / zs + K[1, 2]
+    uv, z = project_points(pc, np.asarray(K, np.float64))
+    u, v = uv[:, 0], uv[:, 1]
     inside = (z > 0.05) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
     gw = (W + cell - 1) // cell
     c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (np.clip(u, 0, W - 1) // cell).astype(np.int64)
@@ -275,7 +256,7 @@ def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.
         if med is not None:
             m &= ~(np.abs(d - med) < cfg.icp_static_tolerance)
         z = d[m]
-        P = np.stack([(uu[m] - K[0, 2]) / K[0, 0] * z, (vv[m] - K[1, 2]) / K[1, 1] * z, z], 1)
+        P = unproject_pixels(np.stack([uu[m], vv[m]], 1).astype(np.float64), z.astype(np.float64), np.asarray(K, np.float64))
         trees.append((cKDTree(P), P) if len(P) else None)
     E = np.asarray(E, dtype=np.float64).copy()
     n_it = cfg.icp_iterations
@@ -409,7 +390,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     lo, hi = cfg.trusted_depth
 
     def extrinsics(p):
-        R = _so3_exp(p[:, 3:] * rot_scale)
+        R = so3_exp(p[:, 3:] * rot_scale)
         t = p[:, :3] * cfg.trans_scale
         dR = torch.zeros(C, 4, 4, dtype=p.dtype)
         dR[:, :3, :3] = R
@@ -418,10 +399,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         return dR @ E0
 
     def project(E, ci):
-        pc = pts @ E[ci, :3, :3].T + E[ci, :3, 3]  # (F, N, 3)
-        z = pc[..., 2]
-        uv = (pc @ Ks[ci].T)[..., :2] / z.clamp_min(1e-6)[..., None]
-        return uv, z
+        return project_points(pts, Ks[ci], E[ci])  # (F, N, 2), (F, N)
 
     def visibility(E):
         """Per camera: indices (flat over F*N) of the front-surface robot points in view."""
@@ -451,11 +429,9 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
             H, W = D[s].shape[-2:]
             sel = vis[ci]
             f = frame_of[sel]
-            pc = flat_pts[sel] @ E[ci, :3, :3].T + E[ci, :3, 3]
-            z = pc[:, 2]
-            uvw = pc @ Ks[ci].T
-            u = (uvw[:, 0] / z.clamp_min(1e-6)).clamp(0, W - 1.001)
-            v = (uvw[:, 1] / z.clamp_min(1e-6)).clamp(0, H - 1.001)
+            uv, z = project_points(flat_pts[sel], Ks[ci], E[ci])  # in view: z > 0.05 when selected
+            u = uv[:, 0].clamp(0, W - 1.001)
+            v = uv[:, 1].clamp(0, H - 1.001)
             x0, y0 = u.detach().floor(), v.detach().floor()
             wx, wy = u - x0, v - y0
             base = f * (H * W) + y0.long() * W + x0.long()
@@ -543,12 +519,6 @@ def refinement_frames(n_frames: int, num: int) -> np.ndarray:
 # VGGT initialiser
 
 
-def _quat_xyzw_to_matrix(q: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    return Rotation.from_quat(np.asarray(q, dtype=np.float64)).as_matrix()
-
-
 def decode_vggt_pose_encoding(pose_enc: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """VGGT's ``absT_quaR_FoV`` pose encoding (S, 9) -> extrinsics (S, 4, 4) world-to-camera in the
     first camera's frame, and intrinsics (S, 3, 3) at ``image_hw``.
@@ -561,7 +531,7 @@ def decode_vggt_pose_encoding(pose_enc: np.ndarray, image_hw: tuple[int, int]) -
     H, W = image_hw
     S = pe.shape[0]
     E = np.tile(np.eye(4), (S, 1, 1))
-    E[:, :3, :3] = _quat_xyzw_to_matrix(pe[:, 3:7])
+    E[:, :3, :3] = quat_to_matrix(np.asarray(pe[:, 3:7], dtype=np.float64))
     E[:, :3, 3] = pe[:, :3]
     Kmat = np.tile(np.eye(3), (S, 1, 1))
     Kmat[:, 1, 1] = (H / 2) / np.tan(pe[:, 7] / 2)
@@ -675,8 +645,8 @@ class VGGTInitializer:
         # T_base<-vggt: for each wrist frame, (world-to-ext0) = E_wrist^-1 @ (world-to-wrist)
         ests = []
         for k, f in zip(wi, range(len(wi)), strict=True):
-            E_wrist_base = np.linalg.inv(T_ww[f])
-            ests.append(np.linalg.inv(Es[k]) @ E_wrist_base)
+            E_wrist_base = invert_transform(np.asarray(T_ww[f], np.float64))
+            ests.append(invert_transform(np.asarray(Es[k], np.float64)) @ E_wrist_base)
         E_anchor = _average_poses(ests)
         result = {serials[0]: E_anchor}
         for s in serials[1:]:

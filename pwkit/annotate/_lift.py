@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from pwkit.errors import ShapeError
+from pwkit.geometry import project_points, unproject_pixels
 
 from ._depth import MAX_DEPTH_M
 
@@ -80,12 +81,11 @@ def workspace_mask(K: np.ndarray, E: np.ndarray, size: tuple[int, int], *,
             p[:, o[0]], p[:, o[1]] = a, b
             faces.append(p)
     P = lo + np.concatenate(faces) * (hi - lo)
-    pc = P @ E[:3, :3].T + E[:3, 3]
-    pc = pc[pc[:, 2] > 0.01]
+    uv, z = project_points(P, np.asarray(K, np.float64), np.asarray(E, np.float64))
+    uv = uv[z > 0.01]
     mask = np.zeros((H, W), np.uint8)
-    if len(pc) < 3:
+    if len(uv) < 3:
         return np.ones((H, W), bool)
-    uv = pc[:, :2] / pc[:, 2:3] * [K[0, 0], K[1, 1]] + [K[0, 2], K[1, 2]]
     uv = np.clip(uv, -4 * W, 5 * W).astype(np.float32)
     hull = cv2.convexHull(uv.reshape(-1, 1, 2))
     cv2.fillConvexPoly(mask, np.rint(hull).astype(np.int32), 1)
@@ -126,9 +126,7 @@ def lift_tracks(tracks: np.ndarray, depth: np.ndarray, K: np.ndarray, E: np.ndar
     z = depth[np.arange(T)[:, None], yi, xi].astype(np.float64)
     valid = (z > 0) & (z <= max_depth) & inside
     z = np.where(valid, z, 0.0)
-    X = (xi - K[0, 2]) / K[0, 0] * z
-    Y = (yi - K[1, 2]) / K[1, 1] * z
-    pc = np.stack([X, Y, z], -1)
+    pc = unproject_pixels(np.stack([xi, yi], -1).astype(np.float64), z, np.asarray(K, np.float64))
     R, t = E[:3, :3], E[:3, 3]
     pw = (pc - t) @ R  # R^T (pc - t)
     return pw.astype(np.float32), valid, inside

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from pwkit.geometry import project_points, unproject_pixels
+
 
 def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: np.ndarray, K_b: np.ndarray,
                 E_b: np.ndarray, *, thresholds=(0.005, 0.02), stride: int = 1, bounds=None,
@@ -29,7 +31,7 @@ def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: 
         z = d[v, u]
         m = z > 0
         z, u, v = z[m], u[m], v[m]
-        pc = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], 1)
+        pc = unproject_pixels(np.stack([u, v], 1).astype(np.float64), z.astype(np.float64), np.asarray(K, np.float64))
         pw = (pc - E[:3, 3]) @ E[:3, :3]
         if bounds is not None:
             pw = pw[np.all((pw >= bounds[0]) & (pw <= bounds[1]), 1)]
@@ -37,11 +39,10 @@ def two_view_f1(depth_a: np.ndarray, K_a: np.ndarray, E_a: np.ndarray, depth_b: 
 
     def seen_by(p, d, K, E):
         H, W = d.shape
-        pc = p @ E[:3, :3].T + E[:3, 3]
-        z = pc[:, 2]
+        uv, z = project_points(p, np.asarray(K, np.float64), np.asarray(E, np.float64))
         ok = z > 0.05
-        u = np.where(ok, K[0, 0] * pc[:, 0] / np.maximum(z, 1e-6) + K[0, 2], -1)
-        v = np.where(ok, K[1, 1] * pc[:, 1] / np.maximum(z, 1e-6) + K[1, 2], -1)
+        u = np.where(ok, uv[:, 0], -1)
+        v = np.where(ok, uv[:, 1], -1)
         ui, vi = np.rint(u).astype(int), np.rint(v).astype(int)
         ok &= (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
         ok[ok] &= d[vi[ok], ui[ok]] > 0
@@ -128,9 +129,7 @@ def track_errors_vs_truth(
 
     out: dict = {}
     g0 = gt_points[0]
-    pc = g0 @ E_true[:3, :3].T + E_true[:3, 3]
-    z = np.maximum(pc[:, 2], 1e-6)
-    uv = np.stack([K[0, 0] * pc[:, 0] / z + K[0, 2], K[1, 1] * pc[:, 1] / z + K[1, 2]], 1)
+    uv, _ = project_points(np.asarray(g0, np.float64), np.asarray(K, np.float64), np.asarray(E_true, np.float64))
     gv0 = gt_visible[0]
     # endpoint error on tracks visible (ours and truth) and depth-valid throughout
     ours_ok = kept & visible.all(0) & depth_valid.all(0)

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from pwkit.errors import ShapeError
+from pwkit.geometry import backproject_depth, voxel_first  # voxel_first re-exported (model API)
 
 GRIPPER_OPEN_BELOW = 0.1  # finger_joint rad: open when below (the release's gripper_open rule)
 
@@ -35,20 +36,6 @@ def _t(x, dtype=torch.float32) -> torch.Tensor:
     return x.to(dtype) if isinstance(x, torch.Tensor) else torch.as_tensor(np.asarray(x), dtype=dtype)
 
 
-def voxel_first(points: torch.Tensor, grid_size: float) -> torch.Tensor:
-    """Sorted indices of the first point (lowest index) in each occupied voxel."""
-    if points.shape[0] == 0:
-        return torch.zeros(0, dtype=torch.long)
-    v = torch.floor(points.double() / grid_size).long()
-    v = v - v.min(0).values
-    span = v.max(0).values + 1
-    key = (v[:, 0] * span[1] + v[:, 1]) * span[2] + v[:, 2]
-    _, inv = torch.unique(key, return_inverse=True)
-    first = torch.full((int(inv.max()) + 1,), points.shape[0], dtype=torch.long)
-    first.scatter_reduce_(0, inv, torch.arange(points.shape[0]), reduce="amin")
-    return torch.sort(first).values
-
-
 def backproject(camera: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Valid depth pixels -> world points, colours in [0, 1] and camera-facing normals."""
     rgb = _t(camera["rgb"], torch.uint8)
@@ -57,12 +44,8 @@ def backproject(camera: Mapping[str, Any]) -> tuple[torch.Tensor, torch.Tensor, 
     E = _t(camera["extrinsic"]).double()
     if rgb.ndim != 3 or rgb.shape[-1] != 3 or depth.shape != rgb.shape[:2]:
         raise ShapeError(f"camera: rgb must be (H, W, 3) and depth (H, W); got {tuple(rgb.shape)}, {tuple(depth.shape)}")
-    h, w = depth.shape
-    vv, uu = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
     z = depth.double()
-    x = (uu - K[0, 2]) / K[0, 0] * z
-    y = (vv - K[1, 2]) / K[1, 1] * z
-    p = torch.stack([x, y, z], -1)  # (H, W, 3) camera frame
+    p = backproject_depth(z, K)  # (H, W, 3) camera frame
     valid = z > 0
     dx = torch.zeros_like(p)
     dy = torch.zeros_like(p)
@@ -108,7 +91,7 @@ def scene_from_cameras(cameras: Sequence[Mapping[str, Any]], *, grid_size: float
     p, c, n = torch.cat(pts), torch.cat(cols), torch.cat(nrms)
     if p.shape[0] == 0:
         raise ShapeError("observation: no valid depth in any camera")
-    keep = voxel_first(p, grid_size)
+    keep = voxel_first(p.double(), grid_size)  # float64 voxel coordinates
     if keep.numel() > max_points:
         must = torch.zeros(keep.numel(), dtype=torch.bool)
         if keep_near is not None and len(keep_near):

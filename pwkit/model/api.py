@@ -18,13 +18,13 @@ import numpy as np
 import torch
 
 from pwkit.errors import ConfigError, ShapeError
+from pwkit.geometry import voxel_first
 from pwkit.model._inputs import (
     GRIPPER_OPEN_BELOW,
     SceneSet,
     robot_features,
     scene_features,
     scene_from_cameras,
-    voxel_first,
 )
 from pwkit.model.pointworld import NUM_STEPS, PointWorldModel
 
@@ -141,7 +141,7 @@ class WorldModel:
             raise ShapeError(f"joint_trajectory: last dim is {q.shape[-1]}; {emb.name} has {emb.num_joints} joints")
         pts, nrm = emb.robot_flows(q.double(), samples=self.surface_samples)
         pts, nrm = pts.float(), nrm.float()
-        keep = voxel_first(pts[0, 0], self.grid_size)
+        keep = voxel_first(pts[0, 0].double(), self.grid_size)  # float64 voxel coordinates
         finger = q[..., -1]
         return pts[:, :, keep], nrm[:, :, keep], finger < GRIPPER_OPEN_BELOW
 
