@@ -80,17 +80,17 @@ def _same_groups(a: list[GoalGroup] | None, b: list[GoalGroup]) -> bool:
 
 
 def _R_to_wxyz(R: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
+    from pwkit.geometry import matrix_to_quat
 
-    x, y, z, w = Rotation.from_matrix(R).as_quat()
+    x, y, z, w = matrix_to_quat(np.asarray(R, float))
     return np.array([w, x, y, z])
 
 
 def _wxyz_to_R(wxyz) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
+    from pwkit.geometry import quat_to_matrix
 
     w, x, y, z = np.asarray(wxyz, float)
-    return Rotation.from_quat([x, y, z, w]).as_matrix()
+    return quat_to_matrix(np.array([x, y, z, w]))
 
 
 class GoalPicker:

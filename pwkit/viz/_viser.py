@@ -19,9 +19,9 @@ Mode = Literal["gt", "pred", "error"]
 
 
 def _wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
-    from pwkit.data._transforms import matrix_to_quat_np
+    from pwkit.geometry import matrix_to_quat
 
-    q = matrix_to_quat_np(np.asarray(R, np.float64)[None])[0]  # xyzw
+    q = matrix_to_quat(np.asarray(R, np.float64))  # xyzw, qw >= 0
     return np.array([q[3], q[0], q[1], q[2]])
 
 
