@@ -26,7 +26,7 @@ def is_torch(x: Any) -> bool:
 
 def check_last(name: str, x: Any, *dims: int) -> None:
     """Raise :class:`~pwkit.errors.ShapeError` naming ``name`` unless ``x.shape`` ends in ``dims``."""
-    shape = tuple(x.shape)
+    shape = tuple(x.shape) if hasattr(x, "shape") else np.shape(x)
     if len(shape) < len(dims) or shape[len(shape) - len(dims) :] != dims:
         want = ", ".join(str(d) for d in dims)
         raise ShapeError(f"{name}: expected shape (..., {want}), got {shape}")
