@@ -63,10 +63,6 @@ def clip_starts(n_frames: int, config: ClipConfig = ClipConfig()) -> list[int]:
     return list(range(0, max(1, n_frames - config.frames_per_clip + 1), config.every))
 
 
-def _rot_angle(Ra: np.ndarray, Rb: np.ndarray) -> np.ndarray:
-    return rotation_angle(np.asarray(Ra) @ np.swapaxes(np.asarray(Rb), -1, -2))
-
-
 def slice_clips(
     T_world_ee: np.ndarray,
     finger_joint: np.ndarray,
@@ -98,7 +94,7 @@ def slice_clips(
         op = g[idx] < config.gripper_open_below
         change = bool(np.any(np.diff(op.astype(int)) != 0))
         path = float(np.linalg.norm(np.diff(P[:, :3, 3], axis=0), axis=1).sum())
-        rot = float(np.degrees(_rot_angle(P[1:, :3, :3], P[:-1, :3, :3]).sum()))
+        rot = float(np.degrees(rotation_angle(P[1:, :3, :3] @ np.swapaxes(P[:-1, :3, :3], -1, -2)).sum()))
         closed = float(np.mean(op)) < 0.5
         pt = config.closed_ee_pos_threshold if closed else config.ee_pos_threshold
         rt = config.closed_ee_rot_threshold_deg if closed else config.ee_rot_threshold_deg

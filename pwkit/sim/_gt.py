@@ -42,11 +42,6 @@ class GroundTruthTracks:
     frames: np.ndarray
 
 
-def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) depth (m) -> (H, W, 3) float64 camera-frame points (OpenCV)."""
-    return backproject_depth(np.asarray(depth, dtype=np.float64), np.asarray(K, dtype=np.float64))
-
-
 def depth_normals(P: np.ndarray, valid: np.ndarray, seg: np.ndarray) -> np.ndarray:
     """Per-pixel unit normals (H, W, 3) in the camera frame, facing the camera."""
     H, W, _ = P.shape
@@ -134,7 +129,7 @@ def compute_tracks(
     valid = (depth0 > 0) & (seg0 >= 0)
     if not include_robot:
         valid &= ~np.isin(seg0, rec.robot_bodies)
-    P = backproject(depth0, K)
+    P = backproject_depth(np.asarray(depth0, np.float64), np.asarray(K, np.float64))  # (H, W, 3) camera frame
     N_cam = depth_normals(P, depth0 > 0, seg0)
     v_idx, u_idx = np.nonzero(valid)
     T_wc0 = invert_transform(rec.T_cam_world[camera][t0])
