@@ -23,7 +23,14 @@ from pathlib import Path
 import numpy as np
 
 from pwkit.errors import ConfigError, FormatError, ShapeError
-from pwkit.geometry import invert_transform, project_points, quat_to_matrix, rotation_angle, so3_exp, unproject_pixels
+from pwkit.geometry import (
+    invert_transform,
+    project_points,
+    quat_to_matrix,
+    rotation_angle,
+    so3_exp,
+    unproject_pixels,
+)
 
 from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
 

@@ -25,7 +25,13 @@ applying transforms), ``_camera`` (projection, back-projection, look-at), ``_vox
 
 from __future__ import annotations
 
-from ._camera import backproject_depth, intrinsics_from_fov, look_at, project_points, unproject_pixels
+from ._camera import (
+    backproject_depth,
+    intrinsics_from_fov,
+    look_at,
+    project_points,
+    unproject_pixels,
+)
 from ._rotations import (
     NEAR_PI,
     axis_angle_to_matrix,

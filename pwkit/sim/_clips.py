@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 
 from pwkit.errors import ConfigError
-from pwkit.sim._gt import compute_tracks
 from pwkit.geometry import matrix_to_pose7
+from pwkit.sim._gt import compute_tracks
 from pwkit.sim._scene import as_rng
 
 CLIP_FRAMES = 11

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
+from pwkit.geometry import invert_transform, make_transform, matrix_to_pose7
 from pwkit.robot import FINGER_CLOSED, PANDA_HOME
 from pwkit.sim._backend import select_gl_backend
-from pwkit.geometry import invert_transform, make_transform, matrix_to_pose7
 from pwkit.sim._math import R_CV_MJ
 from pwkit.sim._scene import (
     SceneConfig,

@@ -21,8 +21,8 @@ from typing import Literal
 import numpy as np
 
 from pwkit.errors import AssetError, ConfigError
-from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
 from pwkit.geometry import look_at, quat_to_matrix, rotation_z
+from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
 from pwkit.sim._math import R_CV_MJ, matrix_to_quat_wxyz
 
 ObjectKind = Literal["box", "cylinder", "drawer"]

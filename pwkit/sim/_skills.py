@@ -17,8 +17,8 @@ from typing import Literal
 import numpy as np
 
 from pwkit.errors import ConfigError
-from pwkit.robot import FINGER_CLOSED
 from pwkit.geometry import axis_angle_to_matrix, make_transform, rotation_error
+from pwkit.robot import FINGER_CLOSED
 from pwkit.sim._scene import as_rng
 
 SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
