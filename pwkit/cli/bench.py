@@ -17,6 +17,7 @@ import json
 import os
 import time
 
+from pwkit.cli._options import check_number
 from pwkit.errors import ConfigError
 from pwkit.utils import atomic_write_json
 
@@ -177,7 +178,13 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "bench", None) != "plan":
         raise ConfigError("bench: expected a benchmark name; available: ['plan']")
+    for opt, value in (("--samples", args.samples), ("--iterations", args.iterations),
+                       ("--max-plans", args.max_plans), ("--execute-steps", args.execute_steps),
+                       ("--threads", args.threads), ("--workers", args.workers)):  # fmt: skip
+        check_number(value, opt, minimum=1)
     tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    if not tasks:
+        raise ConfigError(f"--tasks: expected at least one task name, got {args.tasks!r}")
     seeds = parse_seeds(args.seeds)
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,

@@ -95,3 +95,19 @@ def test_convert_never_overwrites_a_foreign_file(tmp_path, capsys):
     slim = tmp_path / "z.safetensors"
     assert cli.main(["convert", str(slim), str(slim)]) == 1
     assert "source" in _one_error_line(capsys.readouterr().err, "convert")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--samples", "0"], "--samples: expected a finite number >= 1"),
+    (["--iterations", "-2"], "--iterations: expected a finite number >= 1"),
+    (["--max-plans", "0"], "--max-plans: expected a finite number >= 1"),
+    (["--execute-steps", "0"], "--execute-steps: expected a finite number >= 1"),
+    (["--workers", "0"], "--workers: expected a finite number >= 1"),
+    (["--tasks", ","], "--tasks: expected at least one task name"),
+])
+def test_bench_plan_values_are_checked_before_anything_runs(args, message, tmp_path, capsys):
+    from pwkit.cli import main
+
+    assert main(["bench", "plan", "--model", "oracle", "--json", str(tmp_path / "b.json"), *args]) == 1
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "b.json").exists()
