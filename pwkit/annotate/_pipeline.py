@@ -609,6 +609,8 @@ def annotate_batch(
         except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
             rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
                   "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, cfg, output_format)}
+            # an earlier run's clips came from other options or code: never leave them beside "failed"
+            _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
             _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
             r = None
         report["episodes"][uuid] = rd

@@ -88,6 +88,25 @@ def test_rejected_rerun_leaves_no_stale_output(tmp_path, monkeypatch):
     assert not list(out.rglob("*.tmp"))
 
 
+def test_failed_rerun_leaves_no_stale_output(tmp_path, monkeypatch):
+    import pwkit.annotate._pipeline as pipeline
+
+    a = write_synthetic_episode(tmp_path / "eps", seed=1, T=22, moving=False)
+    out = tmp_path / "out"
+    uuid = load_episode(a).uuid
+    annotate_batch([a], out, config=FAST, progress=False)
+    assert (out / f"{uuid}.h5").exists()
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("depth stage crashed")
+
+    monkeypatch.setattr(pipeline, "annotate_episode", broken)
+    rep = annotate_batch([a], out, config=FAST, resume=False, progress=False)
+    e = rep["episodes"][uuid]
+    assert e["status"] == "failed" and "depth stage crashed" in e["error"]
+    assert not (out / f"{uuid}.h5").exists()
+
+
 def test_cli_annotate_rejects_bad_values(tmp_path, capsys):
     from pwkit.cli import main
 
