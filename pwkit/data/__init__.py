@@ -2,7 +2,8 @@
 
 Conventions: a "raw sample" is the flat dict of one clip exactly as stored in a released shard
 (``__key__``, ``camera_{i}_scene_flows`` (T, N, 3) float16, ..., ``gripper_pose`` (T, 7) wrist
-pose), key names in `pwkit.data._keys`. World = robot base, metres; extrinsics world-to-camera.
+pose), key names in `pwkit.data._keys`; the
+feature layouts, horizons and feature maths shared with the model in `pwkit.data._contract`. World = robot base, metres; extrinsics world-to-camera.
 Heavy parts (torch) load on first use.
 """
 
@@ -11,6 +12,17 @@ from __future__ import annotations
 from pwkit._lazy import lazy_getattr
 
 from . import _keys as keys
+from ._contract import CONTEXT_HORIZON as CONTEXT_HORIZON
+from ._contract import FEATURE_DIMS as FEATURE_DIMS
+from ._contract import NUM_STEPS as NUM_STEPS
+from ._contract import PRED_HORIZON as PRED_HORIZON
+from ._contract import FeatureLayout as FeatureLayout
+from ._contract import feature_layout as feature_layout
+from ._contract import flow_derivatives as flow_derivatives
+from ._contract import num_grippers_for as num_grippers_for
+from ._contract import robot_distances as robot_distances
+from ._contract import robot_features as robot_features
+from ._contract import scene_features as scene_features
 from ._integrity import IntegrityReport as IntegrityReport
 from ._integrity import check_integrity as check_integrity
 from ._io_h5 import clip_keys_h5 as clip_keys_h5
@@ -53,6 +65,17 @@ __getattr__ = lazy_getattr(__name__, _LAZY)
 
 
 __all__ = [
+    "CONTEXT_HORIZON",
+    "FEATURE_DIMS",
+    "FeatureLayout",
+    "NUM_STEPS",
+    "PRED_HORIZON",
+    "feature_layout",
+    "flow_derivatives",
+    "num_grippers_for",
+    "robot_distances",
+    "robot_features",
+    "scene_features",
     "IntegrityReport",
     "check_integrity",
     "clip_keys_h5",

@@ -24,6 +24,7 @@ import numpy as np
 from pwkit.errors import ConfigError, FormatError, ShapeError
 from pwkit.robot import DROID_T_LINK8_TCP
 
+from . import _contract as C
 from . import _keys as K
 from . import _transforms as X
 
@@ -38,7 +39,7 @@ BEHAVIOR_GRIPPER_TRANSFORM = np.array(
 SOFT_SELECTOR_TAU = 0.005
 SOFT_SELECTOR_TEMP_SCALE = 5.0
 MAX_RELATIVE_MOVEMENT = 0.5
-CONTEXT_HORIZON = 1
+CONTEXT_HORIZON = C.CONTEXT_HORIZON
 DOMAINS = ("droid", "behavior")
 
 
@@ -428,22 +429,14 @@ def prepare_sample(
 
     # --- features ---
     rf, rnrm = ws["robot_flows"], ws["robot_normals"]
-    Nr = rf.shape[1]
-    vel, acc = X.flow_derivatives(rf)
     if bimanual:
         g = np.concatenate([ws["right_gripper_open"], ws["left_gripper_open"]], axis=-1).astype(np.float32)  # (T, 2)
     else:
         g = ws["right_gripper_open"].astype(np.float32)  # (T, 1)
-    magenta = np.tile(np.array([1.0, 0.0, 1.0], np.float32), (T, Nr, 1))
-    ws[K.ROBOT_FEATURES] = np.concatenate(
-        [rf, magenta, rnrm, np.repeat(g[:, None, :], Nr, axis=1), vel, acc], axis=-1
-    ).astype(np.float32)
+    ws[K.ROBOT_FEATURES] = C.robot_features(rf, rnrm, g).astype(np.float32)
     p0 = ws[K.SCENE_FLOWS][0]
-    dists = np.stack([X.nearest_distances(p0, rf[t]) for t in range(T)], axis=0).astype(np.float32)  # (T, Ns)
-    g_flat = np.repeat(g.reshape(1, 1, -1), Ns, axis=1)  # (1, Ns, T*G): t-major, side-minor
-    ws[K.SCENE_FEATURES] = np.concatenate(
-        [ws[K.SCENE_FLOWS][0:1], ws[K.SCENE_COLORS][0:1], ws[K.SCENE_NORMALS][0:1], g_flat, dists.T[None]], axis=-1
-    ).astype(np.float32)
+    dists = C.robot_distances(p0, rf)  # (Ns, T)
+    ws[K.SCENE_FEATURES] = C.scene_features(p0, ws[K.SCENE_COLORS][0], ws[K.SCENE_NORMALS][0], g, dists).astype(np.float32)
 
     # --- helper targets ---
     gt = ws[K.GT_SCENE_FLOWS]

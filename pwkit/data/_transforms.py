@@ -311,28 +311,6 @@ def chromatic_jitter(colors: np.ndarray, rng: np.random.Generator, *, p: float =
     return np.clip(colors + noise, 0, 255).astype(colors.dtype)
 
 
-def flow_derivatives(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Velocity and acceleration of (T, N, 3) positions: forward difference at t = 0, central
-    ``(x[t+1] - x[t-1]) / 2`` inside, backward at the end; the same scheme on the velocity."""
-    def d(a: np.ndarray) -> np.ndarray:
-        out = np.zeros_like(a)
-        T = a.shape[0]
-        if T >= 2:
-            out[0] = a[1] - a[0]
-            if T >= 3:
-                out[1:-1] = (a[2:] - a[:-2]) / np.asarray(2.0, a.dtype)
-                out[-1] = a[-1] - a[-2]
-        return out
-
-    v = d(x)
-    a = d(v) if x.shape[0] >= 3 else np.zeros_like(x)
-    if x.shape[0] == 3:  # the official scheme has no interior acceleration for T = 3
-        a[1] = 0
-        a[2] = 0
-        a[0] = v[1] - v[0]
-    return v, a
-
-
 def nearest_distances(points: np.ndarray, robot: np.ndarray) -> np.ndarray:
     """(Ns,) distance from each point to the nearest of ``robot`` (Nr, 3); exact (KD-tree)."""
     from scipy.spatial import cKDTree

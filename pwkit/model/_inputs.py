@@ -3,7 +3,8 @@
 Conventions: world = robot base, metres; cameras are dicts ``rgb (H, W, 3) uint8``, ``depth (H, W)``
 float metres (0 = invalid), ``intrinsic (3, 3)``, ``extrinsic (4, 4)`` world -> camera (OpenCV).
 The model works in a centred frame: ``centred = world - centre``; extrinsics are updated to match
-(``t' = t + R @ centre``). Feature layouts are the release's DROID layouts (scene 31, robot 16).
+(``t' = t + R @ centre``). Feature layouts and maths are the data-model contract of `pwkit.data` (scene 31 / 42, robot
+16 / 17 columns), shared with the data pipeline.
 """
 
 from __future__ import annotations
@@ -15,6 +16,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from pwkit.data import flow_derivatives, robot_distances  # flow_derivatives re-exported (model API)
+from pwkit.data import robot_features as _contract_robot_features
+from pwkit.data import scene_features as _contract_scene_features
 from pwkit.errors import ShapeError
 from pwkit.geometry import backproject_depth, voxel_first  # voxel_first re-exported (model API)
 
@@ -106,22 +110,6 @@ def scene_from_cameras(cameras: Sequence[Mapping[str, Any]], *, grid_size: float
     return SceneSet(p[keep], c[keep], n[keep], cams)
 
 
-def flow_derivatives(x: torch.Tensor, dim: int = -3) -> tuple[torch.Tensor, torch.Tensor]:
-    """Velocity and acceleration along ``dim`` (forward / central / backward differences)."""
-
-    def d(y):
-        y = y.movedim(dim, 0)
-        out = torch.empty_like(y)
-        out[0] = y[1] - y[0]
-        out[-1] = y[-1] - y[-2]
-        if y.shape[0] > 2:
-            out[1:-1] = (y[2:] - y[:-2]) / 2
-        return out.movedim(0, dim)
-
-    v = d(x)
-    return v, d(v)
-
-
 def _grippers(gripper_open: torch.Tensor, num_grippers: int) -> torch.Tensor:
     """(B, T) or (B, T, G) open flags -> (B, T, num_grippers) float; missing (left) grippers = 0."""
     g = gripper_open.float()
@@ -136,13 +124,10 @@ def robot_features(points: torch.Tensor, normals: torch.Tensor, gripper_open: to
                    *, num_grippers: int = 1) -> torch.Tensor:
     """(B, T, Nr, 3) points / normals (centred frame), (B, T[, G]) open flags -> (B, T, Nr, 15 + G).
 
-    Layout: xyz, (1, 0, 1), normal, gripper open (right[, left]), velocity, acceleration.
+    Layout: xyz, (1, 0, 1), normal, gripper open (right[, left]), velocity, acceleration
+    (`pwkit.data.robot_features`, shared with the data pipeline).
     """
-    b, t, nr, _ = points.shape
-    vel, acc = flow_derivatives(points, dim=1)
-    magenta = points.new_tensor([1.0, 0.0, 1.0]).expand(b, t, nr, 3)
-    g = _grippers(gripper_open, num_grippers).to(points.dtype)[:, :, None, :].expand(b, t, nr, num_grippers)
-    return torch.cat([points, magenta, normals, g, vel, acc], -1)
+    return _contract_robot_features(points, normals, _grippers(gripper_open, num_grippers))
 
 
 def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.Tensor,
@@ -152,19 +137,10 @@ def scene_features(points0: torch.Tensor, colors: torch.Tensor, normals: torch.T
     (B, T[, G]) open flags -> (B, 1, Ns, 9 + (G + 1) T) scene features.
 
     Layout: xyz, rgb in [0, 1], normal, gripper open per step (t-major, right then left),
-    distance to the nearest robot point of each step."""
-    b, ns, _ = points0.shape
-    t = robot_points.shape[1]
-    dist = points0.new_empty(b, ns, t)
-    for k in range(t):  # one step at a time bounds the (B, Ns, Nr) distance buffer
-        d = torch.cdist(points0, robot_points[:, k])
-        if robot_exists is not None:
-            d = d.masked_fill(~robot_exists[:, k].unsqueeze(1), float("inf"))
-        dist[:, :, k] = d.min(-1).values
-    g = _grippers(gripper_open, num_grippers).to(points0.dtype).reshape(b, 1, t * num_grippers).expand(
-        b, ns, t * num_grippers)
-    feat = torch.cat([points0, colors.expand(b, ns, 3), normals.expand(b, ns, 3), g, dist], -1)
-    return feat.unsqueeze(1)
+    distance to the nearest robot point of each step (`pwkit.data.scene_features`, shared with
+    the data pipeline)."""
+    dist = robot_distances(points0, robot_points, robot_exists)
+    return _contract_scene_features(points0, colors, normals, _grippers(gripper_open, num_grippers), dist)
 
 
 __all__ = ["SceneSet", "backproject", "flow_derivatives", "robot_features", "scene_features",

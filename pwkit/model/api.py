@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from pwkit.data import FeatureLayout
 from pwkit.errors import ConfigError, ShapeError
 from pwkit.geometry import voxel_first
 from pwkit.model._inputs import (
@@ -77,8 +78,8 @@ class WorldModel:
         self.max_scene_points = int(self.contract.get("model_contract", {}).get("max_scene_points", 12000))
         #: grippers in the feature layouts: 1 (DROID, robot 16 / scene 31) or 2 (droid+behavior
         #: models, 17 / 42; a single-arm robot's left gripper reads as closed = 0)
-        self.num_grippers = int(model.config["robot_features_dim"]) - 15
-        if self.num_grippers not in (1, 2) or int(model.config["scene_features_dim"]) != 9 + 11 * (self.num_grippers + 1):
+        self.num_grippers = int(model.config["robot_features_dim"]) - FeatureLayout(0).robot_dim
+        if self.num_grippers not in (1, 2) or int(model.config["scene_features_dim"]) != FeatureLayout(self.num_grippers).scene_dim:
             raise ConfigError(f"unsupported feature layout: robot {model.config['robot_features_dim']}, "
                               f"scene {model.config['scene_features_dim']} (expected 16/31 or 17/42)")
 

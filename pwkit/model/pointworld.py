@@ -23,23 +23,16 @@ from typing import Any
 import torch
 from torch import nn
 
+from pwkit.data import CONTEXT_HORIZON, FEATURE_DIMS, NUM_STEPS, PRED_HORIZON  # re-exported
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.model.featurizer import SceneFeatureEncoder
 from pwkit.model.ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
 
-CONTEXT_HORIZON = 1
-PRED_HORIZON = 10
-NUM_STEPS = CONTEXT_HORIZON + PRED_HORIZON
 VAR_FLOOR = 1e-6
 VAR_CEILING = 1e2
 SIM_VAR_CONST = 1e-3
 SIM_DOMAIN_KEYWORDS = ("behavior",)
 
-#: (scene_features_dim, robot_features_dim) of the released domain sets.
-FEATURE_DIMS: dict[tuple[str, ...], tuple[int, int]] = {
-    ("droid",): (31, 16),
-    ("droid", "behavior"): (42, 17),
-}
 
 
 def posemb_sincos(pos: torch.Tensor, dim: int, min_period: float = 4e-3, max_period: float = 4.0) -> torch.Tensor:
