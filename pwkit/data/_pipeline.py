@@ -6,7 +6,8 @@ float32, masks as bool, images uint8), before collation. Coordinates are metres 
 world frame: ``world = coords - __shift_amount__`` (eval). Eval preprocessing is deterministic per
 ``(seed, __key__)``; train preprocessing draws from a generator seeded by ``(seed, __key__)``.
 
-Order of the steps (eval): decode, robot points, camera sampling, centre shift, +-3 m bounds,
+Order of the steps (eval; each a `_stage_*` function, called in turn by `prepare_sample`; every
+random draw goes through one `SampleRandom`): decode, robot points, camera sampling, centre shift, +-3 m bounds,
 1.5 cm voxel grid (first point per voxel), 12000-point cap, centre shift, colours / 255, GT copy,
 context mask, features, helper targets. Train adds: random voxel pick, sphere crop, random cap,
 yaw, scale, x/y reflection, centre shift, chromatic auto-contrast / translation / jitter.
@@ -189,6 +190,73 @@ def robot_points_from_embodiment(sample: dict, *, n: int, seed: int | None) -> t
     return np.asarray(pts[0], np.float32), np.asarray(nrm[0], np.float32)
 
 
+# ----------------------------------------------------------------------------- randomness
+class _RandomStateLike:
+    """RandomState-like ``randint`` / ``choice`` over a numpy Generator (train draws)."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def randint(self, lo, hi):
+        return int(self.rng.integers(lo, hi))
+
+    def choice(self, a, size, replace=False):
+        return self.rng.choice(a, size=size, replace=replace)
+
+
+class SampleRandom:
+    """Every random draw of one `prepare_sample` call, behind one object (one method per draw).
+
+    Eval (``train=False``): the release's deterministic draws, each from its own source keyed by
+    ``(seed, __key__, tag)`` — ``RandomState(md5(str(seed) + key + "cam"))`` for the cameras,
+    ``... + "scene"`` for the point cap, the low bit of ``md5(str(seed) + key)`` for the BEHAVIOR
+    gripper order and ``seed`` itself for the robot surface samples — so eval outputs do not
+    depend on which draws came before. ``generator`` is None: eval has no augmentation.
+
+    Train (``train=True``): one Generator seeded by ``(seed, md5(key))``; every method and
+    every augmentation stage draws from it, in the pipeline's fixed stage order.
+    """
+
+    def __init__(self, seed: int, key: str, *, train: bool):
+        self.seed, self.key, self.train = int(seed), str(key), bool(train)
+        self.generator: np.random.Generator | None = (
+            np.random.default_rng([self.seed & 0xFFFFFFFF, X.stable_seed(self.key)]) if train else None
+        )
+
+    @classmethod
+    def from_generator(cls, rng: np.random.Generator, *, seed: int = 0, key: str = "") -> SampleRandom:
+        """Train-style draws from an existing generator."""
+        self = cls(seed, key, train=False)
+        self.train, self.generator = True, rng
+        return self
+
+    def _state(self, *tag: str):
+        if self.generator is not None:
+            return _RandomStateLike(self.generator)
+        return np.random.RandomState(X.stable_seed(self.seed, self.key, *tag))
+
+    def left_gripper_first(self) -> bool:
+        """BEHAVIOR: check the left gripper first (a coin flip)."""
+        if self.generator is not None:
+            return bool(self.generator.random() < 0.5)
+        return (X.stable_seed(self.seed, self.key) & 1) == 0
+
+    def surface_seed(self) -> int:
+        """Seed of the robot surface samples."""
+        if self.generator is not None:
+            return int(self.generator.integers(2**31))
+        return self.seed
+
+    def cameras(self):
+        """RandomState-like source (``randint``, ``choice``) of the camera selection."""
+        return self._state("cam")
+
+    def scene_cap(self):
+        """RandomState-like source (``choice``) of the scene point cap."""
+        return self._state("scene")
+
+
+# ----------------------------------------------------------------------------- BEHAVIOR grippers
 def behavior_gripper_filter(sample: dict, *, seed: int, rng: np.random.Generator | None) -> str:
     """Which BEHAVIOR grippers to keep: ``"both"``, ``"left"`` or ``"right"`` (the official rule).
 
@@ -197,6 +265,12 @@ def behavior_gripper_filter(sample: dict, *, seed: int, rng: np.random.Generator
     ``md5(str(seed) + key)`` in eval (``rng is None``) or from ``rng`` in train. Without clip
     attributes both are kept.
     """
+    key = str(sample.get(K.KEY, ""))
+    rnd = SampleRandom(seed, key, train=False) if rng is None else SampleRandom.from_generator(rng, seed=seed, key=key)
+    return _gripper_filter(sample, rnd)
+
+
+def _gripper_filter(sample: dict, rnd: SampleRandom) -> str:
     attrs = sample.get(K.CLIP_ATTRIBUTES)
     if not isinstance(attrs, dict):
         return "both"
@@ -205,16 +279,26 @@ def behavior_gripper_filter(sample: dict, *, seed: int, rng: np.random.Generator
         right = (not attrs["has_right_gripper_finger_collision"]) and attrs["right_min_distance_to_all_objects"] > 0.2
     except KeyError:
         return "both"
-    if rng is None:
-        left_first = (X.stable_seed(int(seed), str(sample.get(K.KEY, ""))) & 1) == 0
-    else:
-        left_first = bool(rng.random() < 0.5)
+    left_first = rnd.left_gripper_first()
     for side, skip in ((("left", left), ("right", right)) if left_first else (("right", right), ("left", left))):
         if skip:
             return "right" if side == "left" else "left"
     return "both"
 
 
+def _stage_grippers(s: dict, rnd: SampleRandom) -> str:
+    """BEHAVIOR: pick the grippers to keep and delete the other one's keys (in place)."""
+    if s[K.DOMAIN] != "behavior":
+        return "both"
+    kept = _gripper_filter(s, rnd)
+    if kept != "both":
+        dropped = "right" if kept == "left" else "left"
+        for k in [k for k in s if k.startswith(f"{dropped}_gripper")]:
+            del s[k]
+    return kept
+
+
+# ----------------------------------------------------------------------------- robot points
 def _call_surface(fn, raw: dict, gripper_filter: str):
     import inspect
 
@@ -227,6 +311,24 @@ def _call_surface(fn, raw: dict, gripper_filter: str):
     return fn(raw)
 
 
+def _stage_robot_points(raw: dict, s: dict, robot_surface, gripper_filter: str, cfg: PipelineConfig,
+                        rnd: SampleRandom) -> tuple[np.ndarray, np.ndarray]:
+    """(T, Nr, 3) robot points and normals, world frame: given, from a callable, or sampled on
+    the Franka + Robotiq embodiment (DROID)."""
+    if callable(robot_surface):
+        robot_surface = _call_surface(robot_surface, raw, gripper_filter)
+    if robot_surface is not None:
+        rp, rn = (np.array(a, dtype=np.float32, copy=True) for a in robot_surface)
+        if rp.ndim != 3 or rp.shape[-1] != 3 or rp.shape != rn.shape:
+            raise ShapeError(
+                f"robot_surface: expected (points, normals) each (T, Nr, 3), got {rp.shape} and {rn.shape}"
+            )
+        return rp, rn
+    if s[K.DOMAIN] == "droid":
+        return robot_points_from_embodiment(s, n=cfg.max_robot_points, seed=rnd.surface_seed())
+    raise ConfigError("behavior samples need robot_surface=(points, normals): pwkit has no R1Pro embodiment yet")
+
+
 # ----------------------------------------------------------------------------- cameras
 def select_cameras(sample: dict, *, lo: int, hi: int, rs) -> list[str]:
     """Pick between ``lo`` and ``hi`` cameras of the sample (``rs.randint`` then ``rs.choice``
@@ -235,7 +337,7 @@ def select_cameras(sample: dict, *, lo: int, hi: int, rs) -> list[str]:
         k[: -len("_" + K.SCENE_FLOWS)] for k in sample if k.endswith("_" + K.SCENE_FLOWS) and k.startswith(K.CAMERA_PREFIX)
     )
     if not names:
-        raise FormatError(f"sample {sample.get(K.KEY)!r}: no camera_*_scene_flows keys")
+        raise FormatError(f"sample {sample.get(K.KEY)!r}: no {K.CAMERA_PREFIX}*_{K.SCENE_FLOWS} keys")
     n = len(names)
     lo = min(max(int(lo), 1), n)
     hi = max(min(max(int(hi), 1), n), lo)
@@ -243,17 +345,194 @@ def select_cameras(sample: dict, *, lo: int, hi: int, rs) -> list[str]:
     return [str(c) for c in rs.choice(names, size=k, replace=False)]
 
 
-class _GenRS:
-    """RandomState-like ``randint`` / ``choice`` / ``rand`` over a numpy Generator."""
+_IDENTITY_POSE7 = np.array([0, 0, 0, 0, 0, 0, 1], np.float32)
 
-    def __init__(self, rng: np.random.Generator):
-        self.rng = rng
 
-    def randint(self, lo, hi):
-        return int(self.rng.integers(lo, hi))
+def _stage_merge(s: dict, cams: list[str], rp: np.ndarray, rn: np.ndarray) -> dict:
+    """The working dict: the selected cameras' scene arrays concatenated along points, robot
+    points, ``cam{i}_*`` image payloads, canonical right / left gripper keys, joints."""
+    key, dom = str(s.get(K.KEY, "")), s[K.DOMAIN]
+    ws: dict[str, Any] = {K.KEY: key}
+    for mod in K.DROID_SCENE_KEYS:
+        ws[mod] = np.concatenate([s[f"{c}_{mod}"] for c in cams], axis=1)
+    T = ws[K.SCENE_FLOWS].shape[0]
+    if rp.shape[0] != T:
+        raise ShapeError(f"robot_surface: T = {rp.shape[0]}, the clip has T = {T}")
+    ws[K.ROBOT_FLOWS], ws[K.ROBOT_NORMALS] = rp, rn
+    for i, c in enumerate(cams):
+        for mod in K.IMAGE_KEYS:
+            k = f"{c}_{mod}"
+            if k not in s:
+                raise FormatError(f"sample {key!r}: missing key {k!r}")
+            ws[K.model_camera_key(i, mod)] = np.array(s[k], copy=True)
+    if dom == "droid":  # the single DROID gripper is the right one
+        ws[K.RIGHT_GRIPPER_POSE] = s[K.GRIPPER_POSE].astype(np.float32).reshape(T, 7)
+        ws[K.RIGHT_GRIPPER_OPEN] = np.asarray(s[K.GRIPPER_OPEN]).reshape(T, 1)
+        ws[K.LEFT_GRIPPER_POSE] = np.tile(_IDENTITY_POSE7, (T, 1))
+        ws[K.LEFT_GRIPPER_OPEN] = np.zeros((T, 1), np.float32)
+    else:
+        for pk, ok in ((K.RIGHT_GRIPPER_POSE, K.RIGHT_GRIPPER_OPEN), (K.LEFT_GRIPPER_POSE, K.LEFT_GRIPPER_OPEN)):
+            ws[pk] = s[pk].astype(np.float32).reshape(T, 7) if pk in s else np.tile(_IDENTITY_POSE7, (T, 1))
+            ws[ok] = np.asarray(s[ok]).reshape(T, 1) if ok in s else np.zeros((T, 1), np.float32)
+        for k in (K.JOINT_NAMES, K.BASE_POSE):
+            if k in s:
+                ws[k] = s[k]
+    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
+        if k in s:
+            ws[k] = np.asarray(s[k])
+    return ws
 
-    def choice(self, a, size, replace=False):
-        return self.rng.choice(a, size=size, replace=replace)
+
+# ----------------------------------------------------------------------------- geometry stages
+def _stage_center_and_bound(ws: dict, cfg: PipelineConfig, rec: dict) -> None:
+    """First centre shift, then drop scene points outside the +-bound box at any step."""
+    rec["shift_1"] = X.center_shift(ws).copy()
+    rec["n_before_bounds"] = int(ws[K.SCENE_FLOWS].shape[1])
+    rec["n_after_bounds"] = X.filter_within_bounds(ws, cfg.bound)
+
+
+def _stage_voxelize(ws: dict, cfg: PipelineConfig, rnd: SampleRandom, voxel_indices, rec: dict) -> None:
+    """One point per 1.5 cm voxel (scene and robot): the official first point in eval (or a
+    replayed selection), a random one in train."""
+    if rnd.generator is None:
+        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=None, indices=voxel_indices, ties=cfg.voxel_ties)
+    else:
+        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=rnd.generator)
+    rec["grid_sample_scene_indices"] = idx_s
+    rec["grid_sample_robot_indices"] = idx_r
+
+
+def _stage_crop_and_cap(ws: dict, cfg: PipelineConfig, rnd: SampleRandom, rec: dict) -> None:
+    """Train: random sphere crop. Both: cap the scene at ``max_scene_points``."""
+    if rnd.generator is not None:
+        X.sphere_crop(
+            ws, rnd.generator, prob=cfg.sphere_crop_prob, min_radius=cfg.sphere_crop_radius[0],
+            max_radius=cfg.sphere_crop_radius[1], buffer=cfg.sphere_crop_buffer,
+            num_candidates=cfg.sphere_crop_candidates, max_num_spheres=cfg.sphere_crop_max_spheres,
+            max_scene_points=cfg.max_scene_points,
+        )  # fmt: skip
+    rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=rnd.scene_cap())
+
+
+def _stage_augment_geometry(ws: dict, cfg: PipelineConfig, rnd: SampleRandom) -> None:
+    """Train: random yaw, scale and x / y reflection (when ``cfg.augment_geometry``)."""
+    rng = rnd.generator
+    if rng is None or not cfg.augment_geometry:
+        return
+    X.rotate_z(ws, float(rng.uniform(-np.pi, np.pi)))
+    X.scale(ws, float(rng.uniform(*cfg.scale_range)))
+    if rng.random() <= cfg.flip_prob:
+        X.reflect(ws, int(rng.integers(0, 2)))
+
+
+def _stage_colors(ws: dict, cfg: PipelineConfig, rnd: SampleRandom) -> None:
+    """Train: chromatic auto-contrast, translation and jitter. Both: colours / 255, float32."""
+    colors = ws[K.SCENE_COLORS]
+    rng = rnd.generator
+    if rng is not None:
+        colors = colors.astype(np.float32)
+        colors = X.chromatic_auto_contrast(colors, rng, p=cfg.auto_contrast_prob, blend=cfg.auto_contrast_blend)
+        colors = X.chromatic_translation(colors, rng, p=cfg.color_translation_prob, ratio=cfg.color_translation_ratio)
+        colors = X.chromatic_jitter(colors, rng, p=cfg.color_jitter_prob, std=cfg.color_jitter_std)
+    ws[K.SCENE_COLORS] = colors.astype(np.float32) / np.float32(255.0)
+
+
+# ----------------------------------------------------------------------------- targets and features
+def _stage_gt_and_context(ws: dict) -> None:
+    """Copy the scene flows to the GT, add the context mask, and fill every step after the
+    context with the context step's flows, colours and normals (what the model may see)."""
+    flows = ws[K.SCENE_FLOWS]
+    T, Ns = flows.shape[:2]
+    ws[K.GT_SCENE_FLOWS] = flows.copy()
+    ctx = np.zeros((T, Ns, 1), np.float32)
+    ctx[:CONTEXT_HORIZON] = 1
+    ws[K.SCENE_CONTEXT_MASK] = ctx
+    for k in (K.SCENE_FLOWS, K.SCENE_COLORS, K.SCENE_NORMALS):
+        v = ws[k]
+        v[CONTEXT_HORIZON:] = v[CONTEXT_HORIZON - 1 : CONTEXT_HORIZON]
+
+
+def _stage_features(ws: dict, *, bimanual: bool) -> None:
+    """Robot (T, Nr, 15 + G) and scene (1, Ns, 9 + (G + 1) T) features (`pwkit.data._contract`)."""
+    rf, rnrm = ws[K.ROBOT_FLOWS], ws[K.ROBOT_NORMALS]
+    opens = [ws[K.RIGHT_GRIPPER_OPEN], ws[K.LEFT_GRIPPER_OPEN]] if bimanual else [ws[K.RIGHT_GRIPPER_OPEN]]
+    g = np.concatenate(opens, axis=-1).astype(np.float32)  # (T, G)
+    ws[K.ROBOT_FEATURES] = C.robot_features(rf, rnrm, g).astype(np.float32)
+    p0 = ws[K.SCENE_FLOWS][0]
+    dists = C.robot_distances(p0, rf)  # (Ns, T)
+    ws[K.SCENE_FEATURES] = C.scene_features(p0, ws[K.SCENE_COLORS][0], ws[K.SCENE_NORMALS][0], g, dists).astype(np.float32)
+
+
+def _stage_targets(ws: dict) -> dict:
+    """Loss helpers from the GT: per-step deltas and their norms, displacement from t = 0
+    (clipped), soft moved selector, moved / static / supervised masks."""
+    gt = ws[K.GT_SCENE_FLOWS]
+    delta = np.concatenate([np.zeros_like(gt[:1]), gt[1:] - gt[:-1]], axis=0)
+    rel = gt - gt[0:1]
+    dn = np.linalg.norm(delta, axis=-1)
+    kk = SOFT_SELECTOR_TEMP_SCALE / SOFT_SELECTOR_TAU
+    sel = 1.0 / (1.0 + np.exp(-kk * (dn - SOFT_SELECTOR_TAU)))
+    if ws[K.DOMAIN] == "droid":
+        sup = ws[K.SCENE_VISIBILITY].astype(bool) & ws[K.SCENE_DEPTH_VALID_MASK].astype(bool)
+    else:
+        sup = np.ones(gt.shape[:2], bool)
+    return {
+        K.GT_SCENE_FLOWS_DELTA: delta,
+        K.GT_SCENE_FLOWS_DELTA_NORM: dn,
+        K.GT_SCENE_FLOWS_RELATIVE: np.clip(rel, -MAX_RELATIVE_MOVEMENT, MAX_RELATIVE_MOVEMENT),
+        K.SCENE_SELECTOR_GT: sel,
+        K.SCENE_MOVED_MASK: sel > 0.5,
+        K.SCENE_STATIC_MASK: ~(sel > 0.5),
+        K.SCENE_SUPERVISED_MASK: sup,
+    }
+
+
+def _stage_outputs(ws: dict, targets: dict, *, num_cameras: int, bimanual: bool, train: bool) -> dict:
+    """The model-input fields, in the official order."""
+    out: dict[str, Any] = {
+        K.SCENE_FLOWS_IN: ws[K.SCENE_FLOWS],
+        K.SCENE_FEATURES: ws[K.SCENE_FEATURES],
+        K.SCENE_VISIBILITY: ws[K.SCENE_VISIBILITY].astype(bool),
+        K.SCENE_DEPTH_VALID_MASK: ws[K.SCENE_DEPTH_VALID_MASK].astype(bool),
+        K.ROBOT_FLOWS: ws[K.ROBOT_FLOWS],
+        K.ROBOT_FEATURES: ws[K.ROBOT_FEATURES],
+    }
+    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
+        if k in ws:
+            out[k] = ws[k]
+    for k in (K.GT_SCENE_FLOWS, K.SCENE_CONTEXT_MASK, K.KEY, K.DOMAIN, K.OUT_OF_BOUNDS, K.SCENE_EXCEEDS_MAX,
+              K.RIGHT_GRIPPER_POSE, K.RIGHT_GRIPPER_OPEN):
+        out[k] = ws[k]
+    if bimanual:
+        out[K.LEFT_GRIPPER_POSE] = ws[K.LEFT_GRIPPER_POSE]
+        out[K.LEFT_GRIPPER_OPEN] = ws[K.LEFT_GRIPPER_OPEN]
+        for k in (K.JOINT_NAMES, K.BASE_POSE):
+            if k in ws:
+                out[k] = ws[k]
+    if not train:
+        out[K.SHIFT_AMOUNT] = ws[K.SHIFT_AMOUNT]
+    for i in range(num_cameras):
+        for mod in K.IMAGE_KEYS:
+            mk = K.model_camera_key(i, mod)
+            out[mk] = ws[mk]
+    out.update(targets)
+    return out
+
+
+def _stage_tensors(out: dict) -> dict:
+    """numpy arrays -> torch tensors (floats as float32); other values unchanged."""
+    import torch
+
+    res: dict[str, Any] = {}
+    for k, v in out.items():
+        if isinstance(v, np.ndarray):
+            t = torch.from_numpy(np.ascontiguousarray(v))
+            if v.dtype in (np.float64, np.float32, np.float16):
+                t = t.float()
+            res[k] = t
+        else:
+            res[k] = v
+    return res
 
 
 # ----------------------------------------------------------------------------- main entry
@@ -275,7 +554,8 @@ def prepare_sample(
         raw: a raw sample (the flat dict of arrays as stored in a shard, e.g. from
             `pwkit.data.iter_wds_samples`); not modified.
         train: the training pipeline (random augmentation) instead of the deterministic eval one.
-        seed: the pipeline seed (the official ``args.seed + rank``); eval draws use
+        seed: the pipeline seed (the official ``args.seed + rank``); every draw comes from one
+            `SampleRandom` made from ``(seed, __key__)``: eval draws use
             ``RandomState(md5(str(seed) + key + tag))``, train draws a Generator seeded by
             ``(seed, md5(key))`` — vary ``seed`` per epoch for new augmentations.
         domains: the model's domains; when ``"behavior"`` is among them the bimanual layouts
@@ -298,206 +578,32 @@ def prepare_sample(
     Raises:
         FormatError / ShapeError: malformed sample. ConfigError: bad domain or options.
     """
-    import torch
-
     cfg = config or PipelineConfig()
     domains = list(domains)
     for d in domains:
         if d not in DOMAINS:
             raise ConfigError(f"domains: {d!r} unknown; choose from {list(DOMAINS)}")
-    bimanual = "behavior" in domains
-    key = str(raw.get(K.KEY, ""))
-    s = decode_sample(raw, domain=domain)
-    dom = s[K.DOMAIN]
+    bimanual = C.num_grippers_for(domains) == 2
+    rnd = SampleRandom(seed, str(raw.get(K.KEY, "")), train=train)
     rec: dict[str, Any] = {}
 
-    if train:
-        rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, X.stable_seed(key)])
-        rs_cam: Any = _GenRS(rng)
-    else:
-        rng = None
-        rs_cam = np.random.RandomState(X.stable_seed(int(seed), key, "cam"))
-
-    gripper_filter = "both"
-    if dom == "behavior":
-        gripper_filter = behavior_gripper_filter(s, seed=seed, rng=rng)
-        for k in [k for k in s if k.startswith(f"{'right' if gripper_filter == 'left' else 'left'}_gripper")]:
-            if gripper_filter != "both":
-                del s[k]
-    rec["gripper_filter"] = gripper_filter
-
-    # --- robot points (world frame) ---
-    if callable(robot_surface):
-        robot_surface = _call_surface(robot_surface, raw, gripper_filter)
-    if robot_surface is not None:
-        rp, rn = (np.array(a, dtype=np.float32, copy=True) for a in robot_surface)
-        if rp.ndim != 3 or rp.shape[-1] != 3 or rp.shape != rn.shape:
-            raise ShapeError(
-                f"robot_surface: expected (points, normals) each (T, Nr, 3), got {rp.shape} and {rn.shape}"
-            )
-    elif dom == "droid":
-        rp, rn = robot_points_from_embodiment(
-            s, n=cfg.max_robot_points, seed=(int(rng.integers(2**31)) if train else int(seed))
-        )
-    else:
-        raise ConfigError(
-            "behavior samples need robot_surface=(points, normals): pwkit has no R1Pro embodiment yet"
-        )
-
-    # --- camera sampling and merge ---
+    s = decode_sample(raw, domain=domain)
+    rec["gripper_filter"] = gripper_filter = _stage_grippers(s, rnd)
+    rp, rn = _stage_robot_points(raw, s, robot_surface, gripper_filter, cfg, rnd)
     lo, hi = cfg.train_cameras if train else cfg.eval_cameras
-    cams = select_cameras(s, lo=lo, hi=hi, rs=rs_cam)
-    rec["camera_selection"] = cams
-    ws: dict[str, Any] = {K.KEY: key}
-    for mod in K.DROID_SCENE_KEYS:
-        parts = [s[f"{c}_{mod}"] for c in cams]
-        ws[mod] = np.concatenate(parts, axis=1)
-    T = ws[K.SCENE_FLOWS].shape[0]
-    if rp.shape[0] != T:
-        raise ShapeError(f"robot_surface: T = {rp.shape[0]}, the clip has T = {T}")
-    ws["robot_flows"], ws["robot_normals"] = rp, rn
-    for i, c in enumerate(cams):
-        for mod in K.IMAGE_KEYS:
-            k = f"{c}_{mod}"
-            if k not in s:
-                raise FormatError(f"sample {key!r}: missing key {k!r}")
-            ws[K.model_camera_key(i, mod)] = np.array(s[k], copy=True)
-    # canonical gripper keys (DROID: the single gripper is the right one)
-    if dom == "droid":
-        ws["right_gripper_pose"] = s[K.GRIPPER_POSE].astype(np.float32).reshape(T, 7)
-        ws["right_gripper_open"] = np.asarray(s[K.GRIPPER_OPEN]).reshape(T, 1)
-        ws["left_gripper_pose"] = np.tile(np.array([0, 0, 0, 0, 0, 0, 1], np.float32), (T, 1))
-        ws["left_gripper_open"] = np.zeros((T, 1), np.float32)
-    else:
-        for side in ("right", "left"):
-            pk, ok = f"{side}_gripper_pose", f"{side}_gripper_open"
-            ws[pk] = s[pk].astype(np.float32).reshape(T, 7) if pk in s else np.tile(np.array([0, 0, 0, 0, 0, 0, 1], np.float32), (T, 1))
-            ws[ok] = np.asarray(s[ok]).reshape(T, 1) if ok in s else np.zeros((T, 1), np.float32)
-        for k in (K.JOINT_NAMES, K.BASE_POSE):
-            if k in s:
-                ws[k] = s[k]
-    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
-        if k in s:
-            ws[k] = np.asarray(s[k])
-
-    # --- shared steps ---
-    rec["shift_1"] = X.center_shift(ws).copy()
-    rec["n_before_bounds"] = int(ws[K.SCENE_FLOWS].shape[1])
-    rec["n_after_bounds"] = X.filter_within_bounds(ws, cfg.bound)
-
-    if not train:
-        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=None, indices=voxel_indices, ties=cfg.voxel_ties)
-        rs = np.random.RandomState(X.stable_seed(int(seed), key, "scene"))
-        rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=rs)
-    else:
-        idx_s, idx_r = X.grid_sample(ws, cfg.grid_size, rng=rng)
-        X.sphere_crop(
-            ws, rng, prob=cfg.sphere_crop_prob, min_radius=cfg.sphere_crop_radius[0],
-            max_radius=cfg.sphere_crop_radius[1], buffer=cfg.sphere_crop_buffer,
-            num_candidates=cfg.sphere_crop_candidates, max_num_spheres=cfg.sphere_crop_max_spheres,
-            max_scene_points=cfg.max_scene_points,
-        )  # fmt: skip
-        rec["enforce_max_indices"] = X.enforce_max_points(ws, cfg.max_scene_points, rs=_GenRS(rng))
-        if cfg.augment_geometry:
-            X.rotate_z(ws, float(rng.uniform(-np.pi, np.pi)))
-            X.scale(ws, float(rng.uniform(*cfg.scale_range)))
-            if rng.random() <= cfg.flip_prob:
-                X.reflect(ws, int(rng.integers(0, 2)))
-    rec["grid_sample_scene_indices"] = idx_s
-    rec["grid_sample_robot_indices"] = idx_r
+    rec["camera_selection"] = cams = select_cameras(s, lo=lo, hi=hi, rs=rnd.cameras())
+    ws = _stage_merge(s, cams, rp, rn)
+    _stage_center_and_bound(ws, cfg, rec)
+    _stage_voxelize(ws, cfg, rnd, voxel_indices, rec)
+    _stage_crop_and_cap(ws, cfg, rnd, rec)
+    _stage_augment_geometry(ws, cfg, rnd)
     rec["shift_2"] = X.center_shift(ws).copy()
-
-    # --- colours ---
-    colors = ws[K.SCENE_COLORS]
-    if train:
-        colors = colors.astype(np.float32)
-        colors = X.chromatic_auto_contrast(colors, rng, p=cfg.auto_contrast_prob, blend=cfg.auto_contrast_blend)
-        colors = X.chromatic_translation(colors, rng, p=cfg.color_translation_prob, ratio=cfg.color_translation_ratio)
-        colors = X.chromatic_jitter(colors, rng, p=cfg.color_jitter_prob, std=cfg.color_jitter_std)
-    ws[K.SCENE_COLORS] = colors.astype(np.float32) / np.float32(255.0)
-
-    # --- GT copy and context mask (the context step's values fill every later step) ---
-    flows = ws[K.SCENE_FLOWS]
-    Ns = flows.shape[1]
-    ws[K.GT_SCENE_FLOWS] = flows.copy()
-    ctx = np.zeros((T, Ns, 1), np.float32)
-    ctx[:CONTEXT_HORIZON] = 1
-    ws[K.SCENE_CONTEXT_MASK] = ctx
-    for k in (K.SCENE_FLOWS, K.SCENE_COLORS, K.SCENE_NORMALS):
-        v = ws[k]
-        v[CONTEXT_HORIZON:] = v[CONTEXT_HORIZON - 1 : CONTEXT_HORIZON]
-
-    # --- features ---
-    rf, rnrm = ws["robot_flows"], ws["robot_normals"]
-    if bimanual:
-        g = np.concatenate([ws["right_gripper_open"], ws["left_gripper_open"]], axis=-1).astype(np.float32)  # (T, 2)
-    else:
-        g = ws["right_gripper_open"].astype(np.float32)  # (T, 1)
-    ws[K.ROBOT_FEATURES] = C.robot_features(rf, rnrm, g).astype(np.float32)
-    p0 = ws[K.SCENE_FLOWS][0]
-    dists = C.robot_distances(p0, rf)  # (Ns, T)
-    ws[K.SCENE_FEATURES] = C.scene_features(p0, ws[K.SCENE_COLORS][0], ws[K.SCENE_NORMALS][0], g, dists).astype(np.float32)
-
-    # --- helper targets ---
-    gt = ws[K.GT_SCENE_FLOWS]
-    delta = np.concatenate([np.zeros_like(gt[:1]), gt[1:] - gt[:-1]], axis=0)
-    rel = gt - gt[0:1]
-    dn = np.linalg.norm(delta, axis=-1)
-    kk = SOFT_SELECTOR_TEMP_SCALE / SOFT_SELECTOR_TAU
-    sel = 1.0 / (1.0 + np.exp(-kk * (dn - SOFT_SELECTOR_TAU)))
-    if dom == "droid":
-        sup = ws[K.SCENE_VISIBILITY].astype(bool) & ws[K.SCENE_DEPTH_VALID_MASK].astype(bool)
-    else:
-        sup = np.ones(gt.shape[:2], bool)
-
-    out: dict[str, Any] = {
-        K.SCENE_FLOWS_IN: ws[K.SCENE_FLOWS],
-        K.SCENE_FEATURES: ws[K.SCENE_FEATURES],
-        K.SCENE_VISIBILITY: ws[K.SCENE_VISIBILITY].astype(bool),
-        K.SCENE_DEPTH_VALID_MASK: ws[K.SCENE_DEPTH_VALID_MASK].astype(bool),
-        K.ROBOT_FLOWS: rf,
-        K.ROBOT_FEATURES: ws[K.ROBOT_FEATURES],
-    }
-    for k in (K.JOINT_POSITIONS, K.GRIPPER_POSITIONS):
-        if k in ws:
-            out[k] = ws[k]
-    out[K.GT_SCENE_FLOWS] = gt
-    out[K.SCENE_CONTEXT_MASK] = ctx
-    out[K.KEY] = key
-    out[K.DOMAIN] = dom
-    out[K.OUT_OF_BOUNDS] = ws["__out_of_bounds__"]
-    out[K.SCENE_EXCEEDS_MAX] = ws["__scene_exceeds_max__"]
-    out["right_gripper_pose"] = ws["right_gripper_pose"]
-    out["right_gripper_open"] = ws["right_gripper_open"]
-    if bimanual:
-        out["left_gripper_pose"] = ws["left_gripper_pose"]
-        out["left_gripper_open"] = ws["left_gripper_open"]
-        for k in (K.JOINT_NAMES, K.BASE_POSE):
-            if k in ws:
-                out[k] = ws[k]
-    if not train:
-        out[K.SHIFT_AMOUNT] = ws[K.SHIFT_AMOUNT]
-    for i in range(len(cams)):
-        for mod in K.IMAGE_KEYS:
-            mk = K.model_camera_key(i, mod)
-            out[mk] = ws[mk]
-    out[K.GT_SCENE_FLOWS_DELTA] = delta
-    out[K.GT_SCENE_FLOWS_DELTA_NORM] = dn
-    out[K.GT_SCENE_FLOWS_RELATIVE] = np.clip(rel, -MAX_RELATIVE_MOVEMENT, MAX_RELATIVE_MOVEMENT)
-    out[K.SCENE_SELECTOR_GT] = sel
-    out[K.SCENE_MOVED_MASK] = sel > 0.5
-    out[K.SCENE_STATIC_MASK] = ~(sel > 0.5)
-    out[K.SCENE_SUPERVISED_MASK] = sup
-
-    res: dict[str, Any] = {}
-    for k, v in out.items():
-        if isinstance(v, np.ndarray):
-            t = torch.from_numpy(np.ascontiguousarray(v))
-            if v.dtype in (np.float64, np.float32, np.float16):
-                t = t.float()
-            res[k] = t
-        else:
-            res[k] = v
+    _stage_colors(ws, cfg, rnd)
+    _stage_gt_and_context(ws)
+    _stage_features(ws, bimanual=bimanual)
+    ws[K.DOMAIN] = s[K.DOMAIN]
+    out = _stage_outputs(ws, _stage_targets(ws), num_cameras=len(cams), bimanual=bimanual, train=train)
+    res = _stage_tensors(out)
     if return_record:
         res["__record__"] = rec
     return res

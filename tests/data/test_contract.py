@@ -130,3 +130,46 @@ def test_train_outputs_unchanged_by_refactor(golden_pipeline, golden_raw):
         assert set(got) == set(want[name]), (name, set(got) ^ set(want[name]))
         diff = [k for k in got if got[k] != want[name][k]]
         assert not diff, f"{name}: fields changed: {diff}"
+
+
+# ----------------------------------------------------------------------------- stages alone
+def test_sample_random_eval_is_per_tag_and_train_is_one_generator():
+    from pwkit.data import _pipeline as P
+    from pwkit.data import _transforms as X
+
+    a = P.SampleRandom(7, "k", train=False)
+    assert a.generator is None and a.surface_seed() == 7
+    a.scene_cap().choice(10, size=3, replace=False)  # an earlier draw does not shift the others
+    ref = np.random.RandomState(X.stable_seed(7, "k", "cam"))
+    assert a.cameras().randint(1, 4) == ref.randint(1, 4)
+    assert a.left_gripper_first() == ((X.stable_seed(7, "k") & 1) == 0)
+    t1, t2 = P.SampleRandom(7, "k", train=True), P.SampleRandom(7, "k", train=True)
+    assert t1.surface_seed() == t2.surface_seed()
+    assert t1.cameras().randint(0, 1000) == t2.generator.integers(0, 1000)  # the same stream
+    assert t1.surface_seed() != P.SampleRandom(8, "k", train=True).surface_seed()
+
+
+def test_stage_merge_gt_context_targets(synth):
+    from pwkit.data import _pipeline as P
+    from pwkit.data import decode_sample, keys as K
+
+    s = decode_sample(synth)
+    rp, rn = synthetic_robot_surface(synth)
+    ws = P._stage_merge(s, ["camera_1", "camera_0"], rp, rn)
+    n1 = s["camera_1_scene_flows"].shape[1]
+    np.testing.assert_array_equal(ws[K.SCENE_FLOWS][:, :n1], s["camera_1_scene_flows"])
+    np.testing.assert_array_equal(ws[K.model_camera_key(0, K.INTRINSIC)], s["camera_1_intrinsic"])
+    assert ws[K.LEFT_GRIPPER_OPEN].shape == (11, 1) and not ws[K.LEFT_GRIPPER_OPEN].any()
+    P._stage_colors(ws, P.PipelineConfig(), P.SampleRandom(0, "k", train=False))
+    assert ws[K.SCENE_COLORS].dtype == np.float32 and ws[K.SCENE_COLORS].max() <= 1
+    before = ws[K.SCENE_FLOWS].copy()
+    P._stage_gt_and_context(ws)
+    np.testing.assert_array_equal(ws[K.GT_SCENE_FLOWS], before)
+    np.testing.assert_array_equal(ws[K.SCENE_FLOWS][5], before[0])
+    assert ws[K.SCENE_CONTEXT_MASK][:1].all() and not ws[K.SCENE_CONTEXT_MASK][1:].any()
+    ws[K.DOMAIN] = "droid"
+    t = P._stage_targets(ws)
+    np.testing.assert_allclose(t[K.GT_SCENE_FLOWS_DELTA][3], before[3] - before[2])
+    assert np.array_equal(t[K.SCENE_MOVED_MASK], ~t[K.SCENE_STATIC_MASK])
+    P._stage_features(ws, bimanual=False)
+    assert ws[K.SCENE_FEATURES].shape == (1, before.shape[1], 31) and ws[K.ROBOT_FEATURES].shape[-1] == 16
