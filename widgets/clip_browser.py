@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from pwkit.data import keys as K
+
 
 def _png(img: np.ndarray) -> bytes:
     import cv2
@@ -122,7 +124,7 @@ class ClipBrowser(_Handle):
         from pwkit.data import iter_h5_clips, iter_wds_samples
 
         def load(src) -> list[dict]:
-            if isinstance(src, dict) and "__key__" in src:
+            if isinstance(src, dict) and K.KEY in src:
                 return [src]
             if isinstance(src, (list, tuple)) and src and isinstance(src[0], dict):
                 return list(src)[:max_clips]
@@ -135,7 +137,7 @@ class ClipBrowser(_Handle):
                     break
             return out
 
-        if isinstance(sources, dict) and "__key__" not in sources:
+        if isinstance(sources, dict) and K.KEY not in sources:
             return {str(k): load(v) for k, v in sources.items()}
         if isinstance(sources, (list, tuple)) and sources and isinstance(sources[0], dict):
             return {"clips": load(sources)}
@@ -174,7 +176,7 @@ class ClipBrowser(_Handle):
     # -- events --------------------------------------------------------------------------------
     def _on_dataset(self) -> None:
         clips = self.datasets[self.w_dataset.value]
-        keys = [s["__key__"] for s in clips]
+        keys = [s[K.KEY] for s in clips]
         self._busy = True
         self.w_clip.options = keys
         self.w_clip.value = keys[0]
@@ -182,7 +184,6 @@ class ClipBrowser(_Handle):
         self._on_clip()
 
     def _on_clip(self) -> None:
-        from pwkit.data import keys as K
 
         if self._busy:
             return
@@ -275,9 +276,9 @@ class RolloutViewer(_Handle):
 
         self.batch, self.pred, self.live, self.height, self.render_3d = batch, pred_flows, live, height, render_3d
         self._server = None
-        self.batched = isinstance(batch.get("__key__"), list)
-        n = len(batch["__key__"]) if self.batched else 1
-        keys = list(batch["__key__"]) if self.batched else [batch["__key__"]]
+        self.batched = isinstance(batch.get(K.KEY), list)
+        n = len(batch[K.KEY]) if self.batched else 1
+        keys = list(batch[K.KEY]) if self.batched else [batch[K.KEY]]
         self.w_item = W.Dropdown(options=list(zip(keys, range(n), strict=True)), value=0, description="sample")
         self.w_mode = W.ToggleButtons(options=["gt", "pred", "error"], value="error", description="show")
         self.w_frame = W.IntSlider(description="frame", min=0, max=10, value=10)

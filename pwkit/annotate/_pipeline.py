@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from pwkit._io import atomic_write_json
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, FormatError, PwkitError
 
 from ._clips import ClipConfig, slice_clips
@@ -361,7 +362,7 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
 
     lc = cfg.lift
     fidx = spec.frames
-    s: dict = {"__key__": f"{ep.uuid}-{spec.key}"}
+    s: dict = {K.KEY: f"{ep.uuid}-{spec.key}"}
     per_cam = {}
     meta: dict = {"frames": fidx.tolist(), "cameras": {}}
     q = ep.q[fidx]
@@ -423,22 +424,22 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         k = d["keep"]
         p = f"camera_{serial}_ext_"
         T = len(fidx)
-        s[p + "scene_flows"] = d["pts"][:, k].astype(np.float16)
-        s[p + "scene_colors"] = np.ascontiguousarray(np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))).astype(np.uint8)
-        s[p + "scene_normals"] = quantize_normals(d["normals"][:, k])
-        s[p + "scene_visibility"] = d["vis"][:, k].astype(bool)
-        s[p + "scene_depth_valid_mask"] = d["dv"][:, k].astype(bool)
+        s[p + K.SCENE_FLOWS] = d["pts"][:, k].astype(np.float16)
+        s[p + K.SCENE_COLORS] = np.ascontiguousarray(np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))).astype(np.uint8)
+        s[p + K.SCENE_NORMALS] = quantize_normals(d["normals"][:, k])
+        s[p + K.SCENE_VISIBILITY] = d["vis"][:, k].astype(bool)
+        s[p + K.SCENE_DEPTH_VALID_MASK] = d["dv"][:, k].astype(bool)
         rgb0 = cam.left[fidx[0]]
-        s[p + "initial_rgb"] = cv2.resize(rgb0, OUT_SIZE, interpolation=cv2.INTER_AREA)
+        s[p + K.INITIAL_RGB] = cv2.resize(rgb0, OUT_SIZE, interpolation=cv2.INTER_AREA)
         d0 = depth.get(serial, int(fidx[0]))
-        s[p + "initial_depth"] = depth_to_mm(cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST))
-        s[p + "intrinsic"] = scale_intrinsics(cam.K, cam.size, OUT_SIZE).astype(np.float32)
-        s[p + "extrinsic"] = d["E"].astype(np.float32)
+        s[p + K.INITIAL_DEPTH] = depth_to_mm(cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST))
+        s[p + K.INTRINSIC] = scale_intrinsics(cam.K, cam.size, OUT_SIZE).astype(np.float32)
+        s[p + K.EXTRINSIC] = d["E"].astype(np.float32)
         meta["cameras"][serial] = {"seeds": int(len(k)), "kept": int(k.sum()), "_d": d}
-    s["joint_positions"] = ep.joint_positions[fidx].astype(np.float32)
-    s["gripper_positions"] = ep.finger_joint[fidx].astype(np.float32)
-    s["gripper_open"] = (ep.finger_joint[fidx] < cfg.clips.gripper_open_below)[:, None]
-    s["gripper_pose"] = _pose7(_ee_poses(ep)[fidx])
+    s[K.JOINT_POSITIONS] = ep.joint_positions[fidx].astype(np.float32)
+    s[K.GRIPPER_POSITIONS] = ep.finger_joint[fidx].astype(np.float32)
+    s[K.GRIPPER_OPEN] = (ep.finger_joint[fidx] < cfg.clips.gripper_open_below)[:, None]
+    s[K.GRIPPER_POSE] = _pose7(_ee_poses(ep)[fidx])
     return s, meta
 
 

@@ -19,7 +19,7 @@ from pwkit.errors import ShapeError
 from . import _keys as K
 
 WEIGHT_GAMMA = 1.0
-_CAM_SUFFIXES = ("_initial_rgb", "_initial_depth", "_intrinsic", "_extrinsic")
+_CAM_SUFFIXES = tuple("_" + m for m in K.IMAGE_KEYS)
 _CAM_RE = re.compile(r"cam\d+")
 _META = {K.KEY, K.DOMAIN, K.OUT_OF_BOUNDS, K.SCENE_EXCEEDS_MAX, K.JOINT_NAMES, K.BASE_POSE}
 

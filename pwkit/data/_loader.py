@@ -17,6 +17,7 @@ import numpy as np
 
 from pwkit.errors import ConfigError
 
+from . import _keys as K
 from ._io_wds import iter_wds_samples, list_shards
 from ._transforms import stable_seed
 
@@ -96,7 +97,7 @@ class WdsClipDataset(IterableDataset):
             return s
         from ._pipeline import prepare_sample
 
-        seed = self.seed if not self.train else stable_seed(self.seed, self.epoch, s["__key__"])
+        seed = self.seed if not self.train else stable_seed(self.seed, self.epoch, s[K.KEY])
         return prepare_sample(s, train=self.train, seed=seed, domains=self.domains, **self.prepare_kwargs)
 
     def _safe(self, s: dict) -> dict | None:

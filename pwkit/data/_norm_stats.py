@@ -25,8 +25,10 @@ import numpy as np
 from pwkit._io import atomic_write_json
 from pwkit.errors import ConfigError, FormatError
 
+from . import _keys as K
+
 FILENAME = "norm_stats.json"
-OUTPUT_KEY = "gt_scene_flows_relative"
+OUTPUT_KEY = K.GT_SCENE_FLOWS_RELATIVE
 
 
 @dataclass
@@ -50,8 +52,8 @@ class NormStats:
         stats, per = {}, {}
         for d in self.domains:
             stats[d] = {
-                "robot_features": {"mean": self.robot_mean[d].tolist(), "variance": self.robot_var[d].tolist()},
-                "scene_features": {"mean": self.scene_mean[d].tolist(), "variance": self.scene_var[d].tolist()},
+                K.ROBOT_FEATURES: {"mean": self.robot_mean[d].tolist(), "variance": self.robot_var[d].tolist()},
+                K.SCENE_FEATURES: {"mean": self.scene_mean[d].tolist(), "variance": self.scene_var[d].tolist()},
             }
             per[d] = {
                 OUTPUT_KEY: {
@@ -70,10 +72,10 @@ class NormStats:
         ns = cls()
         for d, entry in data["statistics"].items():
             try:
-                ns.robot_mean[d] = np.asarray(entry["robot_features"]["mean"], np.float64)
-                ns.robot_var[d] = np.asarray(entry["robot_features"]["variance"], np.float64)
-                ns.scene_mean[d] = np.asarray(entry["scene_features"]["mean"], np.float64)
-                ns.scene_var[d] = np.asarray(entry["scene_features"]["variance"], np.float64)
+                ns.robot_mean[d] = np.asarray(entry[K.ROBOT_FEATURES]["mean"], np.float64)
+                ns.robot_var[d] = np.asarray(entry[K.ROBOT_FEATURES]["variance"], np.float64)
+                ns.scene_mean[d] = np.asarray(entry[K.SCENE_FEATURES]["mean"], np.float64)
+                ns.scene_var[d] = np.asarray(entry[K.SCENE_FEATURES]["variance"], np.float64)
                 steps = data["per_timestep_statistics"][d][OUTPUT_KEY]
             except (KeyError, TypeError) as exc:
                 raise FormatError(f"{where}: domain {d!r} lacks {exc} (expected the official layout)") from exc
@@ -167,19 +169,19 @@ def compute_norm_stats(samples: Iterable[dict]) -> NormStats:
     """
     accs: dict[str, dict] = {}
     for s in samples:
-        rf = np.asarray(s["robot_features"])
+        rf = np.asarray(s[K.ROBOT_FEATURES])
         batched = rf.ndim == 4
-        doms = s["__domain__"] if batched else [s["__domain__"]]
+        doms = s[K.DOMAIN] if batched else [s[K.DOMAIN]]
         B = rf.shape[0] if batched else 1
         for b in range(B):
             d = doms[b]
             a = accs.setdefault(d, {"r": _Acc(), "s": _Acc(), "t": None})
             r = rf[b] if batched else rf
-            sf = np.asarray(s["scene_features"])[b] if batched else np.asarray(s["scene_features"])
-            rel = np.asarray(s["gt_scene_flows_relative"])[b] if batched else np.asarray(s["gt_scene_flows_relative"])
-            rex = np.asarray(s["robot_exists"])[b] if batched else np.ones(r.shape[:2], bool)
-            sex = np.asarray(s["scene_exists"])[b] if batched else np.ones(rel.shape[:2], bool)
-            sup = np.asarray(s["scene_supervised_mask"])[b] if batched else np.asarray(s.get("scene_supervised_mask", sex))
+            sf = np.asarray(s[K.SCENE_FEATURES])[b] if batched else np.asarray(s[K.SCENE_FEATURES])
+            rel = np.asarray(s[K.GT_SCENE_FLOWS_RELATIVE])[b] if batched else np.asarray(s[K.GT_SCENE_FLOWS_RELATIVE])
+            rex = np.asarray(s[K.ROBOT_EXISTS])[b] if batched else np.ones(r.shape[:2], bool)
+            sex = np.asarray(s[K.SCENE_EXISTS])[b] if batched else np.ones(rel.shape[:2], bool)
+            sup = np.asarray(s[K.SCENE_SUPERVISED_MASK])[b] if batched else np.asarray(s.get(K.SCENE_SUPERVISED_MASK, sex))
             a["r"].add(r[rex])
             a["s"].add(sf[0][sex[0]])
             if a["t"] is None:

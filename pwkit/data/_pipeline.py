@@ -128,7 +128,7 @@ def decode_sample(raw: dict, *, domain: str | None = None) -> dict:
         tcp = wrist @ np.linalg.inv(DROID_WRIST_TO_TCP)
         out[K.GRIPPER_POSE] = X.mat_to_pose7(tcp.astype(np.float32))
     if domain == "behavior":
-        for k in [k for k in out if k.endswith("gripper_pose")]:
+        for k in [k for k in out if k.endswith(K.GRIPPER_POSE)]:
             M = X.pose7_to_mat(out[k].astype(np.float32)) @ BEHAVIOR_GRIPPER_TRANSFORM
             out[k] = X.mat_to_pose7(M)
         for cam in K.camera_names(out):

@@ -85,7 +85,7 @@ def check_finite(sample: dict, *, where: str = "sample") -> None:
             if isinstance(a, np.ndarray) and a.dtype.kind in "fc" and a.size:
                 bad = int(a.size - np.count_nonzero(np.isfinite(a)))
                 if bad:
-                    ext = "pyd" if sub is not None else "npy"
+                    ext = K.WDS_EXT_PYD if sub is not None else K.WDS_EXT_NPY
                     inner = f" [{sub!r}]" if sub is not None else ""
                     raise FormatError(
                         f"{where} [{clip}]: key {k!r}{inner} (member '{clip}.{k}.{ext}') holds {bad} "

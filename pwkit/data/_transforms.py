@@ -18,6 +18,8 @@ import numpy as np
 from pwkit import geometry as G
 from pwkit.errors import ConfigError, FormatError
 
+from . import _keys as K
+
 FNV_OFFSET, FNV_PRIME, fnv_hash_rows = G.FNV_OFFSET, G.FNV_PRIME, G.fnv_hash_rows
 
 
@@ -53,27 +55,27 @@ def mat_to_pose7(T: np.ndarray) -> np.ndarray:
 
 
 def _pose_keys(ws: dict) -> list[str]:
-    return [k for k in ws if k.endswith("gripper_pose")]
+    return [k for k in ws if k.endswith(K.GRIPPER_POSE)]
 
 
 def _extrinsic_keys(ws: dict) -> list[str]:
-    return [k for k in ws if k.endswith("_extrinsic")]
+    return [k for k in ws if k.endswith("_" + K.EXTRINSIC)]
 
 
 # ----------------------------------------------------------------------------- transforms
 def center_shift(ws: dict) -> np.ndarray:
     """Subtract the mean of [scene t=0 ; robot t=0] from everything; returns the shift (3,)."""
-    dtype = ws["scene_flows"].dtype
-    combined = np.concatenate([ws["scene_flows"][0], ws["robot_flows"][0]], axis=0)
+    dtype = ws[K.SCENE_FLOWS].dtype
+    combined = np.concatenate([ws[K.SCENE_FLOWS][0], ws[K.ROBOT_FLOWS][0]], axis=0)
     shift = combined.mean(axis=0).astype(dtype)
-    ws["scene_flows"] -= shift
-    ws["robot_flows"] -= shift
+    ws[K.SCENE_FLOWS] -= shift
+    ws[K.ROBOT_FLOWS] -= shift
     for k in _pose_keys(ws):
         ws[k][:, :3] -= shift
     for k in _extrinsic_keys(ws):
         E = ws[k]
         E[:3, 3] = E[:3, 3] + E[:3, :3] @ shift
-    ws["__shift_amount__"] = ws.get("__shift_amount__", np.zeros(3, dtype)) - shift
+    ws[K.SHIFT_AMOUNT] = ws.get(K.SHIFT_AMOUNT, np.zeros(3, dtype)) - shift
     return shift
 
 
@@ -87,15 +89,15 @@ def _select_scene(ws: dict, idx: np.ndarray, n_before: int) -> None:
 def filter_within_bounds(ws: dict, bound: float = 3.0) -> int:
     """Drop scene points outside the open box (-bound, bound)^3 at ANY step; returns the count
     kept. Sets ``__out_of_bounds__`` when any point was dropped."""
-    f = ws["scene_flows"]
+    f = ws[K.SCENE_FLOWS]
     n = f.shape[1]
     lo = np.asarray(-bound, dtype=f.dtype)
     hi = np.asarray(bound, dtype=f.dtype)
     keep = np.all((f > lo) & (f < hi), axis=(0, 2))
-    ws["__out_of_bounds__"] = bool(keep.sum() < n)
+    ws[K.OUT_OF_BOUNDS] = bool(keep.sum() < n)
     if not keep.all():
         _select_scene(ws, np.nonzero(keep)[0], n)
-    if ws["scene_flows"].shape[1] == 0:
+    if ws[K.SCENE_FLOWS].shape[1] == 0:
         raise FormatError(f"sample {ws.get('__key__')!r}: no scene points left inside +-{bound} m")
     return int(keep.sum())
 
@@ -139,11 +141,11 @@ def grid_sample(
     if indices is not None:
         idx_s, idx_r = (np.asarray(i, dtype=np.int64) for i in indices)
     else:
-        idx_s = voxel_select(ws["scene_flows"][0], grid_size, rng=rng, ties=ties)
-        idx_r = voxel_select(ws["robot_flows"][0], grid_size, rng=rng, ties=ties)
-    _select_scene(ws, idx_s, ws["scene_flows"].shape[1])
-    nr = ws["robot_flows"].shape[1]
-    for k in ("robot_flows", "robot_normals"):
+        idx_s = voxel_select(ws[K.SCENE_FLOWS][0], grid_size, rng=rng, ties=ties)
+        idx_r = voxel_select(ws[K.ROBOT_FLOWS][0], grid_size, rng=rng, ties=ties)
+    _select_scene(ws, idx_s, ws[K.SCENE_FLOWS].shape[1])
+    nr = ws[K.ROBOT_FLOWS].shape[1]
+    for k in (K.ROBOT_FLOWS, K.ROBOT_NORMALS):
         if k in ws and ws[k].shape[1] == nr:
             ws[k] = ws[k][:, idx_r]
     return idx_s, idx_r
@@ -152,8 +154,8 @@ def grid_sample(
 def enforce_max_points(ws: dict, max_points: int, *, rs) -> np.ndarray | None:
     """Subsample the scene to ``max_points`` without replacement (sorted indices) when above it.
     ``rs`` has a ``choice`` (a ``RandomState`` for the official eval seeding, or a Generator)."""
-    ns = ws["scene_flows"].shape[1]
-    ws["__scene_exceeds_max__"] = bool(ns > max_points)
+    ns = ws[K.SCENE_FLOWS].shape[1]
+    ws[K.SCENE_EXCEEDS_MAX] = bool(ns > max_points)
     if ns <= max_points:
         return None
     idx = np.sort(rs.choice(ns, max_points, replace=False))
@@ -182,10 +184,10 @@ def sphere_crop(
 
     if rng.random() > prob:
         return 0
-    robot_tree = cKDTree(ws["robot_flows"].reshape(-1, 3))
+    robot_tree = cKDTree(ws[K.ROBOT_FLOWS].reshape(-1, 3))
     used = 0
-    while used < max_num_spheres and (used == 0 or ws["scene_flows"].shape[1] > max_scene_points):
-        pts0 = ws["scene_flows"][0]
+    while used < max_num_spheres and (used == 0 or ws[K.SCENE_FLOWS].shape[1] > max_scene_points):
+        pts0 = ws[K.SCENE_FLOWS][0]
         d2r, _ = robot_tree.query(pts0, k=1)
         cand = np.argsort(-d2r)[:num_candidates]
         tree = cKDTree(pts0)
@@ -211,7 +213,7 @@ def sphere_crop(
 
 def _apply_world_linear(ws: dict, A: np.ndarray, b: np.ndarray) -> None:
     """x -> A x + b on poses and extrinsics (E_new = E @ W^-1), A orthogonal times a scale."""
-    dtype = ws["scene_flows"].dtype
+    dtype = ws[K.SCENE_FLOWS].dtype
     W = np.eye(4, dtype=dtype)
     W[:3, :3] = A
     W[:3, 3] = b
@@ -223,13 +225,13 @@ def _apply_world_linear(ws: dict, A: np.ndarray, b: np.ndarray) -> None:
 def rotate_z(ws: dict, angle: float) -> None:
     """Rotate the world by ``angle`` about the z axis through the centre of the scene's t = 0
     bounding box (flows, normals, poses, extrinsics)."""
-    dtype = ws["scene_flows"].dtype
+    dtype = ws[K.SCENE_FLOWS].dtype
     R = G.rotation_z(angle).astype(dtype)
-    xyz0 = ws["scene_flows"][0]
+    xyz0 = ws[K.SCENE_FLOWS][0]
     center = ((xyz0.min(0) + xyz0.max(0)) * 0.5).astype(dtype)
-    for k in ("scene_flows", "robot_flows"):
+    for k in (K.SCENE_FLOWS, K.ROBOT_FLOWS):
         ws[k] = ((ws[k] - center) @ R.T + center).astype(dtype)
-    for k in ("scene_normals", "robot_normals"):
+    for k in (K.SCENE_NORMALS, K.ROBOT_NORMALS):
         if k in ws:
             ws[k] = (ws[k] @ R.T).astype(dtype)
     for k in _pose_keys(ws):
@@ -242,26 +244,26 @@ def rotate_z(ws: dict, angle: float) -> None:
 
 def scale(ws: dict, s: float) -> None:
     """Scale the world uniformly by ``s`` about the origin."""
-    dtype = ws["scene_flows"].dtype
+    dtype = ws[K.SCENE_FLOWS].dtype
     s = np.asarray(s, dtype=dtype)
-    for k in ("scene_flows", "robot_flows"):
+    for k in (K.SCENE_FLOWS, K.ROBOT_FLOWS):
         ws[k] = ws[k] * s
     for k in _pose_keys(ws):
         ws[k][:, :3] *= s
     for k in _extrinsic_keys(ws):
         ws[k][:3, :3] *= 1.0 / s
-    if "__shift_amount__" in ws:
-        ws["__shift_amount__"] = ws["__shift_amount__"] * s
+    if K.SHIFT_AMOUNT in ws:
+        ws[K.SHIFT_AMOUNT] = ws[K.SHIFT_AMOUNT] * s
 
 
 def reflect(ws: dict, axis: int) -> None:
     """Mirror the world across the plane ``axis = 0`` (x) or ``1`` (y); poses stay proper
     (R' = S R S)."""
-    dtype = ws["scene_flows"].dtype
+    dtype = ws[K.SCENE_FLOWS].dtype
     sign = np.ones(3, dtype=dtype)
     sign[axis] = -1
     S = np.diag(sign)
-    for k in ("scene_flows", "robot_flows", "scene_normals", "robot_normals"):
+    for k in (K.SCENE_FLOWS, K.ROBOT_FLOWS, K.SCENE_NORMALS, K.ROBOT_NORMALS):
         if k in ws:
             ws[k] = ws[k] * sign
     for k in _pose_keys(ws):
@@ -273,8 +275,8 @@ def reflect(ws: dict, axis: int) -> None:
     S4[:3, :3] = S
     for k in _extrinsic_keys(ws):
         ws[k] = ws[k] @ S4
-    if "__shift_amount__" in ws:
-        ws["__shift_amount__"] = ws["__shift_amount__"] * sign
+    if K.SHIFT_AMOUNT in ws:
+        ws[K.SHIFT_AMOUNT] = ws[K.SHIFT_AMOUNT] * sign
 
 
 def chromatic_auto_contrast(colors: np.ndarray, rng: np.random.Generator, *, p: float = 0.2, blend: float = 0.2, min_range: float = 50.0) -> np.ndarray:

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from pwkit.data import FeatureLayout
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError
 from pwkit.geometry import voxel_first
 from pwkit.model._inputs import (
@@ -118,7 +119,7 @@ class WorldModel:
         """
         if isinstance(observation, SceneSet):
             return observation
-        if isinstance(observation, Mapping) and "scene_flows" in observation:
+        if isinstance(observation, Mapping) and K.SCENE_FLOWS in observation:
             return _scene_from_prepared(observation)
         if isinstance(observation, Mapping):
             observation = [observation]
@@ -162,17 +163,17 @@ class WorldModel:
         """
         scene = self.scene_from_observation(observation)
         if robot_points is None and joint_trajectory is None:
-            if not (isinstance(observation, Mapping) and "robot_flows" in observation):
+            if not (isinstance(observation, Mapping) and K.ROBOT_FLOWS in observation):
                 raise ShapeError("joint_trajectory is required unless a prepared sample gives robot_flows")
             shift = _shift_amount(observation)
-            rex = observation.get("robot_exists")
+            rex = observation.get(K.ROBOT_EXISTS)
             if rex is not None and not bool(_t(rex, torch.bool).all()):
                 keep = _t(rex, torch.bool).all(0)
-                observation = dict(observation, robot_flows=_t(observation["robot_flows"])[:, keep],
-                                   robot_features=_t(observation["robot_features"])[:, keep])
-            rp = _t(observation["robot_flows"])[None] - shift
-            rn = _t(observation["robot_features"])[None, ..., 6:9]
-            go = _t(observation["robot_features"])[None, :, 0, 9: 9 + self.num_grippers] > 0.5
+                observation = dict(observation, robot_flows=_t(observation[K.ROBOT_FLOWS])[:, keep],
+                                   robot_features=_t(observation[K.ROBOT_FEATURES])[:, keep])
+            rp = _t(observation[K.ROBOT_FLOWS])[None] - shift
+            rn = _t(observation[K.ROBOT_FEATURES])[None, ..., 6:9]
+            go = _t(observation[K.ROBOT_FEATURES])[None, :, 0, 9: 9 + self.num_grippers] > 0.5
         elif robot_points is not None:
             rp, rn = (_t(a) for a in robot_points)
             if rp.ndim == 3:
@@ -240,7 +241,7 @@ class WorldModel:
                 with self._autocast():
                     token = model.encode_scene(batch, camera_features=dino.to(dev))
                     out = model(batch, encoded_scene_feat0=token)
-                sf = out["scene_flows"].float().cpu() + cen[:, None, None]
+                sf = out[K.SCENE_FLOWS].float().cpu() + cen[:, None, None]
                 flows[s:e, sl] = sf
                 conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
                 if c0 == 0:
@@ -265,19 +266,19 @@ class WorldModel:
         g = self.num_grippers
         feats = scene_features(p0, colors[None], normals[None], rp, go, num_grippers=g)
         batch: dict[str, Any] = {
-            "scene_flows": p0[:, None].expand(n, t, ns, 3),
-            "scene_features": feats,
-            "scene_exists": torch.ones(n, t, ns, dtype=torch.bool),
-            "robot_flows": rp,
-            "robot_features": robot_features(rp, rn, go, num_grippers=g),
-            "robot_exists": torch.ones(n, t, nr, dtype=torch.bool),
-            "__domain__": [self.domain] * n,
+            K.SCENE_FLOWS: p0[:, None].expand(n, t, ns, 3),
+            K.SCENE_FEATURES: feats,
+            K.SCENE_EXISTS: torch.ones(n, t, ns, dtype=torch.bool),
+            K.ROBOT_FLOWS: rp,
+            K.ROBOT_FEATURES: robot_features(rp, rn, go, num_grippers=g),
+            K.ROBOT_EXISTS: torch.ones(n, t, nr, dtype=torch.bool),
+            K.DOMAIN: [self.domain] * n,
         }
         for i, cam in enumerate(cams or []):
-            batch[f"cam{i}_initial_rgb"] = cam["rgb"][None].to(self.device)
-            batch[f"cam{i}_initial_depth"] = cam["depth"][None].float().to(self.device)
-            batch[f"cam{i}_intrinsic"] = cam["intrinsic"][None].float().to(self.device)
-            batch[f"cam{i}_extrinsic"] = cam["extrinsic"][None].float().to(self.device)
+            batch[K.model_camera_key(i, K.INITIAL_RGB)] = cam["rgb"][None].to(self.device)
+            batch[K.model_camera_key(i, K.INITIAL_DEPTH)] = cam["depth"][None].float().to(self.device)
+            batch[K.model_camera_key(i, K.INTRINSIC)] = cam["intrinsic"][None].float().to(self.device)
+            batch[K.model_camera_key(i, K.EXTRINSIC)] = cam["extrinsic"][None].float().to(self.device)
             batch[f"cam{i}_exists"] = torch.ones(1, dtype=torch.bool, device=self.device)
         if cams:
             batch = {k: (v.to(self.device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
@@ -319,26 +320,26 @@ def _t(x, dtype=torch.float32) -> torch.Tensor:
 
 
 def _shift_amount(sample: Mapping[str, Any]) -> torch.Tensor:
-    s = sample.get("__shift_amount__")
+    s = sample.get(K.SHIFT_AMOUNT)
     return _t(s).reshape(3) if s is not None else torch.zeros(3)
 
 
 def _scene_from_prepared(sample: Mapping[str, Any]) -> SceneSet:
     """A prepared sample (centred frame, ``World = coords - __shift_amount__``) -> world SceneSet."""
     shift = _shift_amount(sample)
-    flows = _t(sample["scene_flows"])
+    flows = _t(sample[K.SCENE_FLOWS])
     if flows.ndim != 3:
         raise ShapeError(f"prepared sample: scene_flows must be (T, Ns, 3); got {tuple(flows.shape)}")
-    feats = _t(sample["scene_features"]).reshape(-1, _t(sample["scene_features"]).shape[-1])
+    feats = _t(sample[K.SCENE_FEATURES]).reshape(-1, _t(sample[K.SCENE_FEATURES]).shape[-1])
     pts = flows[0] - shift
     cams = []
     i = 0
-    while f"cam{i}_initial_rgb" in sample:
-        e = _t(sample[f"cam{i}_extrinsic"]).clone()
+    while K.model_camera_key(i, K.INITIAL_RGB) in sample:
+        e = _t(sample[K.model_camera_key(i, K.EXTRINSIC)]).clone()
         e[:3, 3] = e[:3, 3] + e[:3, :3] @ shift  # centred-frame extrinsic -> world-frame extrinsic
-        cams.append({"rgb": _t(sample[f"cam{i}_initial_rgb"], torch.uint8),
-                     "depth": _t(sample[f"cam{i}_initial_depth"]),
-                     "intrinsic": _t(sample[f"cam{i}_intrinsic"]), "extrinsic": e})
+        cams.append({"rgb": _t(sample[K.model_camera_key(i, K.INITIAL_RGB)], torch.uint8),
+                     "depth": _t(sample[K.model_camera_key(i, K.INITIAL_DEPTH)]),
+                     "intrinsic": _t(sample[K.model_camera_key(i, K.INTRINSIC)]), "extrinsic": e})
         i += 1
     return SceneSet(pts, feats[:, 3:6].clone(), feats[:, 6:9].clone(), cams, origin=-shift)
 

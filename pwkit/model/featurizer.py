@@ -24,6 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from pwkit.data import keys as K
 from pwkit.errors import ShapeError
 from pwkit.model.dinov3 import VITL16_CONFIG, DinoVisionTransformer, imagenet_normalize
 
@@ -34,9 +35,9 @@ def camera_prefixes(batch: Mapping[str, Any]) -> list[str]:
     """Sorted ``cam<k>`` prefixes that have rgb, depth, intrinsic and extrinsic in ``batch``."""
     out = set()
     for key in batch:
-        if key.endswith("_initial_rgb") and key.startswith("cam"):
-            p = key[: -len("_initial_rgb")]
-            if all(f"{p}_{s}" in batch for s in ("initial_depth", "intrinsic", "extrinsic")):
+        if key.endswith("_" + K.INITIAL_RGB) and key.startswith("cam"):
+            p = key[: -len("_" + K.INITIAL_RGB)]
+            if all(f"{p}_{s}" in batch for s in (K.INITIAL_DEPTH, K.INTRINSIC, K.EXTRINSIC)):
                 out.add(p)
     return sorted(out)
 
@@ -189,12 +190,12 @@ class SceneFeatureEncoder(nn.Module):
 
     def camera_features(self, batch: Mapping[str, Any], *, return_intermediates: bool = False):
         """The projected DINO part ``(B, N, C)`` (``feat_proj`` output, 0 for absent points)."""
-        coord0 = batch["scene_flows"][:, 0]
-        exists0 = batch["scene_exists"][:, 0]
+        coord0 = batch[K.SCENE_FLOWS][:, 0]
+        exists0 = batch[K.SCENE_EXISTS][:, 0]
         cams = {
             p: {
-                "rgb": batch[f"{p}_initial_rgb"], "depth": batch[f"{p}_initial_depth"],
-                "intrinsic": batch[f"{p}_intrinsic"], "extrinsic": batch[f"{p}_extrinsic"],
+                "rgb": batch[f"{p}_{K.INITIAL_RGB}"], "depth": batch[f"{p}_{K.INITIAL_DEPTH}"],
+                "intrinsic": batch[f"{p}_{K.INTRINSIC}"], "extrinsic": batch[f"{p}_{K.EXTRINSIC}"],
                 **({"exists": batch[f"{p}_exists"]} if f"{p}_exists" in batch else {}),
             }
             for p in camera_prefixes(batch)

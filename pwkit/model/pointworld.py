@@ -24,6 +24,7 @@ import torch
 from torch import nn
 
 from pwkit.data import CONTEXT_HORIZON, FEATURE_DIMS, NUM_STEPS, PRED_HORIZON  # re-exported
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.model.featurizer import SceneFeatureEncoder
 from pwkit.model.ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
@@ -176,8 +177,8 @@ class PointWorldModel(nn.Module):
         if ds is None or fr is None:
             if norm_stats is not None:
                 st = norm_stats["statistics"][domains[0]]
-                ds = ds or len(st["scene_features"]["mean"])
-                fr = fr or len(st["robot_features"]["mean"])
+                ds = ds or len(st[K.SCENE_FEATURES]["mean"])
+                fr = fr or len(st[K.ROBOT_FEATURES]["mean"])
             elif tuple(domains) in FEATURE_DIMS:
                 d0, d1 = FEATURE_DIMS[tuple(domains)]
                 ds, fr = ds or d0, fr or d1
@@ -246,13 +247,13 @@ class PointWorldModel(nn.Module):
         for d in self.domains:
             if d not in s or d not in p:
                 raise UnknownNameError(f"norm stats have no domain {d!r}; found {sorted(s)}")
-            flow = p[d]["gt_scene_flows_relative"]
+            flow = p[d][K.GT_SCENE_FLOWS_RELATIVE]
             vals["m"].append([flow[f"timestep_{t}"]["mean"] for t in range(self.T)])
             vals["v"].append([flow[f"timestep_{t}"]["variance"] for t in range(self.T)])
-            vals["rm"].append(s[d]["robot_features"]["mean"])
-            vals["rv"].append(s[d]["robot_features"]["variance"])
-            vals["sm"].append(s[d]["scene_features"]["mean"])
-            vals["sv"].append(s[d]["scene_features"]["variance"])
+            vals["rm"].append(s[d][K.ROBOT_FEATURES]["mean"])
+            vals["rv"].append(s[d][K.ROBOT_FEATURES]["variance"])
+            vals["sm"].append(s[d][K.SCENE_FEATURES]["mean"])
+            vals["sv"].append(s[d][K.SCENE_FEATURES]["variance"])
 
         def t(x, floor=False):
             out = torch.tensor(x, dtype=torch.float64).float()
@@ -292,8 +293,8 @@ class PointWorldModel(nn.Module):
     # ------------------------------------------------------------------ forward
     def normalized_scene_features(self, batch: Mapping[str, Any]) -> torch.Tensor:
         """z-scored raw scene features at t = 0, ``(B, Ns, Ds)``, with each sample's domain stats."""
-        dom = self.domain_indices(_domains(batch), batch["scene_features"].device)
-        return self._zscore(batch["scene_features"][:, 0], self.scene_norm_mean[dom], self.scene_norm_var[dom])
+        dom = self.domain_indices(_domains(batch), batch[K.SCENE_FEATURES].device)
+        return self._zscore(batch[K.SCENE_FEATURES][:, 0], self.scene_norm_mean[dom], self.scene_norm_var[dom])
 
     def encode_scene(self, batch: Mapping[str, Any], *, camera_features: torch.Tensor | None = None,
                      return_intermediates: bool = False):
@@ -310,12 +311,12 @@ class PointWorldModel(nn.Module):
 
     def forward(self, batch: Mapping[str, Any], training: bool = False, encoded_scene_feat0: torch.Tensor | None = None,
                 *, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        for key in ("scene_flows", "scene_exists", "robot_flows", "robot_features", "robot_exists"):
+        for key in (K.SCENE_FLOWS, K.SCENE_EXISTS, K.ROBOT_FLOWS, K.ROBOT_FEATURES, K.ROBOT_EXISTS):
             if key not in batch:
                 raise ShapeError(f"model input is missing {key!r}")
-        scene_coord0 = batch["scene_flows"][:, 0]
-        scene_exists0 = batch["scene_exists"][:, 0]
-        robot_coord = batch["robot_flows"]
+        scene_coord0 = batch[K.SCENE_FLOWS][:, 0]
+        scene_exists0 = batch[K.SCENE_EXISTS][:, 0]
+        robot_coord = batch[K.ROBOT_FLOWS]
         if robot_coord.ndim != 4 or robot_coord.shape[1] != self.T:
             raise ShapeError(f"robot_flows must be (B, {self.T}, Nr, 3); got {tuple(robot_coord.shape)}")
         domains = _domains(batch)
@@ -325,29 +326,29 @@ class PointWorldModel(nn.Module):
             encoded_scene_feat0 = self.encode_scene(batch)
         elif encoded_scene_feat0.shape[0] == 1 and b > 1:
             encoded_scene_feat0 = encoded_scene_feat0.expand(b, -1, -1)
-        rf = self._zscore(batch["robot_features"], self.robot_norm_mean[dom], self.robot_norm_var[dom])
+        rf = self._zscore(batch[K.ROBOT_FEATURES], self.robot_norm_mean[dom], self.robot_norm_var[dom])
         t = robot_coord.shape[1]
         with torch.autocast(scene_coord0.device.type, enabled=False):  # float32, as in the release
             robot_feat = (self.robot_proj(rf.float()) + self.time_embed(self.time_steps.view(1, t)).unsqueeze(2)
                           + self.robot_type_emb.view(1, 1, 1, -1))
         out = self.dynamics_predictor(scene_coord0, encoded_scene_feat0, scene_exists0, robot_coord,
-                                      robot_feat, batch["robot_exists"], generator=generator)
+                                      robot_feat, batch[K.ROBOT_EXISTS], generator=generator)
         pred = out["pred"]
         rel = self.unnormalize(pred, dom)
         out["scene_relative_norm"] = pred
         out["scene_relative"] = rel
-        out["scene_flows"] = scene_coord0.unsqueeze(1) + rel
+        out[K.SCENE_FLOWS] = scene_coord0.unsqueeze(1) + rel
         out["confidence"] = confidence_from_log_var(out["log_var"], domains)
         return out
 
 
 def _domains(batch: Mapping[str, Any]) -> list[str]:
-    doms = batch.get("__domain__")
+    doms = batch.get(K.DOMAIN)
     if isinstance(doms, str):
         doms = [doms]
     if not isinstance(doms, (list, tuple)):
         raise ShapeError("batch['__domain__'] must be a list of domain names, one per sample")
-    b = batch["scene_flows"].shape[0]
+    b = batch[K.SCENE_FLOWS].shape[0]
     if len(doms) != b:
         raise ShapeError(f"batch['__domain__'] has {len(doms)} entries; expected batch size {b}")
     return [str(d) for d in doms]
@@ -374,7 +375,9 @@ def build_model(size: str | Mapping[str, Any], predictor_dim: int, domains: Sequ
 
 __all__ = [
     "FEATURE_DIMS",
+    "CONTEXT_HORIZON",
     "NUM_STEPS",
+    "PRED_HORIZON",
     "DynamicsPredictor",
     "PointWorldModel",
     "TemporalEmbedding",

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError
 from pwkit.geometry import matrix_to_pose7
 from pwkit.sim._gt import compute_tracks
@@ -89,25 +90,25 @@ def build_clip(
             f"clip start {start}: needs recording frames up to {frames[-1]}, the recording has "
             f"{rec.n_frames}"
         )
-    s: dict = {"__key__": key}
+    s: dict = {K.KEY: key}
     for i, cam in enumerate(cameras):
         gt = compute_tracks(rec, cam, frames, voxel=voxel, max_points=max_points, rng=rng)
         p = f"camera_{i}_"
-        s[p + "scene_flows"] = gt.points.astype(np.float16)
-        s[p + "scene_colors"] = np.broadcast_to(gt.colors, gt.points.shape).astype(np.uint8)
-        s[p + "scene_normals"] = np.clip(np.rint(gt.normals * 127), -127, 127).astype(np.int8)
-        s[p + "scene_visibility"] = gt.visibility
-        s[p + "scene_depth_valid_mask"] = gt.depth_valid
-        s[p + "initial_rgb"] = np.ascontiguousarray(rec.rgb[cam][start], dtype=np.uint8)
+        s[p + K.SCENE_FLOWS] = gt.points.astype(np.float16)
+        s[p + K.SCENE_COLORS] = np.broadcast_to(gt.colors, gt.points.shape).astype(np.uint8)
+        s[p + K.SCENE_NORMALS] = np.clip(np.rint(gt.normals * 127), -127, 127).astype(np.int8)
+        s[p + K.SCENE_VISIBILITY] = gt.visibility
+        s[p + K.SCENE_DEPTH_VALID_MASK] = gt.depth_valid
+        s[p + K.INITIAL_RGB] = np.ascontiguousarray(rec.rgb[cam][start], dtype=np.uint8)
         d = rec.depth[cam][start]
-        s[p + "initial_depth"] = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
-        s[p + "intrinsic"] = rec.K[cam].astype(np.float32)
-        s[p + "extrinsic"] = rec.T_cam_world[cam][start].astype(np.float32)
+        s[p + K.INITIAL_DEPTH] = np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+        s[p + K.INTRINSIC] = rec.K[cam].astype(np.float32)
+        s[p + K.EXTRINSIC] = rec.T_cam_world[cam][start].astype(np.float32)
     q = rec.q[frames]
-    s["joint_positions"] = q[:, :7].astype(np.float32)
-    s["gripper_positions"] = q[:, 7].astype(np.float32)
-    s["gripper_open"] = (q[:, 7:8] < GRIPPER_OPEN_BELOW)
-    s["gripper_pose"] = matrix_to_pose7(rec.T_world_link8[frames]).astype(np.float32)
+    s[K.JOINT_POSITIONS] = q[:, :7].astype(np.float32)
+    s[K.GRIPPER_POSITIONS] = q[:, 7].astype(np.float32)
+    s[K.GRIPPER_OPEN] = (q[:, 7:8] < GRIPPER_OPEN_BELOW)
+    s[K.GRIPPER_POSE] = matrix_to_pose7(rec.T_world_link8[frames]).astype(np.float32)
     return s
 
 

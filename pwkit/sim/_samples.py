@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from pwkit._io import atomic_write_json
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError
 from pwkit.geometry import axis_angle_to_matrix, invert_transform, make_transform
 
@@ -569,7 +570,7 @@ def _generate_into(out: Path, cfg: SampleConfig, seed: int, log) -> dict:
             if cfg.h5:
                 by_uuid: dict[str, list[dict]] = {}
                 for smp in samples:
-                    by_uuid.setdefault(smp["__key__"].rsplit("-", 1)[0], []).append(smp)
+                    by_uuid.setdefault(smp[K.KEY].rsplit("-", 1)[0], []).append(smp)
                 for uid, group in by_uuid.items():
                     write_h5_clips(group, out / "h5" / split / f"{uid}.h5", uuid=uid)
     t_clips = time.perf_counter() - t1

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from pwkit._io import atomic_path
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, FormatError, ShapeError, UnknownNameError
 
 __all__ = [
@@ -377,17 +378,17 @@ def scene_filter_mask(
         raise ConfigError(f"missing must be 'raise' or 'keep', got {missing!r}")
     if duplicates not in ("reference", "exact"):
         raise ConfigError(f"duplicates must be 'reference' or 'exact', got {duplicates!r}")
-    for k in ("scene_flows", "__shift_amount__", "__key__", "__domain__"):
+    for k in (K.SCENE_FLOWS, K.SHIFT_AMOUNT, K.KEY, K.DOMAIN):
         if k not in batch:
             raise UnknownNameError(f"batch is missing {k!r}; needed to build scene_filter_mask")
-    flows_t = batch["scene_flows"]
+    flows_t = batch[K.SCENE_FLOWS]
     B, T, Ns, _ = flows_t.shape
     flows = flows_t.detach().cpu().numpy()
-    shift = np.asarray(batch["__shift_amount__"].detach().cpu().numpy() if hasattr(batch["__shift_amount__"], "detach") else batch["__shift_amount__"])
+    shift = np.asarray(batch[K.SHIFT_AMOUNT].detach().cpu().numpy() if hasattr(batch[K.SHIFT_AMOUNT], "detach") else batch[K.SHIFT_AMOUNT])
     mask = np.ones((B, T, Ns), dtype=bool)
     for b in range(B):
-        dom = str(batch["__domain__"][b])
-        key = str(batch["__key__"][b])
+        dom = str(batch[K.DOMAIN][b])
+        key = str(batch[K.KEY][b])
         if is_sim_domain(dom, sim_keywords):
             continue
         f = files.get(dom) if isinstance(files, Mapping) else files
@@ -411,8 +412,8 @@ def scene_filter_mask(
                 bad |= ~_last_occurrence(coords[t])
             mask[b, t] &= ~bad
     out = torch.from_numpy(mask).to(flows_t.device)
-    if "scene_exists" in batch and isinstance(batch["scene_exists"], torch.Tensor):
-        ex = batch["scene_exists"]
+    if K.SCENE_EXISTS in batch and isinstance(batch[K.SCENE_EXISTS], torch.Tensor):
+        ex = batch[K.SCENE_EXISTS]
         if ex.ndim == 4:
             ex = ex.squeeze(-1)
         out &= ex.to(out.device).bool()
@@ -442,11 +443,11 @@ def annotate_batches(
     with torch.no_grad():
         for batch in batches:
             conf = predict(batch)["confidence"].detach().float().cpu().numpy()
-            flows = batch["scene_flows"].detach().cpu().numpy()
-            shift = batch["__shift_amount__"].detach().cpu().numpy()
-            exists = batch["scene_exists"].detach().cpu().numpy().astype(bool) if "scene_exists" in batch else None
-            for b, key in enumerate(batch["__key__"]):
-                if is_sim_domain(str(batch["__domain__"][b]), sim_keywords):
+            flows = batch[K.SCENE_FLOWS].detach().cpu().numpy()
+            shift = batch[K.SHIFT_AMOUNT].detach().cpu().numpy()
+            exists = batch[K.SCENE_EXISTS].detach().cpu().numpy().astype(bool) if K.SCENE_EXISTS in batch else None
+            for b, key in enumerate(batch[K.KEY]):
+                if is_sim_domain(str(batch[K.DOMAIN][b]), sim_keywords):
                     continue
                 records[str(key)] = annotate_sample(
                     conf[b], flows[b], shift[b], None if exists is None else exists[b],

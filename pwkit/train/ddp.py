@@ -13,6 +13,8 @@ from collections.abc import Mapping
 import torch
 import torch.distributed as dist
 
+from pwkit.data import keys as K
+
 __all__ = [
     "all_reduce_mean",
     "barrier",
@@ -89,12 +91,12 @@ def global_point_weights(batch: Mapping, device: torch.device | None = None) -> 
     these weights makes the update equal to a single-process step on the concatenated batch.
     In a single process the weights are returned unchanged.
     """
-    w = batch["point_weights"]
+    w = batch[K.POINT_WEIGHTS]
     if device is not None:
         w = w.to(device)
     if not is_distributed():
         return w
-    norm = batch.get("weights_norm")
+    norm = batch.get(K.WEIGHTS_NORM)
     norm = torch.as_tensor(1.0 if norm is None else norm, dtype=torch.float64, device=w.device)
     raw = w.double() * norm
     total = raw.sum().reshape(1)

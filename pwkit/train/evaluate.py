@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import torch
 
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, UnknownNameError
 from pwkit.train.losses import (
     LossConfig,
@@ -36,7 +37,7 @@ __all__ = ["BASELINES", "evaluate", "rigid_follow_outputs", "zero_motion_outputs
 def _outputs_from_relative(
     rel: torch.Tensor, batch: Mapping, norm_mean: torch.Tensor, norm_var: torch.Tensor, domains: Sequence[str]
 ) -> dict[str, torch.Tensor]:
-    idx = domain_indices_for([str(d) for d in batch["__domain__"]], domains, device=rel.device)
+    idx = domain_indices_for([str(d) for d in batch[K.DOMAIN]], domains, device=rel.device)
     pred = normalize_flows(rel, idx, norm_mean.to(rel.device), norm_var.to(rel.device))
     log_var = torch.zeros(rel.shape[:3] + (1,), dtype=rel.dtype, device=rel.device)
     return {
@@ -44,14 +45,14 @@ def _outputs_from_relative(
         "log_var": log_var,
         "scene_relative_norm": pred,
         "scene_relative": rel,
-        "scene_flows": batch["scene_flows"][:, :1] + rel,
+        K.SCENE_FLOWS: batch[K.SCENE_FLOWS][:, :1] + rel,
         "confidence": confidence_from_log_var(log_var),
     }
 
 
 def zero_motion_outputs(batch: Mapping, norm_mean: torch.Tensor, norm_var: torch.Tensor, domains: Sequence[str]) -> dict:
     """Outputs of the zero-motion baseline: scene_flows[:, t] = scene_flows[:, 0]."""
-    rel = torch.zeros_like(batch["scene_flows"])
+    rel = torch.zeros_like(batch[K.SCENE_FLOWS])
     return _outputs_from_relative(rel, batch, norm_mean, norm_var, domains)
 
 
@@ -70,13 +71,13 @@ def rigid_follow_outputs(
             optionally ``robot_exists`` (B, T, Nr).
         radius: only scene points within this distance (m) of the gripper at t = 0 follow it.
     """
-    if "robot_flows" not in batch:
+    if K.ROBOT_FLOWS not in batch:
         raise UnknownNameError("batch is missing 'robot_flows', needed by the rigid baseline")
-    x0 = batch["scene_flows"][:, 0]  # (B, Ns, 3)
-    robot = batch["robot_flows"].to(x0.device)  # (B, T, Nr, 3)
+    x0 = batch[K.SCENE_FLOWS][:, 0]  # (B, Ns, 3)
+    robot = batch[K.ROBOT_FLOWS].to(x0.device)  # (B, T, Nr, 3)
     d = torch.cdist(x0, robot[:, 0])  # (B, Ns, Nr)
-    if "robot_exists" in batch:
-        ok = batch["robot_exists"][:, 0].to(x0.device).bool()
+    if K.ROBOT_EXISTS in batch:
+        ok = batch[K.ROBOT_EXISTS][:, 0].to(x0.device).bool()
         d = d.masked_fill(~ok[:, None, :], math.inf)
     dmin, j = d.min(dim=-1)  # (B, Ns)
     disp = robot - robot[:, :1]  # (B, T, Nr, 3)
@@ -158,9 +159,9 @@ def evaluate(
             from pwkit.train.confidence import scene_filter_mask
 
             batch["scene_filter_mask"] = scene_filter_mask(batch, confidence_file, grid_size=0.015)
-            batch["confidence_seed"] = torch.full((len(batch["__domain__"]),), int(seed if seed is not None else 42))
-        doms = [str(d) for d in batch["__domain__"]]
-        T = int(batch["scene_flows"].shape[1])
+            batch["confidence_seed"] = torch.full((len(batch[K.DOMAIN]),), int(seed if seed is not None else 42))
+        doms = [str(d) for d in batch[K.DOMAIN]]
+        T = int(batch[K.SCENE_FLOWS].shape[1])
         kept = total = None
         if confidence_file is not None:
             pes = pred_exists_supervised_mask(batch)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 
 __all__ = [
@@ -181,8 +182,8 @@ def _mask(batch: Mapping, key: str) -> torch.Tensor:
 
 def pred_exists_supervised_mask(batch: Mapping) -> torch.Tensor:
     """(B, T, Ns) bool: predicted step (not context), existing point, supervised."""
-    context = _mask(batch, "scene_context_mask")
-    return (~context) & _mask(batch, "scene_exists") & _mask(batch, "scene_supervised_mask")
+    context = _mask(batch, K.SCENE_CONTEXT_MASK)
+    return (~context) & _mask(batch, K.SCENE_EXISTS) & _mask(batch, K.SCENE_SUPERVISED_MASK)
 
 
 def prepare_log_var(
@@ -264,23 +265,23 @@ def pointworld_loss(
     from pwkit.train import metrics as _metrics
 
     cfg = config or LossConfig()
-    for key in ("scene_relative_norm", "log_var") + (("pred", "scene_flows") if with_metrics else ()):
+    for key in ("scene_relative_norm", "log_var") + (("pred", K.SCENE_FLOWS) if with_metrics else ()):
         if key not in outputs:
             raise UnknownNameError(f"model outputs are missing {key!r}")
-    for key in ("gt_scene_flows_relative", "point_weights", "__domain__") + (
-        ("gt_scene_flows",) if with_metrics else ()
+    for key in (K.GT_SCENE_FLOWS_RELATIVE, K.POINT_WEIGHTS, K.DOMAIN) + (
+        (K.GT_SCENE_FLOWS,) if with_metrics else ()
     ):
         if key not in batch:
             raise UnknownNameError(f"batch is missing {key!r}")
 
-    batch_domains = [str(d) for d in batch["__domain__"]]
+    batch_domains = [str(d) for d in batch[K.DOMAIN]]
     out_norm = outputs["scene_relative_norm"].float()  # bf16 under autocast: the loss runs in fp32
     device = out_norm.device
     if domain_indices is None:
         domain_indices = domain_indices_for(batch_domains, domains, device=device)
     domain_indices = torch.as_tensor(domain_indices, dtype=torch.long, device=device)
 
-    weights = batch["point_weights"].to(device)
+    weights = batch[K.POINT_WEIGHTS].to(device)
     if bool((weights < 0).any()):
         raise ConfigError("batch['point_weights'] must be non-negative")
     if weights.shape != out_norm.shape[:3]:
@@ -289,7 +290,7 @@ def pointworld_loss(
         )
 
     gt_norm = normalize_flows(
-        batch["gt_scene_flows_relative"].to(device), domain_indices, norm_mean.to(device), norm_var.to(device)
+        batch[K.GT_SCENE_FLOWS_RELATIVE].to(device), domain_indices, norm_mean.to(device), norm_var.to(device)
     )
     pes = pred_exists_supervised_mask(batch).to(device)
     log_var, const = prepare_log_var(outputs["log_var"].float(), batch_domains, cfg)
@@ -313,12 +314,12 @@ def pointworld_loss(
     }
     if with_metrics:
         with torch.no_grad():
-            flows = outputs["scene_flows"].detach().float()
-            gt = batch["gt_scene_flows"].to(device)
+            flows = outputs[K.SCENE_FLOWS].detach().float()
+            gt = batch[K.GT_SCENE_FLOWS].to(device)
             l2 = torch.linalg.vector_norm(flows - gt, dim=-1)
             result.terms["l2"] = l2
-            moved = _mask(batch, "scene_moved_mask").to(device)
-            static = _mask(batch, "scene_static_mask").to(device)
+            moved = _mask(batch, K.SCENE_MOVED_MASK).to(device)
+            static = _mask(batch, K.SCENE_STATIC_MASK).to(device)
             args = dict(
                 per_point_loss=per_point.detach(),
                 weights=weights,

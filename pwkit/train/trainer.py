@@ -32,6 +32,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from pwkit.data import keys as K
 from pwkit.errors import ConfigError, PwkitError, ShapeError
 from pwkit.train import _checkpoint as ckpt_io
 from pwkit.train import ddp
@@ -353,9 +354,9 @@ class Trainer:
         """
         self.model.train()
         batch = batch_to_device(batch, self.device)
-        if "__domain__" not in batch or "scene_flows" not in batch:
+        if K.DOMAIN not in batch or K.SCENE_FLOWS not in batch:
             raise ShapeError("a training batch needs '__domain__' and 'scene_flows' (a collated batch)")
-        B = int(batch["scene_flows"].shape[0])
+        B = int(batch[K.SCENE_FLOWS].shape[0])
         self.optimizer.zero_grad(set_to_none=True)
         with self._autocast():
             outputs = self.model(batch, training=True)

@@ -11,6 +11,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pwkit.data import keys as K
+
 MAGENTA = (255, 0, 255)
 
 
@@ -120,7 +122,6 @@ def content_from_sample(
     `pwkit.robot.franka_robotiq_2f85` (skipped silently if that cannot be loaded: a view should
     not fail for a missing robot model).
     """
-    from pwkit.data import keys as K
 
     names = cameras or [c for c in K.camera_names(sample) if f"{c}_{K.SCENE_FLOWS}" in sample]
     flows = np.concatenate([np.asarray(sample[f"{c}_{K.SCENE_FLOWS}"], np.float32) for c in names], 1)
@@ -172,28 +173,28 @@ def content_from_prepared(
         v = _np(sample[k])
         return v[index] if index is not None else v
 
-    gt = get("gt_scene_flows").astype(np.float32)
+    gt = get(K.GT_SCENE_FLOWS).astype(np.float32)
     n = gt.shape[1]
-    if "scene_exists" in sample and index is not None:
-        n = int(get("scene_exists")[0].sum())
-    feats = get("scene_features")[0, :n]
+    if K.SCENE_EXISTS in sample and index is not None:
+        n = int(get(K.SCENE_EXISTS)[0].sum())
+    feats = get(K.SCENE_FEATURES)[0, :n]
     colors = np.clip(feats[:, 3:6] * 255, 0, 255).astype(np.uint8)
-    robot = get("robot_flows")
-    if "robot_exists" in sample and index is not None:
-        robot = robot[:, : int(get("robot_exists")[0].sum())]
+    robot = get(K.ROBOT_FLOWS)
+    if K.ROBOT_EXISTS in sample and index is not None:
+        robot = robot[:, : int(get(K.ROBOT_EXISTS)[0].sum())]
     pf = None
     if pred_flows is not None:
         pf = _np(pred_flows)
         pf = (pf[index] if index is not None else pf)[:, :n].astype(np.float32)
     cams = []
     i = 0
-    while f"cam{i}_extrinsic" in sample:
+    while K.model_camera_key(i, K.EXTRINSIC) in sample:
         if f"cam{i}_exists" in sample and index is not None and not bool(get(f"cam{i}_exists")):
             i += 1
             continue
-        E = get(f"cam{i}_extrinsic").astype(np.float64)
-        cams.append(CameraContent(f"cam{i}", get(f"cam{i}_intrinsic").astype(np.float64), np.linalg.inv(E),
-                                  get(f"cam{i}_initial_rgb"), get(f"cam{i}_initial_depth")))  # fmt: skip
+        E = get(K.model_camera_key(i, K.EXTRINSIC)).astype(np.float64)
+        cams.append(CameraContent(f"cam{i}", get(K.model_camera_key(i, K.INTRINSIC)).astype(np.float64), np.linalg.inv(E),
+                                  get(K.model_camera_key(i, K.INITIAL_RGB)), get(K.model_camera_key(i, K.INITIAL_DEPTH))))  # fmt: skip
         i += 1
-    key = sample["__key__"][index] if index is not None else sample["__key__"]
+    key = sample[K.KEY][index] if index is not None else sample[K.KEY]
     return SceneContent(key=str(key), flows=gt[:, :n], colors=colors, pred_flows=pf, robot=robot.astype(np.float32), cameras=cams)

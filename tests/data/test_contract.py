@@ -151,7 +151,8 @@ def test_sample_random_eval_is_per_tag_and_train_is_one_generator():
 
 def test_stage_merge_gt_context_targets(synth):
     from pwkit.data import _pipeline as P
-    from pwkit.data import decode_sample, keys as K
+    from pwkit.data import decode_sample
+    from pwkit.data import keys as K
 
     s = decode_sample(synth)
     rp, rn = synthetic_robot_surface(synth)
