@@ -12,6 +12,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from _tiny import TinyWorldModel, make_batch  # noqa: E402
 
+from pwkit.train import evaluate, rigid_follow_outputs  # noqa: E402
 from pwkit.train.confidence import (  # noqa: E402
     ConfidenceRecord,
     ExpertConfidenceFile,
@@ -20,7 +21,6 @@ from pwkit.train.confidence import (  # noqa: E402
     voxelize_world_points,
     write_expert_confidence,
 )
-from pwkit.train.evaluate import evaluate, rigid_follow_outputs  # noqa: E402
 from pwkit.train.losses import pointworld_loss, pred_exists_supervised_mask  # noqa: E402
 
 PER_BATCH_KEYS = [

@@ -19,8 +19,8 @@ CKPT = ROOT / "checkpoints" / "tiny-droid-sim" / "model-last.pt"
 def test_shipped_model_beats_zero_motion_on_held_out_clips():
     from pwkit import data
     from pwkit.model import checkpoint
+    from pwkit.train import evaluate
     from pwkit.train.data import WdsBatches
-    from pwkit.train.evaluate import evaluate
 
     torch.set_num_threads(1)
     ck = checkpoint.load(CKPT)

@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _tiny import TinyWorldModel, make_batch  # noqa: E402
 
 from pwkit.errors import ConfigError  # noqa: E402
-from pwkit.train.evaluate import evaluate  # noqa: E402
+from pwkit.train import evaluate  # noqa: E402
 from pwkit.train.metrics import EvalAccumulator  # noqa: E402
 from pwkit.train.trainer import TrainConfig  # noqa: E402
 
