@@ -140,9 +140,9 @@ def test_sample_episode_end_to_end(sample_run):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=False, reason=(
-    "extrinsic refinement is not robust yet (issue #19): it met 1 cm / 1 deg on the sample episode "
-    "it was tuned on (0.6 cm / 0.5 deg), but on the episode regenerated with the released robot "
-    "(new rendering and IK) one camera ends at 1.06 cm / 0.83 deg"))
+    "extrinsic refinement is not robust yet (issue #19): on the sample episode regenerated with the "
+    "released robot one camera sits on the 1 cm edge, 0.98-1.06 cm / 0.75-0.83 deg depending on "
+    "rounding-level changes elsewhere (0.6 cm / 0.5 deg on the episode it was tuned on)"))
 def test_sample_episode_extrinsics_meet_the_target(sample_run):
     """The issue's target for the metadata's 3 cm / 3 degree calibration error."""
     t = sample_run.metrics["truth"]
