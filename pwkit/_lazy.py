@@ -26,7 +26,8 @@ def lazy_getattr(package: str, table: Mapping[str, str], *, submodules: Iterable
     Args:
         package: the package's ``__name__``.
         table: exported name -> module relative to ``package`` (``"._api"``), or
-            ``"._module:attr"`` when the attribute has another name there.
+            ``"._module:attr"`` when the attribute has another name there, or ``"._module:"``
+            to export the (private) module itself under that name.
         submodules: public submodules that ``package.NAME`` imports on first use.
 
     Returns:
@@ -40,8 +41,9 @@ def lazy_getattr(package: str, table: Mapping[str, str], *, submodules: Iterable
         target = table.get(name)
         if target is None:
             raise AttributeError(f"module {package!r} has no attribute {name!r}")
-        mod, _, attr = target.partition(":")
-        value = getattr(importlib.import_module(mod, package), attr or name)
+        mod, sep, attr = target.partition(":")
+        module = importlib.import_module(mod, package)
+        value = module if sep and not attr else getattr(module, attr or name)
         setattr(sys.modules[package], name, value)
         return value
 

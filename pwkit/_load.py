@@ -53,7 +53,7 @@ def load_model(path_or_name: str | os.PathLike, *, device: str | torch.device = 
 
     name = os.fspath(path_or_name)
     if name == "random-tiny":
-        from pwkit.train.presets import PRESETS, make_model
+        from pwkit.train._presets import PRESETS, make_model
 
         torch.manual_seed(0)
         model = make_model("tiny", ["droid"], shuffle_orders=False)

@@ -22,14 +22,14 @@ import torch
 
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, UnknownNameError
-from pwkit.train.losses import (
+from pwkit.train._losses import (
     LossConfig,
     domain_indices_for,
     normalize_flows,
     pointworld_loss,
     pred_exists_supervised_mask,
 )
-from pwkit.train.metrics import EvalAccumulator, confidence_from_log_var
+from pwkit.train._metrics import EvalAccumulator, confidence_from_log_var
 
 __all__ = ["BASELINES", "evaluate", "rigid_follow_outputs", "zero_motion_outputs"]
 
@@ -119,7 +119,7 @@ def evaluate(
         batches: collated batches.
         split: the split name used in the keys.
         domains, norm_mean, norm_var: the model's domains and (D, T, 3) statistics.
-        confidence_file: an :class:`pwkit.train.confidence.ExpertConfidenceFile` (or a mapping
+        confidence_file: an :class:`pwkit.train._confidence.ExpertConfidenceFile` (or a mapping
             domain -> file); when given, ``scene_filter_mask`` is injected and the filtered
             metrics are reported.
         seed: the evaluation seed the confidence file must carry.
@@ -134,7 +134,7 @@ def evaluate(
         ConfigError: no batch at all (an empty split, ``max_batches`` < 1, or no model and no
             baselines).
     """
-    from pwkit.train.trainer import batch_to_device
+    from pwkit.train._trainer import batch_to_device
 
     if max_batches is not None and max_batches < 1:
         raise ConfigError(f"evaluate: max_batches must be >= 1 (or None), got {max_batches!r}")
@@ -156,7 +156,7 @@ def evaluate(
             break
         batch = batch_to_device(batch, dev)
         if confidence_file is not None:
-            from pwkit.train.confidence import scene_filter_mask
+            from pwkit.train._confidence import scene_filter_mask
 
             batch["scene_filter_mask"] = scene_filter_mask(batch, confidence_file, grid_size=0.015)
             batch["confidence_seed"] = torch.full((len(batch[K.DOMAIN]),), int(seed if seed is not None else 42))

@@ -178,7 +178,7 @@ def test_world_model_adapter_batches_candidates(ik, q_home):
     from pwkit.model._inputs import SceneSet
     from pwkit.model.api import WorldModel
     from pwkit.plan import MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
-    from pwkit.train.presets import PRESETS, make_model
+    from pwkit.train._presets import PRESETS, make_model
 
     torch.manual_seed(0)
     model = make_model(dataclasses.replace(PRESETS["tiny"]), ["droid"], shuffle_orders=False)

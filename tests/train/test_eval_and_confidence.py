@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _tiny import TinyWorldModel, make_batch  # noqa: E402
 
 from pwkit.train import evaluate, rigid_follow_outputs  # noqa: E402
-from pwkit.train.confidence import (  # noqa: E402
+from pwkit.train._confidence import (  # noqa: E402
     ConfidenceRecord,
     ExpertConfidenceFile,
     annotate_batches,
@@ -21,7 +21,7 @@ from pwkit.train.confidence import (  # noqa: E402
     voxelize_world_points,
     write_expert_confidence,
 )
-from pwkit.train.losses import pointworld_loss, pred_exists_supervised_mask  # noqa: E402
+from pwkit.train._losses import pointworld_loss, pred_exists_supervised_mask  # noqa: E402
 
 PER_BATCH_KEYS = [
     "dynamics_loss", "total_loss", "l2/mean", "l2_moved/mean", "l2_static/mean",

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from pwkit.train.confidence import (
+from pwkit.train._confidence import (
     ConfidenceRecord,
     ExpertConfidenceFile,
     annotate_sample,
@@ -16,7 +16,7 @@ from pwkit.train.confidence import (
     scene_filter_mask,
     write_expert_confidence,
 )
-from pwkit.train.losses import LossConfig, pointworld_loss, prepare_log_var
+from pwkit.train._losses import LossConfig, pointworld_loss, prepare_log_var
 
 
 def _run(case, batch=None, **kw):

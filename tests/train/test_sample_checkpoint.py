@@ -20,7 +20,7 @@ def test_shipped_model_beats_zero_motion_on_held_out_clips():
     from pwkit import data
     from pwkit.model import checkpoint
     from pwkit.train import evaluate
-    from pwkit.train.data import WdsBatches
+    from pwkit.train._data import WdsBatches
 
     torch.set_num_threads(1)
     ck = checkpoint.load(CKPT)

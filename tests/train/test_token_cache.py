@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from pwkit.train.token_cache import PatchTokenCache, cache_patch_tokens
+from pwkit.train._token_cache import PatchTokenCache, cache_patch_tokens
 
 
 class _Enc(nn.Module):

@@ -15,8 +15,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).parent))
 from _tiny import TinyWorldModel, make_batch, slice_batch  # noqa: E402
 
-from pwkit.train.losses import pointworld_loss  # noqa: E402
-from pwkit.train.trainer import TrainConfig, Trainer, TrainingDivergedError  # noqa: E402
+from pwkit.train._losses import pointworld_loss  # noqa: E402
+from pwkit.train._trainer import TrainConfig, Trainer, TrainingDivergedError  # noqa: E402
 
 
 def _cfg(**kw) -> TrainConfig:

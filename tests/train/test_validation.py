@@ -14,8 +14,8 @@ from _tiny import TinyWorldModel, make_batch  # noqa: E402
 
 from pwkit.errors import ConfigError  # noqa: E402
 from pwkit.train import evaluate  # noqa: E402
-from pwkit.train.metrics import EvalAccumulator  # noqa: E402
-from pwkit.train.trainer import TrainConfig  # noqa: E402
+from pwkit.train._metrics import EvalAccumulator  # noqa: E402
+from pwkit.train._trainer import TrainConfig  # noqa: E402
 
 
 @pytest.mark.parametrize("bad", [

@@ -232,7 +232,7 @@ class ExpertConfidenceFile:
         if not self.path.exists():
             raise FileNotFoundError(
                 f"expert-confidence file {str(self.path)!r} not found; create it with "
-                "`pwkit eval --annotate-confidence` (or pwkit.train.confidence.write_expert_confidence)"
+                "`pwkit eval --annotate-confidence` (or pwkit.train.write_expert_confidence)"
             )
         self.grid_size = float(grid_size)
         try:
@@ -372,7 +372,7 @@ def scene_filter_mask(
     """
     import torch
 
-    from pwkit.train.losses import is_sim_domain
+    from pwkit.train._losses import is_sim_domain
 
     if missing not in ("raise", "keep"):
         raise ConfigError(f"missing must be 'raise' or 'keep', got {missing!r}")
@@ -437,7 +437,7 @@ def annotate_batches(
     """
     import torch
 
-    from pwkit.train.losses import is_sim_domain
+    from pwkit.train._losses import is_sim_domain
 
     records: dict[str, ConfidenceRecord] = {}
     with torch.no_grad():

@@ -83,14 +83,14 @@ def collect_metrics(
         l2: (B, T, Ns) m.
         log_var: (B, T, Ns, 1|3) prepared log-variance.
         pred_norm: (B, T, Ns, 3) normalised predicted displacement.
-        config: a :class:`pwkit.train.losses.LossConfig` (floor, ceiling, keep fraction).
+        config: a :class:`pwkit.train._losses.LossConfig` (floor, ceiling, keep fraction).
 
     Returns:
         dynamics_loss, total_loss, l2{,_moved,_static}/mean, pred{,_moved,_static}/{mean,max,min},
         uncertainty/mean, confidence/{mean,std,max,min}, l2{,_moved,_static}_conf/mean,
         weights/{mean,sum}, moved_percentage, static_percentage, supervised_percentage.
     """
-    from pwkit.train.losses import LossConfig
+    from pwkit.train._losses import LossConfig
 
     cfg = config or LossConfig()
     pes = pred_exists_supervised

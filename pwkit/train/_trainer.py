@@ -8,7 +8,7 @@ Conventions:
   (``model.domains``, or the order of ``model.domain_to_index``). Both can be passed explicitly.
 - One *step* is one batch. ``batch_count`` counts batches seen (skipped ones too), ``step`` counts
   optimizer updates, ``sample_count`` counts samples over all processes.
-- Under ``torchrun`` (a process group initialised, see :mod:`pwkit.train.ddp`) the model is wrapped
+- Under ``torchrun`` (a process group initialised, see :mod:`pwkit.train._ddp`) the model is wrapped
   in DistributedDataParallel and, by default, point weights are renormalised over the global batch
   so that N processes with local batches equal one process on their concatenation.
 - Checkpoints are written only by rank 0, as ``<out_dir>/model-last.pt`` and, when an evaluation
@@ -35,8 +35,8 @@ import torch
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, PwkitError, ShapeError
 from pwkit.train import _checkpoint as ckpt_io
-from pwkit.train import ddp
-from pwkit.train.losses import LossConfig, pointworld_loss
+from pwkit.train import _ddp as ddp
+from pwkit.train._losses import LossConfig, pointworld_loss
 
 __all__ = [
     "TrainConfig",

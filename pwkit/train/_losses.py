@@ -262,7 +262,7 @@ def pointworld_loss(
         ShapeError: shapes disagree.
         ConfigError: negative point weights, or a confidence seed mismatch.
     """
-    from pwkit.train import metrics as _metrics
+    from pwkit.train import _metrics
 
     cfg = config or LossConfig()
     for key in ("scene_relative_norm", "log_var") + (("pred", K.SCENE_FLOWS) if with_metrics else ()):
