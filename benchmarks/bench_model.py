@@ -65,7 +65,7 @@ def make_input(batch: int, n_scene: int, n_robot: int, channels: int, seed: int 
 
 
 def build(size: str):
-    from pwkit.model.ptv3 import PointTransformerV3, resolve_ptv3_config
+    from pwkit.model._ptv3 import PointTransformerV3, resolve_ptv3_config
 
     arch = TINY if size == "tiny" else size
     cfg = resolve_ptv3_config(arch, CHANNELS[size], patch_size=256, shuffle_orders=False)

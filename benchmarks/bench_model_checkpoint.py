@@ -7,7 +7,7 @@ Usage:
 Writes a synthetic checkpoint in the official ``model-best.pt`` format from a golden manifest
 (random weights in the manifest's key order and shapes; ``--with-optimizer`` adds AdamW moments
 for the trainable parameters, as the released 13 GB files carry, and needs about that much RAM to
-write). Then, in a fresh subprocess each, measures (a) ``pwkit.model.checkpoint.load`` +
+write). Then, in a fresh subprocess each, measures (a) ``pwkit.model._checkpoint.load`` +
 ``build_model`` (mmap, zero-copy) and (b) the baseline of a plain ``torch.load`` without mmap
 followed by a copying ``load_state_dict``, reporting wall time and peak RSS. Prints one JSON
 object per result. Needs ../shared/golden/manifests.
@@ -41,7 +41,7 @@ else:  # baseline: read everything into RAM, then copy into a materialised model
         raw = torch.load(path, map_location="cpu", weights_only=True, mmap=False)
     ck = checkpoint.Checkpoint(raw["model"], checkpoint.validate_model_contract(raw["model_contract"]),
                                checkpoint.validate_data_contract(raw["data_contract"]))
-    from pwkit.model.pointworld import PointWorldModel
+    from pwkit.model._pointworld import PointWorldModel
     mc = ck.model_contract
     model = PointWorldModel(mc["predictor_dim"], mc["ptv3_size"], ck.domains,
                             scene_features_dim=int(raw["model"]["scene_norm_mean"].shape[-1]),

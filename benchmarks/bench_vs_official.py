@@ -37,7 +37,7 @@ import torch
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import bench_model  # noqa: E402
 
-from pwkit.model import ptv3  # noqa: E402
+from pwkit.model import _ptv3 as ptv3  # noqa: E402
 
 
 def _flash_varlen_standin(qkv, cu_seqlens, max_seqlen, dropout_p=0.0, softmax_scale=None, causal=False, **_):

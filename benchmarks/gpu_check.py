@@ -20,7 +20,7 @@ each has a time budget and skips what no longer fits, so the whole run stays und
   fixtures every row says "skipped: golden not found".
 - ``latency``: one forward of the small, base and large presets (random weights; large written
   to a released-format ``model-best.pt`` checked against ``manifests/large-droid+behavior.json``
-  and loaded back through ``pwkit.model.checkpoint``), batch 1, 12000 scene + 11 x 190 robot
+  and loaded back through ``pwkit.model._checkpoint``), batch 1, 12000 scene + 11 x 190 robot
   points, two 320x180 cameras, fp32 and bf16 autocast: the full forward (DINOv3 featurizer +
   PTv3) and the dynamics forward with the scene encoding given (what MPPI repeats). CUDA events,
   warm-up excluded, median and min; peak GPU memory (``torch.cuda.max_memory_allocated``).
@@ -310,7 +310,7 @@ def _parity_case(component: str, golden, device):
 
     load = lambda name: torch.load(golden / name, weights_only=True)  # noqa: E731
     if component == "ptv3":
-        from pwkit.model.ptv3 import PointTransformerV3
+        from pwkit.model._ptv3 import PointTransformerV3
 
         g = load("ptv3_tiny.pt")
         v = g["variants"]["observability_init"]
@@ -319,7 +319,7 @@ def _parity_case(component: str, golden, device):
         inp = to_device(g["input"], device)
         return model.to(device), lambda m: {"output_feat": m(inp).feat}, {"output_feat": v["output_feat"]}
     if component == "dinov3":
-        from pwkit.model.dinov3 import DinoVisionTransformer
+        from pwkit.model._dinov3 import DinoVisionTransformer
 
         g = load("dinov3_tiny.pt")
         model = DinoVisionTransformer(**g["config"]).eval()
@@ -329,7 +329,7 @@ def _parity_case(component: str, golden, device):
         return (model.to(device), lambda m: {"concat_patch_tokens": torch.cat(m.get_intermediate_layers(x, **kw), -1)},
                 {"concat_patch_tokens": g["concat_patch_tokens"]})
     if component == "pointworld":
-        from pwkit.model.pointworld import PointWorldModel
+        from pwkit.model._pointworld import PointWorldModel
 
         pw = load("pointworld_tiny.pt")
         # a --pack-golden file carries the DINOv3 config itself; the full fixtures take it from dinov3_tiny.pt
@@ -551,7 +551,7 @@ def section_latency(ctx: Context, rows: list) -> None:
     man_path = ctx.golden / "manifests" / f"{LARGE_MANIFEST}.json" if ctx.golden else None
     if ctx.profile.name == "cpu-smoke" and man_path is not None and man_path.is_file():
         # the large layout check of the GPU run, on the meta device (allocates nothing)
-        from pwkit.model.pointworld import build_model
+        from pwkit.model._pointworld import build_model
 
         man = json.loads(man_path.read_text())
         b = man["build"]

@@ -14,7 +14,7 @@ from pwkit.errors import ConfigError
 if TYPE_CHECKING:
     import torch
 
-    from pwkit.model.api import WorldModel
+    from pwkit.model._api import WorldModel
 
 #: Names :func:`load_model` accepts instead of a file, with what each gives.
 MODEL_NAMES = {
@@ -49,7 +49,7 @@ def load_model(path_or_name: str | os.PathLike, *, device: str | torch.device = 
     """
     import torch
 
-    from pwkit.model.api import WorldModel
+    from pwkit.model._api import WorldModel
 
     name = os.fspath(path_or_name)
     if name == "random-tiny":

@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def output_paths(dst: str) -> tuple[Path, Path]:
-    """The two files ``pwkit convert SRC DST`` writes (as `pwkit.model.checkpoint.convert` names them)."""
+    """The two files ``pwkit convert SRC DST`` writes (as `pwkit.model._checkpoint.convert` names them)."""
     p = Path(dst)
     if p.suffix != ".safetensors":
         p = p.with_name(p.name + ".safetensors")
@@ -36,7 +36,7 @@ def output_paths(dst: str) -> tuple[Path, Path]:
 def _is_pwkit_output(path: Path) -> bool:
     import json
 
-    from pwkit.model.checkpoint import SLIM_FORMAT
+    from pwkit.model._checkpoint import SLIM_FORMAT
 
     try:
         if path.suffix == ".json":

@@ -25,22 +25,24 @@ from __future__ import annotations
 from pwkit._lazy import lazy_getattr
 
 _LAZY = {
-    "WorldModel": ".api",
-    "Prediction": ".api",
-    "flow_l2_metrics": ".api",
-    "build_model": ".pointworld",
-    "PointWorldModel": ".pointworld",
-    "PointTransformerV3": ".ptv3",
-    "PTV3_SIZES": ".ptv3",
-    "DinoVisionTransformer": ".dinov3",
-    "load_checkpoint": ".checkpoint:load",
-    "save_checkpoint": ".checkpoint:save",
+    "WorldModel": "._api",
+    "Prediction": "._api",
+    "flow_l2_metrics": "._api",
+    "build_model": "._pointworld",
+    "PointWorldModel": "._pointworld",
+    "PointTransformerV3": "._ptv3",
+    "PTV3_SIZES": "._ptv3",
+    "DinoVisionTransformer": "._dinov3",
+    "load_checkpoint": "._checkpoint:load",
+    "save_checkpoint": "._checkpoint:save",
     "RuntimeOptions": "._options",
     "runtime_options": "._options",
     "spconv_available": "._sparse_conv",
+    "serialization_order": "._ptv3",
+    # the official checkpoint format as a namespace: checkpoint.load / save / convert / ...
+    "checkpoint": "._checkpoint:",
 }
-_SUBMODULES = ("api", "checkpoint", "dinov3", "featurizer", "pointworld", "ptv3")
 
-__getattr__ = lazy_getattr(__name__, _LAZY, submodules=_SUBMODULES)
+__getattr__ = lazy_getattr(__name__, _LAZY)
 
-__all__ = sorted([*_LAZY, *_SUBMODULES])
+__all__ = sorted(_LAZY)

@@ -1,4 +1,4 @@
-"""The world model as planning dynamics: an adapter from :class:`pwkit.model.api.WorldModel`.
+"""The world model as planning dynamics: an adapter from :class:`pwkit.model._api.WorldModel`.
 
 Conventions: as :mod:`pwkit.plan._dynamics`. The scene (points, colours, normals and the cameras
 the featurizer needs) is fixed when the adapter is built; a rollout of B candidates is one

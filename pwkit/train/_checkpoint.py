@@ -6,9 +6,9 @@ Layout (the release's top-level keys): ``model`` (state dict), ``optimizer`` (st
 (``{"domains": [...]}``). pwkit adds ``pwkit_trainer`` beside them (RNG states, skip counters,
 format version) so that a resumed run continues bit-identically.
 
-The model contract comes from ``pwkit.model.checkpoint.model_contract_for`` and custom
-architectures are described by ``args.pwkit_arch``, exactly as ``pwkit.model.checkpoint.save``
-writes them, so ``pwkit.model.checkpoint.load`` (and the release's loader) read these files; the
+The model contract comes from ``pwkit.model._checkpoint.model_contract_for`` and custom
+architectures are described by ``args.pwkit_arch``, exactly as ``pwkit.model._checkpoint.save``
+writes them, so ``pwkit.model._checkpoint.load`` (and the release's loader) read these files; the
 trainer writes the file itself only to add ``pwkit_trainer``. Files are written to a temporary
 name and renamed. Loading uses ``weights_only=True`` with only ``argparse.Namespace`` allowed.
 """
@@ -79,9 +79,9 @@ def set_rng_state(state: dict) -> None:
 
 
 def model_contract_of(model: torch.nn.Module, **overrides) -> dict:
-    """The 12-key model contract: ``pwkit.model.checkpoint.model_contract_for`` when available."""
+    """The 12-key model contract: ``pwkit.model._checkpoint.model_contract_for`` when available."""
     try:
-        from pwkit.model.checkpoint import model_contract_for
+        from pwkit.model._checkpoint import model_contract_for
     except ImportError:
         model_contract_for = None
     if model_contract_for is not None and isinstance(getattr(model, "config", None), dict):
@@ -92,7 +92,7 @@ def model_contract_of(model: torch.nn.Module, **overrides) -> dict:
 
 
 def arch_of(model: torch.nn.Module) -> dict:
-    """``pwkit_arch`` (custom PTv3 blueprint / DINOv3 config) as ``pwkit.model.checkpoint`` reads it."""
+    """``pwkit_arch`` (custom PTv3 blueprint / DINOv3 config) as ``pwkit.model._checkpoint`` reads it."""
     cfg = getattr(model, "config", None)
     if not isinstance(cfg, dict):
         return {}

@@ -15,11 +15,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from pwkit.errors import UnknownNameError
-from pwkit.model.ptv3 import PTV3_SIZES
+from pwkit.model._ptv3 import PTV3_SIZES
 
 __all__ = ["PRESETS", "Preset", "get_preset", "make_model"]
 
-# The model's tiny blueprint (pwkit.model.ptv3.PTV3_SIZES["tiny"]) with the release's automatic
+# The model's tiny blueprint (pwkit.model._ptv3.PTV3_SIZES["tiny"]) with the release's automatic
 # strides and patch sizes spelled out, as a checkpoint's pwkit_arch stores them.
 TINY_PTV3 = {
     **PTV3_SIZES["tiny"],
@@ -101,7 +101,7 @@ def get_preset(name: str) -> Preset:
 def make_model(preset: Preset | str, domains: Sequence[str], *, norm_stats: Mapping | None = None,
                device: str | None = None, shuffle_orders: bool = True):
     """Build the preset's PointWorld model (``pwkit.model.build_model``)."""
-    from pwkit.model.pointworld import build_model
+    from pwkit.model._pointworld import build_model
 
     p = get_preset(preset) if isinstance(preset, str) else preset
     return build_model(p.ptv3, p.predictor_dim, list(domains), device=device, norm_stats=norm_stats,

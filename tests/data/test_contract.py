@@ -36,7 +36,7 @@ def test_layouts_are_the_released_ones():
     sc, rc = FeatureLayout(1).scene_columns(), FeatureLayout(1).robot_columns()
     assert sc["gripper_open"] == slice(9, 20) and sc["dist2robot"] == slice(20, 31)
     assert rc["gripper_open"] == slice(9, 10) and rc["acceleration"] == slice(13, 16)
-    from pwkit.model import pointworld
+    from pwkit.model import _pointworld as pointworld
 
     assert pointworld.NUM_STEPS == NUM_STEPS and pointworld.FEATURE_DIMS is FEATURE_DIMS
 

@@ -7,8 +7,8 @@ import torch
 from _model_testutil import assert_close
 
 from pwkit.errors import ShapeError
-from pwkit.model.api import WorldModel
-from pwkit.model.pointworld import PointWorldModel
+from pwkit.model._api import WorldModel
+from pwkit.model._pointworld import PointWorldModel
 
 
 @pytest.fixture(scope="module")

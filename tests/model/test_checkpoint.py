@@ -12,7 +12,7 @@ from _model_testutil import assert_close
 
 from pwkit.errors import FormatError
 from pwkit.model import checkpoint as ckpt
-from pwkit.model.pointworld import PointWorldModel
+from pwkit.model._pointworld import PointWorldModel
 
 
 @pytest.fixture(scope="module")

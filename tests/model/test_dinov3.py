@@ -6,7 +6,7 @@ import pytest
 import torch
 from _model_testutil import assert_close
 
-from pwkit.model.dinov3 import VITL16_CONFIG, DinoVisionTransformer, imagenet_normalize
+from pwkit.model._dinov3 import VITL16_CONFIG, DinoVisionTransformer, imagenet_normalize
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +76,7 @@ def test_vitl16_on_meta_has_release_shapes():
 def test_load_official_pth(tiny, tmp_path):
     """A DINOv3 .pth (plain state dict, possibly without bias_mask buffers) loads; bad files fail."""
     from pwkit.errors import FormatError
-    from pwkit.model.dinov3 import load_dinov3_weights
+    from pwkit.model._dinov3 import load_dinov3_weights
 
     sd = {k: v for k, v in tiny["state_dict"].items() if not k.endswith("bias_mask")}
     sd["head.weight"] = torch.zeros(1)  # extra keys of other checkpoints are ignored

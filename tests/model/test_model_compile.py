@@ -13,7 +13,7 @@ import pytest
 import torch
 from _model_testutil import assert_close
 
-from pwkit.model.ptv3 import PointTransformerV3
+from pwkit.model._ptv3 import PointTransformerV3
 
 pytestmark = [
     pytest.mark.slow,
@@ -25,7 +25,7 @@ pytestmark = [
 
 
 def test_compiled_blocks_match_eager_and_golden(load_golden, monkeypatch):
-    from pwkit.model import ptv3
+    from pwkit.model import _ptv3 as ptv3
 
     monkeypatch.setattr(ptv3, "ROW_CHUNK", 512)  # the 1800-point input goes through row chunks
     tiny = load_golden("ptv3_tiny.pt")

@@ -67,7 +67,7 @@ def test_spconv_adapter_matches_probe(load_golden, case):
 
 @needs_spconv
 def test_tiny_ptv3_parity_through_spconv(load_golden, monkeypatch):
-    from pwkit.model.ptv3 import PointTransformerV3
+    from pwkit.model._ptv3 import PointTransformerV3
 
     tiny = load_golden("ptv3_tiny.pt")
     v = tiny["variants"]["observability_init"]

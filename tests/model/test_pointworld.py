@@ -8,7 +8,7 @@ import pytest
 import torch
 from _model_testutil import assert_close
 
-from pwkit.model.pointworld import PointWorldModel, build_model
+from pwkit.model._pointworld import PointWorldModel, build_model
 
 MANIFESTS = ["small-droid", "base-droid", "large-droid", "large-droid+behavior"]
 

@@ -6,9 +6,9 @@ import pytest
 import torch
 from _model_testutil import assert_close
 
+from pwkit.model._ptv3 import PointTransformerV3, resolve_ptv3_config
 from pwkit.model._serialization import ORDERS, encode
 from pwkit.model._sparse_conv import Rulebook, submanifold_conv3d
-from pwkit.model.ptv3 import PointTransformerV3, resolve_ptv3_config
 
 
 @pytest.fixture(scope="module")
@@ -29,7 +29,7 @@ def test_serialization_codes_match_reference(tiny):
 def test_duplicate_voxels_serialize_in_input_order():
     # Points sharing a voxel tie in every serialization code. They keep input order, as the
     # release's CUDA sort gives them (stable beyond 32 points), whatever they are batched with.
-    from pwkit.model.ptv3 import _Stage
+    from pwkit.model._ptv3 import _Stage
 
     g = torch.Generator().manual_seed(0)
     grid = torch.randint(0, 12, (3000, 3), generator=g, dtype=torch.int32)  # ~1700 voxels
@@ -154,7 +154,7 @@ def test_ptv3_tiny_parity_on_cuda(tiny):
 
 def test_varlen_layout_with_a_stand_in_kernel(tiny, monkeypatch):
     """The flash-attn varlen path's layout, checked on CPU with an exact stand-in kernel."""
-    from pwkit.model import ptv3
+    from pwkit.model import _ptv3 as ptv3
 
     def stand_in(qkv, cu, max_seqlen, dropout_p, softmax_scale):
         out = torch.empty_like(qkv[:, 0])
@@ -186,7 +186,8 @@ def test_varlen_layout_with_a_stand_in_kernel(tiny, monkeypatch):
 def test_inference_chunking_keeps_parity(tiny, monkeypatch):
     """Row chunks, grouped attention patches and pieced conv buffers (the large-batch inference
     paths) give the golden output; forced small here so the tiny input exercises them."""
-    from pwkit.model import _sparse_conv, ptv3
+    from pwkit.model import _ptv3 as ptv3
+    from pwkit.model import _sparse_conv
 
     monkeypatch.setattr(ptv3, "ROW_CHUNK", 7)
     monkeypatch.setattr(ptv3, "ATTN_CHUNK_ELEMENTS", 1)  # one patch per SDPA call
@@ -208,7 +209,8 @@ def test_inference_chunking_keeps_parity(tiny, monkeypatch):
 def test_fused_cpu_kernels_keep_parity(tiny, monkeypatch):
     """The oneDNN-fused block epilogues (proj + residual, fc1 + GELU, fc2 + residual) are used in
     CPU inference, give the golden output, and match the plain modules; training never uses them."""
-    from pwkit.model import _fused, ptv3, runtime_options
+    from pwkit.model import _fused, runtime_options
+    from pwkit.model import _ptv3 as ptv3
 
     if not _fused._probe():
         pytest.skip("torch.ops.mkldnn._linear_pointwise is not available in this torch build")

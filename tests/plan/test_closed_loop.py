@@ -175,8 +175,8 @@ def test_world_model_adapter_batches_candidates(ik, q_home):
     """A randomly initialised tiny PointWorld behind the Dynamics interface (wiring, not quality)."""
     import dataclasses
 
+    from pwkit.model._api import WorldModel
     from pwkit.model._inputs import SceneSet
-    from pwkit.model.api import WorldModel
     from pwkit.plan import MPPIConfig, MPPIPlanner, PointGoal, WorldModelDynamics
     from pwkit.train._presets import PRESETS, make_model
 

@@ -13,7 +13,7 @@ def wds_root(tmp_path_factory):
     data = pytest.importorskip("pwkit.data")
     if not all(hasattr(data, n) for n in ("synthetic_clip", "write_wds_shards", "prepare_sample", "collate")):
         pytest.skip("pwkit.data does not provide synthetic_clip / prepare_sample / collate yet")
-    pytest.importorskip("pwkit.model.pointworld")
+    pytest.importorskip("pwkit.model._pointworld")
     root = tmp_path_factory.mktemp("wds")
     key = "00000000-0000-4000-8000-0000000000{:02d}-0:11"
     data.write_wds_shards([data.synthetic_clip(key=key.format(i), rng=i, points_per_camera=300) for i in range(2)],

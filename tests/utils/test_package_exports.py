@@ -1,27 +1,46 @@
-"""Package exports: a lazily exported name must not also be a submodule's name.
+"""Package exports: public names only, never shadowed by a submodule.
 
 Importing a submodule binds it on its package, so a function exported under the same name would
-turn into the module once anything imports that submodule (``pwkit.train.evaluate`` did)."""
+turn into the module once anything imports that submodule (``pwkit.train.evaluate`` did). Every
+implementation module is private (``_name.py``); a package exports names, or a private module
+under a public name where the module is the API (``pwkit.model.checkpoint``)."""
 
 from __future__ import annotations
 
 import importlib
 import pkgutil
+import types
 
 import pwkit
 
-#: pwkit.model exports some submodules themselves (lazily), on purpose.
-SUBMODULE_EXPORTS = {"pwkit.model": {"api", "checkpoint", "dinov3", "featurizer", "pointworld", "ptv3"}}
+#: exports that are a private module on purpose
+MODULE_EXPORTS = {"pwkit.model": {"checkpoint": "pwkit.model._checkpoint"}, "pwkit.train": {"ddp": "pwkit.train._ddp"}}
+
+
+def _packages():
+    for info in pkgutil.iter_modules(pwkit.__path__):
+        if info.ispkg:
+            yield f"pwkit.{info.name}", importlib.import_module(f"pwkit.{info.name}")
 
 
 def test_no_export_is_shadowed_by_a_submodule():
-    for info in pkgutil.iter_modules(pwkit.__path__):
-        if not info.ispkg:
-            continue
-        name = f"pwkit.{info.name}"
-        pkg = importlib.import_module(name)
+    for name, pkg in _packages():
         subs = {m.name for m in pkgutil.iter_modules(pkg.__path__)}
-        clash = (subs & set(getattr(pkg, "__all__", ()))) - SUBMODULE_EXPORTS.get(name, set())
+        clash = subs & set(getattr(pkg, "__all__", ()))
         assert not clash, f"{name}: exports {sorted(clash)} that are also submodule names"
-        for export in SUBMODULE_EXPORTS.get(name, ()):
-            assert getattr(pkg, export).__name__ == f"{name}.{export}"
+
+
+def test_implementation_modules_are_private():
+    for name, pkg in _packages():
+        public = [m.name for m in pkgutil.iter_modules(pkg.__path__) if not m.name.startswith("_")]
+        # pwkit.cli discovers one public module per subcommand; pwkit.data.droid is the DROID reader
+        allowed = {"pwkit.cli": set(public), "pwkit.data": {"droid"}}.get(name, set())
+        assert set(public) <= allowed, f"{name}: public implementation modules {sorted(set(public) - allowed)}"
+
+
+def test_module_exports_are_the_private_modules():
+    for name, exports in MODULE_EXPORTS.items():
+        pkg = importlib.import_module(name)
+        for export, module in exports.items():
+            value = getattr(pkg, export)
+            assert isinstance(value, types.ModuleType) and value.__name__ == module

@@ -28,7 +28,7 @@ from pwkit.model._inputs import (
     scene_features,
     scene_from_cameras,
 )
-from pwkit.model.pointworld import NUM_STEPS, PointWorldModel
+from pwkit.model._pointworld import NUM_STEPS, PointWorldModel
 
 
 @dataclass

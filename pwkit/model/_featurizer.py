@@ -26,7 +26,7 @@ from torch import nn
 
 from pwkit.data import keys as K
 from pwkit.errors import ShapeError
-from pwkit.model.dinov3 import VITL16_CONFIG, DinoVisionTransformer, imagenet_normalize
+from pwkit.model._dinov3 import VITL16_CONFIG, DinoVisionTransformer, imagenet_normalize
 
 SELECTED_LAYERS = (4, 11, 17, 23)
 

@@ -123,8 +123,8 @@ class Checkpoint:
     def build_model(self, *, device: str | torch.device = "cpu", shuffle_orders: bool = False,
                     dinov3_config: Mapping[str, Any] | None = None, strict: bool = True):
         """Build the architecture from the contract and load the weights (float32)."""
-        from pwkit.model.pointworld import PointWorldModel
-        from pwkit.model.ptv3 import PTV3_SIZES
+        from pwkit.model._pointworld import PointWorldModel
+        from pwkit.model._ptv3 import PTV3_SIZES
 
         mc, sd = self.model_contract, self.state_dict
         ptv3 = mc["ptv3_size"]

@@ -26,8 +26,8 @@ from torch import nn
 from pwkit.data import CONTEXT_HORIZON, FEATURE_DIMS, NUM_STEPS, PRED_HORIZON  # re-exported
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
-from pwkit.model.featurizer import SceneFeatureEncoder
-from pwkit.model.ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
+from pwkit.model._featurizer import SceneFeatureEncoder
+from pwkit.model._ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
 
 VAR_FLOOR = 1e-6
 VAR_CEILING = 1e2
@@ -232,7 +232,7 @@ class PointWorldModel(nn.Module):
 
         Not needed for PointWorld checkpoints, whose state dict already holds them.
         """
-        from pwkit.model.dinov3 import load_dinov3_weights
+        from pwkit.model._dinov3 import load_dinov3_weights
 
         load_dinov3_weights(self.scene_feature_encoder.scene_encoder.dinov3, path)
 
@@ -367,7 +367,7 @@ def build_model(size: str | Mapping[str, Any], predictor_dim: int, domains: Sequ
     if isinstance(domains, str):
         domains = [d.strip() for d in domains.split(",") if d.strip()]
     if size == "tiny":
-        from pwkit.model.dinov3 import VITL16_CONFIG
+        from pwkit.model._dinov3 import VITL16_CONFIG
 
         kwargs.setdefault("dinov3_config", dict(VITL16_CONFIG, embed_dim=64, num_heads=4))
     return PointWorldModel(predictor_dim, size, domains, device=device, **kwargs)
