@@ -13,17 +13,10 @@ from ._schema import depth_to_mm, quantize_normals
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """World-to-camera (4, 4) for an OpenCV camera at ``eye`` looking at ``target`` (z up world)."""
-    z = target - eye
-    z = z / np.linalg.norm(z)
-    x = np.cross(z, np.array([0.0, 0.0, 1.0]))
-    x = x / np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])  # rows: camera axes in world
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ eye
-    return T.astype(np.float32)
+    """World-to-camera (4, 4) float32 for an OpenCV camera at ``eye`` looking at ``target`` (z up)."""
+    from pwkit.geometry import invert_transform, look_at, make_transform
+
+    return invert_transform(make_transform(look_at(eye, target), eye)).astype(np.float32)
 
 
 def synthetic_clip(
