@@ -203,12 +203,10 @@ def clip_html(content: SceneContent, *, timeline: bool = True, step_seconds: flo
     return html
 
 
-def show_clip(content: SceneContent, *, height: int = 500, **kw):
-    """Display a static, offline embed of the clip in a notebook (an IFrame of `clip_html`).
-    Returns the IPython display object (or the HTML string outside IPython)."""
+def _embed(page: str, height: int):
+    """Display an offline HTML page as an IFrame in a notebook; the page itself outside IPython."""
     import html as _html
 
-    page = clip_html(content, **kw)
     try:
         from IPython.display import HTML, display
     except ImportError:  # pragma: no cover
@@ -216,6 +214,12 @@ def show_clip(content: SceneContent, *, height: int = 500, **kw):
     obj = HTML(f'<iframe srcdoc="{_html.escape(page)}" style="width:100%;height:{int(height)}px;border:0"></iframe>')
     display(obj)
     return obj
+
+
+def show_clip(content: SceneContent, *, height: int = 500, **kw):
+    """Display a static, offline embed of the clip in a notebook (an IFrame of `clip_html`).
+    Returns the IPython display object (or the HTML string outside IPython)."""
+    return _embed(clip_html(content, **kw), height)
 
 
 def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, max_lines: int = 150,
@@ -275,13 +279,4 @@ def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, m
 def show_robot_flows(points: np.ndarray, *, height: int = 450, **kw):
     """Display :func:`robot_flows_html` as a static, offline embed in a notebook (an IFrame);
     the same arguments. Returns the IPython display object (or the HTML string outside IPython)."""
-    import html as _html
-
-    page = robot_flows_html(points, **kw)
-    try:
-        from IPython.display import HTML, display
-    except ImportError:  # pragma: no cover
-        return page
-    obj = HTML(f'<iframe srcdoc="{_html.escape(page)}" style="width:100%;height:{int(height)}px;border:0"></iframe>')
-    display(obj)
-    return obj
+    return _embed(robot_flows_html(points, **kw), height)
