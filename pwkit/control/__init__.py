@@ -45,6 +45,7 @@ _LAZY = {
     "prepare_ee_plan": "._safety",
     "prepare_joint_plan": "._safety",
     "validate_trajectory": "._safety",
+    "plan_speed_limits": "._safety",
     "recovery_trajectory": "._safety",
     "check_start_inside": "._safety",
     "CONFIG_RANGES": "._safety",

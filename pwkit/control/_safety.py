@@ -323,6 +323,17 @@ def _substeps(cfg: ExecutionConfig, plan_dt: float, dist: float, ang: float) -> 
 # checks
 
 
+def plan_speed_limits(limits: JointLimits, config: ExecutionConfig | None = None, *,
+                      headroom: float = 0.9) -> tuple[float, ...]:
+    """Arm joint speeds (rad/s) a planner should stay under so that the executor accepts its
+    plan: ``headroom`` x ``velocity_scale`` x the velocity limits (for
+    :attr:`pwkit.plan.MPPIConfig.max_joint_speed`)."""
+    cfg = config or ExecutionConfig()
+    if not 0 < headroom <= 1:
+        raise ConfigError(f"headroom: expected in (0, 1], got {headroom!r}")
+    return tuple(float(v) * cfg.velocity_scale * headroom for v in limits.velocity)
+
+
 def check_joint_trajectory(q: np.ndarray, dt: float, limits: JointLimits, cfg: ExecutionConfig,
                            *, q_start: np.ndarray, plan_index: np.ndarray | None = None) -> None:  # fmt: skip
     """Raise :class:`UnsafePlanError` if joint references (K, 7) leave the position limits
@@ -807,6 +818,7 @@ def _finish(q, g, ee, idx, dt, q_start) -> Trajectory:
 
 
 __all__ = [
+    "plan_speed_limits",
     "ACCEL_WINDOW_S",
     "CONFIG_RANGES",
     "FINGER_CLOSED",

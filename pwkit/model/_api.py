@@ -144,7 +144,8 @@ class WorldModel:
     @torch.no_grad()
     def predict(self, observation: Any, joint_trajectory, *, max_batch: int = 16,
                 robot_points: tuple[torch.Tensor, torch.Tensor] | None = None,
-                gripper_open=None) -> Prediction:
+                gripper_open=None, workers: int | None = None,
+                generator: torch.Generator | None = None) -> Prediction:
         """Predict how the scene moves under each candidate joint trajectory.
 
         Args:
@@ -157,6 +158,13 @@ class WorldModel:
             robot_points: optional ``(points, normals)`` (B, T, Nr, 3) world frame instead of FK.
             gripper_open: optional (B, T) (or (B, T, G) right / left) bool, instead of
                 ``finger_joint < 0.1``.
+            workers: candidate groups run at once, each on one thread (default: on the CPU,
+                ``torch.get_num_threads()``; on a GPU 1). Candidates are independent, so this
+                splits the batch across cores instead of splitting every small op, which is
+                faster on few cores (see :data:`CPU_GROUP_MIN`).
+            generator: draws the PTv3 serialization-order shuffle (default: torch's global
+                RNG). Every group of one chunk uses the same shuffle, so a candidate's
+                prediction does not depend on how the batch is split.
 
         Returns:
             :class:`Prediction`.
@@ -195,9 +203,17 @@ class WorldModel:
         if (t_total - 1) % (NUM_STEPS - 1) or t_total < NUM_STEPS:
             raise ShapeError(f"trajectory length T={t_total}; expected 1 + 10 k frames (11, 21, ...)")
         go = go.unsqueeze(-1) if go.ndim == 2 else go
-        return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch)
+        if max_batch < 1:
+            raise ConfigError(f"max_batch: expected >= 1, got {max_batch!r}")
+        if workers is None:
+            workers = 1 if self.device.type == "cuda" else torch.get_num_threads()
+        if workers < 1:
+            raise ConfigError(f"workers: expected >= 1, got {workers!r}")
+        return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch,
+                             workers=workers, generator=generator)
 
-    def _rollout(self, scene: SceneSet, rp, rn, go, *, max_batch: int) -> Prediction:
+    def _rollout(self, scene: SceneSet, rp, rn, go, *, max_batch: int, workers: int = 1,
+                 generator: torch.Generator | None = None) -> Prediction:
         dev = self.device
         model = self.model
         b, t_total, nr, _ = rp.shape
@@ -214,7 +230,7 @@ class WorldModel:
         if cams:
             batch0 = self._batch(cur[:1], colors, normals, rp[:1, :NUM_STEPS] - centre, rn[:1, :NUM_STEPS],
                                  go[:1, :NUM_STEPS], cams)
-            dino = model.scene_feature_encoder.camera_features(batch0)
+            dino = model.scene_feature_encoder.camera_features(batch0).to(dev)
         else:
             raise ShapeError("the scene featurizer needs the observation's cameras")
         flows = torch.empty(b, t_total, ns, 3)
@@ -223,31 +239,42 @@ class WorldModel:
         flows[:, 0] = scene.points
         logv[:, 0] = 0.0
         offset = centre.expand(b, 3).clone()  # centred -> world per candidate
-        for c0 in range(0, t_total - 1, NUM_STEPS - 1):
+        size = _group_size(b, max_batch, workers)
+        groups = [(s, min(b, s + size)) for s in range(0, b, size)]
+
+        def run(c0: int, s: int, e: int, seed: int) -> None:
             sl = slice(c0, c0 + NUM_STEPS)
-            for s in range(0, b, max_batch):
-                e = min(b, s + max_batch)
-                # re-centre each candidate on its current scene + robot t=0 points
-                world_pts = cur[s:e] + offset[s:e, None]
-                r_world = rp[s:e, sl]
-                if c0 == 0:
-                    cen = centre.expand(e - s, 3)
-                else:
-                    cen = torch.cat([world_pts, r_world[:, 0]], 1).mean(1)  # (n, 3)
-                p0 = world_pts - cen[:, None]
-                rpc = r_world - cen[:, None, None]
-                batch = self._batch(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], None)
-                batch = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-                with self._autocast():
-                    token = model.encode_scene(batch, camera_features=dino.to(dev))
-                    out = model(batch, encoded_scene_feat0=token)
-                sf = out[K.SCENE_FLOWS].float().cpu() + cen[:, None, None]
-                flows[s:e, sl] = sf
-                conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
-                if c0 == 0:
-                    conf[s:e, 0] = out["confidence"][:, 0].float().cpu()
-                logv[s:e, c0 + 1: c0 + NUM_STEPS] = out["log_var"][:, 1:, :, 0].float().cpu()
-                cur[s:e] = sf[:, -1] - offset[s:e, None]
+            # re-centre each candidate on its current scene + robot t=0 points
+            world_pts = cur[s:e] + offset[s:e, None]
+            r_world = rp[s:e, sl]
+            cen = centre.expand(e - s, 3) if c0 == 0 else torch.cat([world_pts, r_world[:, 0]], 1).mean(1)
+            p0 = world_pts - cen[:, None]
+            rpc = r_world - cen[:, None, None]
+            batch = self._batch(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], None)
+            batch = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
+            gen = torch.Generator(device="cpu").manual_seed(seed)
+            # grad mode is per thread: predict's no_grad does not reach the pool's threads
+            with torch.no_grad(), self._autocast():
+                token = model.encode_scene(batch, camera_features=dino)
+                out = model(batch, encoded_scene_feat0=token, generator=gen)
+            sf = out[K.SCENE_FLOWS].float().cpu() + cen[:, None, None]
+            flows[s:e, sl] = sf
+            conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
+            if c0 == 0:
+                conf[s:e, 0] = out["confidence"][:, 0].float().cpu()
+            logv[s:e, c0 + 1: c0 + NUM_STEPS] = out["log_var"][:, 1:, :, 0].float().cpu()
+            cur[s:e] = sf[:, -1] - offset[s:e, None]
+
+        pool = _group_pool(min(workers, len(groups)))
+        for c0 in range(0, t_total - 1, NUM_STEPS - 1):
+            # one order shuffle per chunk, shared by its groups (each group runs on its own thread)
+            seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            if pool is None:
+                for s, e in groups:
+                    run(c0, s, e, seed)
+            else:
+                for f in [pool.submit(run, c0, s, e, seed) for s, e in groups]:
+                    f.result()
         return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
                           {"centre": centre, "domain": self.domain})
 
@@ -283,6 +310,33 @@ class WorldModel:
         if cams:
             batch = {k: (v.to(self.device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
         return batch
+
+
+#: Fewest candidates per group when a batch is split across worker threads: smaller groups
+#: spend more in per-call overhead than a second core gives back.
+CPU_GROUP_MIN = 4
+
+
+def _group_size(b: int, max_batch: int, workers: int) -> int:
+    """Candidates per model call: at most ``max_batch``, and split ``workers`` ways."""
+    if workers <= 1:
+        return min(b, max_batch)
+    return max(1, min(max_batch, max(CPU_GROUP_MIN, -(-b // workers))))
+
+
+_POOLS: dict[int, Any] = {}
+
+
+def _group_pool(workers: int):
+    """A persistent pool of ``workers`` threads, each pinned to one torch thread (None for 1)."""
+    if workers <= 1:
+        return None
+    if workers not in _POOLS:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="pwkit-predict",
+                                             initializer=torch.set_num_threads, initargs=(1,))
+    return _POOLS[workers]
 
 
 def flow_l2_metrics(pred_flows, gt_flows, *, supervised=None, moved=None) -> dict[str, float]:

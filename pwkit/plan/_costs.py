@@ -69,6 +69,9 @@ class CostWeights:
     """Lowest allowed end-effector height, m."""
     rot_weight: float = 0.1
     """Metres per radian in the path and IK terms."""
+    speed: float = 1.0
+    """Arm joint speed above the executor's limit, summed over steps and joints (rad/s); only
+    when the planner is given the limit (:attr:`pwkit.plan.MPPIConfig.max_joint_speed`)."""
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -127,8 +130,21 @@ def floor_penalty(ee_pos: torch.Tensor, *, floor_z: float) -> torch.Tensor:
     return torch.relu(floor_z - ee_pos[:, 1:, 2]).sum(-1)
 
 
-def total_cost(flows, T_ee, pos_err, rot_err, goals, weights: CostWeights) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """Weighted sum of every term, and the unweighted terms by name."""
+def joint_speed_excess(joints: torch.Tensor, max_speed, dt: float) -> torch.Tensor:
+    """Joint trajectories (B, 1 + H, J) -> (B,) sum over steps and the first ``len(max_speed)``
+    joints of how far ``|dq| / dt`` exceeds ``max_speed`` (rad/s)."""
+    if joints.ndim != 3:
+        raise ShapeError(f"joints: expected shape (B, 1 + H, J), got {tuple(joints.shape)}")
+    vmax = torch.as_tensor(max_speed, dtype=joints.dtype)
+    n = vmax.shape[0]
+    speed = (joints[:, 1:, :n] - joints[:, :-1, :n]).abs() / dt
+    return torch.relu(speed - vmax).sum((-1, -2))
+
+
+def total_cost(flows, T_ee, pos_err, rot_err, goals, weights: CostWeights, *, joints=None, max_joint_speed=None,
+               dt: float = 0.1) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:  # fmt: skip
+    """Weighted sum of every term, and the unweighted terms by name (``speed`` only when
+    ``joints`` (B, 1 + H, J) and ``max_joint_speed`` are given, with ``dt`` s per step)."""
     ee = T_ee[..., :3, 3]
     terms = {
         "task": task_cost(flows, goals),
@@ -137,9 +153,11 @@ def total_cost(flows, T_ee, pos_err, rot_err, goals, weights: CostWeights) -> tu
         "proximity": proximity(ee, flows, goals),
         "floor": floor_penalty(ee, floor_z=weights.floor_z),
     }
+    if joints is not None and max_joint_speed is not None:
+        terms["speed"] = joint_speed_excess(joints, max_joint_speed, dt)
     total = sum(getattr(weights, k) * v.to(flows.dtype) for k, v in terms.items())
     return total, terms
 
 
-__all__ = ["CostWeights", "PointGoal", "floor_penalty", "ik_residual", "path_length", "proximity",
-           "task_cost", "total_cost"]
+__all__ = ["CostWeights", "PointGoal", "floor_penalty", "ik_residual", "joint_speed_excess", "path_length",
+           "proximity", "task_cost", "total_cost"]

@@ -33,14 +33,21 @@ class WorldModelDynamics(Dynamics):
             :data:`CPU_MAX_BATCH` on the CPU).
         keep_near: (K, 3) world points (the clicked object points) whose neighbourhood the
             model's point set keeps when the scene is capped to the model's point budget.
+        workers: candidate groups predicted at once, one thread each (default: the model's
+            default, ``torch.get_num_threads()`` on the CPU).
+        seed: seed of the model's serialization-order shuffles (PTv3 draws one per call), so
+            that a plan is reproducible; None draws them from torch's global RNG.
     """
 
     chunk_steps = 10
 
-    def __init__(self, model, observation: Any, *, max_batch: int | None = None, keep_near=None) -> None:
+    def __init__(self, model, observation: Any, *, max_batch: int | None = None, keep_near=None,
+                 workers: int | None = None, seed: int | None = 0) -> None:  # fmt: skip
         self.model = model
         self.scene = model.scene_from_observation(observation, keep_near=keep_near)
         self.max_batch = max_batch
+        self.workers = workers
+        self.generator = None if seed is None else torch.Generator().manual_seed(int(seed))
 
     @property
     def points(self) -> torch.Tensor:
@@ -63,7 +70,8 @@ class WorldModelDynamics(Dynamics):
     def predict_chunk(self, points, joints, state):
         self._check_points(points)
         scene = dataclasses.replace(self.scene, points=points[0].float())
-        pred = self.model.predict(scene, joints, max_batch=self._max_batch(joints.shape[0]))
+        pred = self.model.predict(scene, joints, max_batch=self._max_batch(joints.shape[0]), workers=self.workers,
+                                  generator=self.generator)
         return pred.flows, state
 
     def rollout(self, points, joints, *, state: Any = None) -> torch.Tensor:
@@ -72,7 +80,8 @@ class WorldModelDynamics(Dynamics):
             raise ShapeError(f"joints: expected shape (B, 1 + H, J), got {tuple(joints.shape)}")
         pts = torch.as_tensor(points, dtype=torch.float32)
         self._check_points(pts)
-        pred = self.model.predict(self.scene, joints, max_batch=self._max_batch(joints.shape[0]))
+        pred = self.model.predict(self.scene, joints, max_batch=self._max_batch(joints.shape[0]),
+                                  workers=self.workers, generator=self.generator)
         return pred.flows
 
 

@@ -71,6 +71,12 @@ class MPPIConfig:
     """Seed of the noise (a plan call may pass its own)."""
     keep_candidates: int = 0
     """How many candidates of the last iteration to keep in the result (for viewing)."""
+    step_dt: float = 0.1
+    """Seconds per planned step (PointWorld: 0.1 s)."""
+    max_joint_speed: tuple[float, ...] | None = None
+    """Arm joint speeds (rad/s, one per arm joint) the executor accepts; candidates faster than
+    this pay ``weights.speed`` per rad/s of excess (e.g. :func:`pwkit.control.plan_speed_limits`).
+    None: no speed term."""
 
     def __post_init__(self) -> None:
         for name in ("num_samples", "num_iterations", "horizon", "ik_iters"):
@@ -86,6 +92,10 @@ class MPPIConfig:
             raise ConfigError(f"MPPIConfig.action_mask: expected 7 flags (x, y, z, rx, ry, rz, gripper), "
                               f"got {self.action_mask!r}")  # fmt: skip
         noise_schedule(self.num_iterations, self.noise_start, self.noise_end, self.noise_schedule)
+        if not self.step_dt > 0:
+            raise ConfigError(f"MPPIConfig.step_dt: expected > 0 s, got {self.step_dt!r}")
+        if self.max_joint_speed is not None and not all(v > 0 for v in self.max_joint_speed):
+            raise ConfigError(f"MPPIConfig.max_joint_speed: expected positive rad/s, got {self.max_joint_speed!r}")
 
 
 @dataclass
@@ -186,7 +196,9 @@ class MPPIPlanner:
         q[:, 1:] = ik.q
         q[:, 1:, -1] = f[:, 1:]
         flows = self.dynamics.rollout(points, q.float())
-        cost, terms = total_cost(flows, T, ik.pos_err, ik.rot_err, goals, self.config.weights)
+        c = self.config
+        cost, terms = total_cost(flows, T, ik.pos_err, ik.rot_err, goals, c.weights, joints=q,
+                                 max_joint_speed=c.max_joint_speed, dt=c.step_dt)
         return cost, terms, flows, T, q, ik
 
     def plan(self, points, q0, goals: list[PointGoal] | PointGoal, *, warm_start: torch.Tensor | None = None,

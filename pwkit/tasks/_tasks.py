@@ -275,17 +275,19 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
     """
     import dataclasses
 
-    from pwkit.control import SimFranka, UnsafePlanError
+    from pwkit.control import SimFranka, UnsafePlanError, plan_speed_limits
     from pwkit.plan import MPPIConfig, MPPIPlanner, SimDynamics, WorldModelDynamics
     from pwkit.robot import IKSolver
     from pwkit.sim import TabletopEnv
 
     ik = ik or IKSolver()
-    config = dataclasses.replace(config or MPPIConfig(), action_mask=task.action_mask)
     own = env is None
     env = env or TabletopEnv(scene=task.scene)
     # one planning step = step_frames control periods, held by nothing after the last reference
     driver = SimFranka(env, plan_dt=step_frames * env.dt, settle_s=0.0)
+    # plan within the speeds the executor accepts (it refuses a faster plan outright)
+    config = dataclasses.replace(config or MPPIConfig(), action_mask=task.action_mask, step_dt=driver.plan_dt,
+                                 max_joint_speed=plan_speed_limits(driver.limits, driver.config))  # fmt: skip
     try:
         setup_env(env, task, ik)
         driver.connect()
@@ -299,7 +301,8 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             else:
                 clicked = pts[ids == env.info.object_bodies[task.target]]  # the user's clicks
                 dyn = WorldModelDynamics(model, [{kk: c[kk] for kk in ("rgb", "depth", "intrinsic", "extrinsic")}
-                                                 for c in cams], keep_near=clicked)  # fmt: skip
+                                                 for c in cams], keep_near=clicked,
+                                         seed=task.seed * 1000 + k)  # fmt: skip
                 pts = dyn.points.numpy()
                 ids = label_points(pts, cams)
             goal = goal_for(task, env, pts, ids)

@@ -175,3 +175,40 @@ def test_two_gripper_layout_for_droid_behavior_models(golden):
     assert sf.shape == (1, 1, 5, 42)
     assert torch.equal(sf[0, 0, 0, 9:31:2], go.float()) and not sf[0, 0, 0, 10:31:2].any()
     assert robot_features(rp[None], rn[None], go[None], num_grippers=2).shape[-1] == 17
+
+
+def _golden_cameras(golden) -> list[dict]:
+    b = golden[0]["batch"]
+    shift = b["__shift_amount__"][0]
+    cams = []
+    for i in range(2):
+        e = b[f"cam{i}_extrinsic"][0].clone()
+        e[:3, 3] = e[:3, 3] + e[:3, :3] @ shift  # batch frame -> world
+        cams.append({"rgb": b[f"cam{i}_initial_rgb"][0], "depth": b[f"cam{i}_initial_depth"][0],
+                     "intrinsic": b[f"cam{i}_intrinsic"][0], "extrinsic": e})
+    return cams
+
+
+def test_predict_worker_groups_match_sequential_groups(golden):
+    """Candidate groups run on worker threads give exactly the sequential result with the same
+    group size and shuffle seed (grad mode is per thread: the workers must not build graphs)."""
+    import pwkit
+    from pwkit.errors import ConfigError
+
+    model = pwkit.load_model("random-tiny")
+    scene = model.scene_from_observation(_golden_cameras(golden))
+    g = torch.Generator().manual_seed(0)
+    q0 = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+    q = q0 + 0.01 * torch.randn(8, 21, 8, generator=g).cumsum(1)
+    q[:, 0] = q0
+
+    def run(workers, max_batch):
+        return model.predict(scene, q, max_batch=max_batch, workers=workers,
+                             generator=torch.Generator().manual_seed(7)).flows
+
+    seq = run(1, 4)
+    par = run(2, 8)  # two groups of 4 on two threads
+    torch.testing.assert_close(par, seq, rtol=0, atol=0)
+    torch.testing.assert_close(run(1, 4), seq, rtol=0, atol=0)  # the seed fixes the shuffles
+    with pytest.raises(ConfigError, match="workers"):
+        model.predict(scene, q, workers=0)
