@@ -1,0 +1,54 @@
+"""pwkit.sense: cameras as calibrated RGB-D frames, camera-to-robot calibration, the model's scene.
+
+What it gives:
+
+- one interface, :class:`CameraSource` (``read()``, ``frames()``, a context manager), whose
+  frames are :class:`RGBDFrame` s: colour (H, W, 3) uint8, depth (H, W) float32 m registered to
+  the colour image, intrinsics ``K`` (3, 3), world-to-camera ``T_cam_world`` (4, 4), timestamp
+  (s), serial and name, and the robot joints when the source knows them;
+- its sources: :class:`SimCameraSource` (the cameras of :class:`pwkit.sim.TabletopEnv`),
+  :class:`RealSenseSource` (Intel RealSense through ``pyrealsense2``, the ``realsense`` extra:
+  a live camera or an SDK recording played back by the SDK) and :class:`RGBDFolderSource`
+  (PNG colour, PNG depth in millimetres, JSON intrinsics and extrinsics); writers
+  :func:`record_realsense` (a real SDK recording made with the SDK's software device, no
+  camera needed: tests and sample data carry one) and :func:`write_rgbd_folder`. Depth comes
+  from the sensor or from the stereo pair (infrared on a RealSense) through pwkit's stereo
+  stage (``depth="stereo"``: ``pwkit.annotate`` SGBM, FoundationStereo with local weights);
+- :func:`calibrate_camera` (and ``pwkit calibrate``): the camera's pose in the robot base from a
+  few frames of the arm at known joints and a rough guess, by aligning the observed depth to the
+  robot's surface (``pwkit.annotate.refine_extrinsics``); the result goes to the source's
+  camera file (``camera.json`` in a folder, ``<name>.camera.json`` beside a recording);
+- :func:`scene_points`: the model's scene from one or more frames: robot pixels removed by
+  rendering the robot at its joints, a workspace crop, 1.5 cm voxels, at most 12000 points,
+  the clicked object's neighbourhood always kept.
+
+Conventions: world = robot base, metres, seconds; extrinsics world-to-camera, OpenCV axes;
+depth 0 = invalid, uint16 millimetres on disk. ``import pwkit.sense`` loads nothing heavy.
+"""
+
+from __future__ import annotations
+
+from pwkit._lazy import lazy_getattr
+
+_LAZY = {
+    "RGBDFrame": "._frame",
+    "CameraSource": "._frame",
+    "DepthSource": "._frame",
+    "stereo_depth_estimator": "._frame",
+    "reproject_depth": "._frame",
+    "SimCameraSource": "._sim",
+    "RGBDFolderSource": "._folder",
+    "write_rgbd_folder": "._folder",
+    "RealSenseSource": "._realsense",
+    "record_realsense": "._realsense",
+    "import_realsense": "._realsense",
+    "sidecar_paths": "._realsense",
+    "read_camera_file": "._files",
+    "write_camera_file": "._files",
+    "read_frames_file": "._files",
+    "write_frames_file": "._files",
+}
+
+__getattr__ = lazy_getattr(__name__, _LAZY)
+
+__all__ = sorted(_LAZY)
