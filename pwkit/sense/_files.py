@@ -39,9 +39,13 @@ def _load(path: Path, fmt: str) -> dict:
     except (OSError, json.JSONDecodeError) as e:
         raise FormatError(f"{path}: unreadable JSON ({e})") from e
     if not isinstance(obj, dict) or obj.get("format") != fmt:
-        raise FormatError(f"{path}: expected a JSON object with format {fmt!r}, got {str(obj)[:80]!r}")
+        raise FormatError(
+            f"{path}: expected a JSON object with format {fmt!r}, got {str(obj)[:80]!r}"
+        )
     if obj.get("version") != VERSION:
-        raise FormatError(f"{path}: version {obj.get('version')!r} unknown; this pwkit reads version {VERSION}")
+        raise FormatError(
+            f"{path}: version {obj.get('version')!r} unknown; this pwkit reads version {VERSION}"
+        )
     return obj
 
 
@@ -53,7 +57,9 @@ def _matrix(obj: dict, key: str, shape: tuple[int, int], path: Path) -> np.ndarr
     except (TypeError, ValueError) as e:
         raise FormatError(f"{path}: key {key!r} is not a numeric matrix ({e})") from e
     if m.shape != shape or not np.isfinite(m).all():
-        raise FormatError(f"{path}: key {key!r}: expected a finite {shape} matrix, got shape {m.shape}")
+        raise FormatError(
+            f"{path}: key {key!r}: expected a finite {shape} matrix, got shape {m.shape}"
+        )
     return m
 
 
@@ -118,7 +124,9 @@ def read_frames_file(path: str | Path) -> list[dict]:
         if f.get("joints") is not None:
             q = np.asarray(f["joints"], dtype=np.float64)
             if q.shape != (8,):
-                raise FormatError(f"{path}: frames[{i}].joints: expected 8 numbers (7 arm + finger), got shape {q.shape}")
+                raise FormatError(
+                    f"{path}: frames[{i}].joints: expected 8 numbers (7 arm + finger), got shape {q.shape}"
+                )
             f["joints"] = q
         out.append(f)
     return out

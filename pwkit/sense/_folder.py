@@ -31,11 +31,15 @@ MM = 1000.0
 def _depth_to_mm(depth: np.ndarray) -> np.ndarray:
     d = np.asarray(depth, dtype=np.float64)
     if np.nanmax(d, initial=0.0) * MM > 65535:
-        raise ConfigError(f"depth: values up to {np.nanmax(d):.2f} m do not fit uint16 millimetres (max 65.535 m)")
+        raise ConfigError(
+            f"depth: values up to {np.nanmax(d):.2f} m do not fit uint16 millimetres (max 65.535 m)"
+        )
     return np.where(np.isfinite(d) & (d > 0), np.rint(d * MM), 0).astype(np.uint16)
 
 
-def write_rgbd_folder(frames: Iterable[RGBDFrame], path: str | Path, *, overwrite: bool = False) -> Path:
+def write_rgbd_folder(
+    frames: Iterable[RGBDFrame], path: str | Path, *, overwrite: bool = False
+) -> Path:
     """Write frames of one camera as an RGB-D folder (built beside ``path``, renamed when done).
 
     Args:
@@ -64,7 +68,9 @@ def write_rgbd_folder(frames: Iterable[RGBDFrame], path: str | Path, *, overwrit
             if first is None:
                 first = f
             elif f.depth.shape != first.depth.shape or not np.allclose(f.K, first.K):
-                raise ConfigError(f"frame {i}: size {f.depth.shape} / intrinsics differ from frame 0's; one camera per folder")
+                raise ConfigError(
+                    f"frame {i}: size {f.depth.shape} / intrinsics differ from frame 0's; one camera per folder"
+                )
             rgb_name, depth_name = f"{i:06d}_rgb.png", f"{i:06d}_depth.png"
             ok1, rgb_png = cv2.imencode(".png", np.ascontiguousarray(f.rgb[..., ::-1]))
             ok2, depth_png = cv2.imencode(".png", _depth_to_mm(f.depth))
@@ -108,7 +114,9 @@ class RGBDFolderSource(CameraSource):
         self.camera_file = self.path / "camera.json"
         self.reload_calibration()
         if "K" not in self._camera:
-            raise FormatError(f"{self.camera_file}: key 'K' missing (a folder carries its intrinsics)")
+            raise FormatError(
+                f"{self.camera_file}: key 'K' missing (a folder carries its intrinsics)"
+            )
         self.records = read_frames_file(self.path / "frames.json")
         self._i = 0
 
@@ -136,7 +144,9 @@ class RGBDFolderSource(CameraSource):
         if rgb is None or depth is None:
             raise FormatError(f"{self.path}: frame {i}: cannot read {r['rgb']!r} or {r['depth']!r}")
         if depth.dtype != np.uint16 or depth.ndim != 2:
-            raise FormatError(f"{self.path / r['depth']}: expected a 16-bit single-channel PNG (mm), got {depth.dtype} {depth.shape}")
+            raise FormatError(
+                f"{self.path / r['depth']}: expected a 16-bit single-channel PNG (mm), got {depth.dtype} {depth.shape}"
+            )
         return RGBDFrame(rgb[..., ::-1].copy(), depth.astype(np.float32) / MM, self._camera["K"],
                          self._extrinsic(self._camera["T_cam_world"]), timestamp=float(r["timestamp"]),
                          serial=self.serial, name=self.name, joints=r.get("joints"), index=int(r.get("index", i)))  # fmt: skip

@@ -56,17 +56,25 @@ class RGBDFrame:
         self.K = np.asarray(self.K, dtype=np.float64)
         self.T_cam_world = np.asarray(self.T_cam_world, dtype=np.float64)
         if self.rgb.ndim != 3 or self.rgb.shape[-1] != 3 or self.rgb.dtype != np.uint8:
-            raise ShapeError(f"RGBDFrame.rgb: expected (H, W, 3) uint8, got {self.rgb.shape} {self.rgb.dtype}")
+            raise ShapeError(
+                f"RGBDFrame.rgb: expected (H, W, 3) uint8, got {self.rgb.shape} {self.rgb.dtype}"
+            )
         if self.depth.shape != self.rgb.shape[:2]:
-            raise ShapeError(f"RGBDFrame.depth: expected {self.rgb.shape[:2]} (the rgb's H, W), got {self.depth.shape}")
+            raise ShapeError(
+                f"RGBDFrame.depth: expected {self.rgb.shape[:2]} (the rgb's H, W), got {self.depth.shape}"
+            )
         if self.K.shape != (3, 3):
             raise ShapeError(f"RGBDFrame.K: expected (3, 3), got {self.K.shape}")
         if self.T_cam_world.shape != (4, 4):
-            raise ShapeError(f"RGBDFrame.T_cam_world: expected (4, 4), got {self.T_cam_world.shape}")
+            raise ShapeError(
+                f"RGBDFrame.T_cam_world: expected (4, 4), got {self.T_cam_world.shape}"
+            )
         if self.joints is not None:
             self.joints = np.asarray(self.joints, dtype=np.float64)
             if self.joints.shape != (8,):
-                raise ShapeError(f"RGBDFrame.joints: expected (8,) joints (7 arm + finger), got {self.joints.shape}")
+                raise ShapeError(
+                    f"RGBDFrame.joints: expected (8,) joints (7 arm + finger), got {self.joints.shape}"
+                )
 
     @property
     def height(self) -> int:
@@ -81,7 +89,9 @@ class RGBDFrame:
         pixel indices (row-major) into the image."""
         from pwkit.geometry import backproject_depth, invert_transform
 
-        P = backproject_depth(self.depth.astype(np.float64), self.K, invert_transform(self.T_cam_world))
+        P = backproject_depth(
+            self.depth.astype(np.float64), self.K, invert_transform(self.T_cam_world)
+        )
         ok = self.depth.reshape(-1) > 0
         return P.reshape(-1, 3)[ok], np.flatnonzero(ok)
 
@@ -125,7 +135,7 @@ class CameraSource(abc.ABC):
         T = getattr(self, "_T_override", None)
         return default if T is None else T.copy()
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 - optional hook: sources without resources need nothing
         """Release the device or file (idempotent)."""
 
     def __enter__(self):
@@ -172,8 +182,13 @@ def _as_rgb3(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.repeat(img[..., None], 3, axis=-1))
 
 
-def reproject_depth(depth: np.ndarray, K_src: np.ndarray, T_dst_src: np.ndarray, K_dst: np.ndarray,
-                    size_dst: tuple[int, int]) -> np.ndarray:
+def reproject_depth(
+    depth: np.ndarray,
+    K_src: np.ndarray,
+    T_dst_src: np.ndarray,
+    K_dst: np.ndarray,
+    size_dst: tuple[int, int],
+) -> np.ndarray:
     """Depth of one camera re-rendered in another (nearest point per pixel).
 
     Args:
@@ -191,8 +206,12 @@ def reproject_depth(depth: np.ndarray, K_src: np.ndarray, T_dst_src: np.ndarray,
     P = P.reshape(-1, 3)[np.asarray(depth).reshape(-1) > 0]
     if len(P) == 0:
         return np.zeros(size_dst, np.float32)
-    return np.asarray(render_point_depth(P, np.asarray(K_dst, np.float64), np.asarray(T_dst_src, np.float64),
-                                         size_dst), dtype=np.float32)
+    return np.asarray(
+        render_point_depth(
+            P, np.asarray(K_dst, np.float64), np.asarray(T_dst_src, np.float64), size_dst
+        ),
+        dtype=np.float32,
+    )
 
 
 __all__ = ["CameraSource", "DepthSource", "RGBDFrame", "reproject_depth", "stereo_depth_estimator"]

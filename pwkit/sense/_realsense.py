@@ -26,7 +26,14 @@ import numpy as np
 from pwkit.errors import ConfigError, FormatError, OptionalDependencyError
 
 from ._files import read_camera_file, read_frames_file, write_camera_file, write_frames_file
-from ._frame import CameraSource, DepthSource, RGBDFrame, _as_rgb3, reproject_depth, stereo_depth_estimator
+from ._frame import (
+    CameraSource,
+    DepthSource,
+    RGBDFrame,
+    _as_rgb3,
+    reproject_depth,
+    stereo_depth_estimator,
+)
 
 INSTALL_HINT = "pip install pyrealsense2==2.59.1.11053  (or pip install 'pwkit[realsense]')"
 
@@ -36,7 +43,9 @@ def import_realsense():
     try:
         import pyrealsense2 as rs
     except ImportError as e:
-        raise OptionalDependencyError(f"RealSense cameras need the optional package 'pyrealsense2': {INSTALL_HINT} ({e})") from e
+        raise OptionalDependencyError(
+            f"RealSense cameras need the optional package 'pyrealsense2': {INSTALL_HINT} ({e})"
+        ) from e
     return rs
 
 
@@ -104,7 +113,9 @@ def record_realsense(frames: Iterable[RGBDFrame], path: str | Path, *, infrared:
     rs = import_realsense()
     path = Path(path)
     if path.suffix != ".db3":
-        raise ConfigError(f"{path}: a RealSense recording must end in '.db3' (the SDK writes rosbag2 only)")
+        raise ConfigError(
+            f"{path}: a RealSense recording must end in '.db3' (the SDK writes rosbag2 only)"
+        )
     if path.exists() and not overwrite:
         raise ConfigError(f"{path}: exists; pass overwrite=True to replace it")
     frames = list(frames)
@@ -113,11 +124,15 @@ def record_realsense(frames: Iterable[RGBDFrame], path: str | Path, *, infrared:
     f0 = frames[0]
     H, W = f0.depth.shape
     if infrared and not all("right" in f.extras and "baseline" in f.extras for f in frames):
-        raise ConfigError("record_realsense(infrared=True): every frame needs extras['right'] and extras['baseline'] "
-                          "(use SimCameraSource(..., depth='stereo'))")
+        raise ConfigError(
+            "record_realsense(infrared=True): every frame needs extras['right'] and extras['baseline'] "
+            "(use SimCameraSource(..., depth='stereo'))"
+        )
     for i, f in enumerate(frames):
         if f.depth.shape != (H, W) or not np.allclose(f.K, f0.K):
-            raise ConfigError(f"frame {i}: size {f.depth.shape} / intrinsics differ from frame 0's; one camera per recording")
+            raise ConfigError(
+                f"frame {i}: size {f.depth.shape} / intrinsics differ from frame 0's; one camera per recording"
+            )
     with atomic_path(path, keep_suffix=True) as tmp:
         dev = rs.software_device()
         dev.register_info(rs.camera_info.name, f"pwkit software camera {f0.name}".strip())
@@ -127,12 +142,23 @@ def record_realsense(frames: Iterable[RGBDFrame], path: str | Path, *, infrared:
 
         def stream(sensor, kind, index, uid, fmt, bpp):
             s = rs.video_stream()
-            s.type, s.index, s.uid, s.width, s.height, s.fps, s.bpp, s.fmt = kind, index, uid, W, H, fps, bpp, fmt
+            s.type, s.index, s.uid, s.width, s.height, s.fps, s.bpp, s.fmt = (
+                kind,
+                index,
+                uid,
+                W,
+                H,
+                fps,
+                bpp,
+                fmt,
+            )
             s.intrinsics = intr
             return sensor.add_video_stream(s)
 
-        prof = {"depth": stream(depth_s, rs.stream.depth, 0, 0, rs.format.z16, 2),
-                "color": stream(color_s, rs.stream.color, 0, 1, rs.format.rgb8, 3)}
+        prof = {
+            "depth": stream(depth_s, rs.stream.depth, 0, 0, rs.format.z16, 2),
+            "color": stream(color_s, rs.stream.color, 0, 1, rs.format.rgb8, 3),
+        }
         if infrared:
             prof["ir1"] = stream(depth_s, rs.stream.infrared, 1, 2, rs.format.y8, 1)
             prof["ir2"] = stream(depth_s, rs.stream.infrared, 2, 3, rs.format.y8, 1)
@@ -156,14 +182,24 @@ def record_realsense(frames: Iterable[RGBDFrame], path: str | Path, *, infrared:
             for i, f in enumerate(frames):
                 depth_mm = np.where(f.depth > 0, np.rint(f.depth * 1000.0), 0)
                 if depth_mm.max(initial=0) > 65535:
-                    raise ConfigError(f"frame {i}: depth beyond 65.535 m does not fit Z16 millimetres")
-                images = [(depth_s, prof["depth"], depth_mm.astype(np.uint16), 2),
-                          (color_s, prof["color"], np.ascontiguousarray(f.rgb), 3)]
+                    raise ConfigError(
+                        f"frame {i}: depth beyond 65.535 m does not fit Z16 millimetres"
+                    )
+                images = [
+                    (depth_s, prof["depth"], depth_mm.astype(np.uint16), 2),
+                    (color_s, prof["color"], np.ascontiguousarray(f.rgb), 3),
+                ]
                 if infrared:
                     import cv2
 
-                    grey = [cv2.cvtColor(np.ascontiguousarray(im), cv2.COLOR_RGB2GRAY) for im in (f.rgb, f.extras["right"])]
-                    images += [(depth_s, prof["ir1"], grey[0], 1), (depth_s, prof["ir2"], grey[1], 1)]
+                    grey = [
+                        cv2.cvtColor(np.ascontiguousarray(im), cv2.COLOR_RGB2GRAY)
+                        for im in (f.rgb, f.extras["right"])
+                    ]
+                    images += [
+                        (depth_s, prof["ir1"], grey[0], 1),
+                        (depth_s, prof["ir2"], grey[1], 1),
+                    ]
                 for sensor, p, arr, bpp in images:
                     vf = rs.software_video_frame()
                     vf.pixels = np.ascontiguousarray(arr)
@@ -232,12 +268,18 @@ class RealSenseSource(CameraSource):
         elif self.camera_file is not None and self.camera_file.exists():
             self.reload_calibration()
         else:
-            raise ConfigError(f"RealSense camera: no calibration: {self.camera_file} is missing and no T_cam_world "
-                              "was given (pass a rough guess, then run `pwkit calibrate`)")
+            raise ConfigError(
+                f"RealSense camera: no calibration: {self.camera_file} is missing and no T_cam_world "
+                "was given (pass a rough guess, then run `pwkit calibrate`)"
+            )
         self.records = []
         if self.recording is not None and sidecar_paths(self.recording)[1].exists():
             self.records = read_frames_file(sidecar_paths(self.recording)[1])
-        self.estimator = stereo_depth_estimator(estimator, foundation_stereo=foundation_stereo) if depth == "stereo" else None
+        self.estimator = (
+            stereo_depth_estimator(estimator, foundation_stereo=foundation_stereo)
+            if depth == "stereo"
+            else None
+        )
         self._pipe = self._playback = None
         self._queue = None
         if self.recording is not None:
@@ -256,19 +298,33 @@ class RealSenseSource(CameraSource):
             try:
                 profile = self._pipe.start(cfg)
             except RuntimeError as e:
-                raise ConfigError(f"RealSense live camera {serial or '(first found)'}: cannot start streaming ({e})") from e
+                raise ConfigError(
+                    f"RealSense live camera {serial or '(first found)'}: cannot start streaming ({e})"
+                ) from e
             self._running = True
             device = profile.get_device()
-            streams = {(s.stream_type(), s.stream_index()): s.as_video_stream_profile() for s in profile.get_streams()}
-        self.serial = device.get_info(rs.camera_info.serial_number) if device.supports(rs.camera_info.serial_number) else ""
+            streams = {
+                (s.stream_type(), s.stream_index()): s.as_video_stream_profile()
+                for s in profile.get_streams()
+            }
+        self.serial = (
+            device.get_info(rs.camera_info.serial_number)
+            if device.supports(rs.camera_info.serial_number)
+            else ""
+        )
         self.name = str(self.calibration.get("name", "")) or self.serial
-        need = [(rs.stream.color, 0)] + ([(rs.stream.depth, 0)] if depth == "sensor" else
-                                          [(rs.stream.infrared, 1), (rs.stream.infrared, 2)])
+        need = [(rs.stream.color, 0)] + (
+            [(rs.stream.depth, 0)]
+            if depth == "sensor"
+            else [(rs.stream.infrared, 1), (rs.stream.infrared, 2)]
+        )
         missing = [f"{k[0]}({k[1]})" for k in need if k not in streams]
         if missing:
             self.close()
-            raise ConfigError(f"RealSense {self.recording or 'camera'}: streams {missing} missing for depth={depth!r} "
-                              f"(has {sorted(f'{k[0]}({k[1]})' for k in streams)})")
+            raise ConfigError(
+                f"RealSense {self.recording or 'camera'}: streams {missing} missing for depth={depth!r} "
+                f"(has {sorted(f'{k[0]}({k[1]})' for k in streams)})"
+            )
         self._color = streams[(rs.stream.color, 0)]
         self.K = _K_of(self._color.get_intrinsics())
         self.size = (self._color.height(), self._color.width())
@@ -278,7 +334,10 @@ class RealSenseSource(CameraSource):
             dprof = streams[(rs.stream.depth, 0)]
             self.K_depth = _K_of(dprof.get_intrinsics())
             T = _T_of(dprof.get_extrinsics_to(self._color))
-            same = _same_camera(T, self.K_depth, self.K) and (dprof.height(), dprof.width()) == self.size
+            same = (
+                _same_camera(T, self.K_depth, self.K)
+                and (dprof.height(), dprof.width()) == self.size
+            )
             self._T_color_depth = None if same else T
         else:
             ir1, ir2 = streams[(rs.stream.infrared, 1)], streams[(rs.stream.infrared, 2)]
@@ -287,7 +346,9 @@ class RealSenseSource(CameraSource):
             self.T_color_ir = _T_of(ir1.get_extrinsics_to(self._color))
             if not self.baseline > 0:
                 self.close()
-                raise FormatError(f"RealSense {self.recording or 'camera'}: infrared 1 -> 2 extrinsics give no baseline")
+                raise FormatError(
+                    f"RealSense {self.recording or 'camera'}: infrared 1 -> 2 extrinsics give no baseline"
+                )
         self._i = 0
 
     def _open_playback(self, rs):
@@ -299,7 +360,9 @@ class RealSenseSource(CameraSource):
         try:
             device = rs.context().load_device(str(self.recording))
         except RuntimeError as e:
-            raise FormatError(f"RealSense recording {self.recording}: the SDK cannot open it ({e})") from e
+            raise FormatError(
+                f"RealSense recording {self.recording}: the SDK cannot open it ({e})"
+            ) from e
         pb = device.as_playback()
         pb.set_real_time(False)
         self._playback, self._queue, self._sensors = pb, queue.Queue(), []
@@ -350,7 +413,9 @@ class RealSenseSource(CameraSource):
         while True:
             ok, fs = self._pipe.try_wait_for_frames(self.timeout_ms)
             if not ok:
-                raise TimeoutError(f"RealSense camera {self.serial}: no frames within {self.timeout_ms} ms")
+                raise TimeoutError(
+                    f"RealSense camera {self.serial}: no frames within {self.timeout_ms} ms"
+                )
             if self.depth_mode == "sensor":
                 fs = self._align.process(fs)
             got = {}
@@ -372,7 +437,10 @@ class RealSenseSource(CameraSource):
             try:
                 key, img, t, units, n = self._queue.get(timeout=0.2)
             except queue.Empty:
-                if self._playback.current_status() == rs.playback_status.stopped and self._queue.empty():
+                if (
+                    self._playback.current_status() == rs.playback_status.stopped
+                    and self._queue.empty()
+                ):
                     raise StopIteration from None
                 continue
             if key not in self._need or n <= self._last:
@@ -380,7 +448,9 @@ class RealSenseSource(CameraSource):
             d = self._pending.setdefault(n, {})
             d[key] = (img, t, units, n)
             if all(k in d for k in self._need):
-                for m in [m for m in self._pending if m < n]:  # older incomplete sets never complete
+                for m in [
+                    m for m in self._pending if m < n
+                ]:  # older incomplete sets never complete
                     del self._pending[m]
                 self._last = n
                 return self._pending.pop(n)
@@ -399,7 +469,9 @@ class RealSenseSource(CameraSource):
         else:
             left = _as_rgb3(got[(rs.stream.infrared, 1)][0])
             right = _as_rgb3(got[(rs.stream.infrared, 2)][0])
-            d_ir = np.asarray(self.estimator(left, right, self.K_ir, self.baseline), dtype=np.float32)
+            d_ir = np.asarray(
+                self.estimator(left, right, self.K_ir, self.baseline), dtype=np.float32
+            )
             if _same_camera(self.T_color_ir, self.K_ir, self.K) and d_ir.shape == self.size:
                 depth = d_ir
             else:

@@ -54,10 +54,17 @@ class SimCameraSource(CameraSource):
         return self.env.extrinsic(f"{self.name}_left")
 
     def read(self) -> RGBDFrame:
-        left = self.env.render(f"{self.name}_left", width=self.width, height=self.height, depth=self.depth_mode == "sensor")
+        left = self.env.render(
+            f"{self.name}_left",
+            width=self.width,
+            height=self.height,
+            depth=self.depth_mode == "sensor",
+        )
         extras = {}
         if self.depth_mode == "stereo":
-            right = self.env.render(f"{self.name}_right", width=self.width, height=self.height, depth=False)
+            right = self.env.render(
+                f"{self.name}_right", width=self.width, height=self.height, depth=False
+            )
             c_l = -left.T_cam_world[:3, :3].T @ left.T_cam_world[:3, 3]
             c_r = -right.T_cam_world[:3, :3].T @ right.T_cam_world[:3, 3]
             baseline = float(np.linalg.norm(c_r - c_l))
