@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
         help="scene seeds, e.g. 100-104 or 7,9 (unseen: tests use 0-99)",
     )
     p.add_argument("--cameras", default="ext1,ext2")
-    p.add_argument("--frames", type=int, default=4)
+    p.add_argument("--frames", type=int, default=8)
     p.add_argument("--guess-cm", type=float, default=3.0)
     p.add_argument("--guess-deg", type=float, default=3.0)
     p.add_argument("--depth", choices=["sensor", "stereo"], default="sensor")
