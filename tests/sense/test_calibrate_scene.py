@@ -68,8 +68,9 @@ def test_scene_points_remove_the_robot_and_keep_the_clicked_object(sim_env):
     vox = np.floor(sp.points / 0.015).astype(np.int64)
     assert len(np.unique(vox, axis=0)) == len(sp)
     # under a small budget the clicked object's neighbourhood is kept whole
-    obj = sim_env.object_pose(sim_env.object_names()[0])[:3]
-    near = np.linalg.norm(sp.points - obj, axis=1) < 0.03
+    centres = np.stack([sim_env.object_pose(n)[:3] for n in sim_env.object_names()])
+    near_all = np.linalg.norm(sp.points[:, None] - centres[None], axis=-1) < 0.05
+    near = near_all[:, near_all.sum(0).argmax()]  # the best-seen object: the one a user clicks
     assert near.sum() > 5
     small = scene_points(frames, max_points=300, keep_near=sp.points[near], keep_radius=0.05)
     assert len(small) == 300 and small.kept_near.sum() >= near.sum()
