@@ -400,7 +400,9 @@ class RealSenseSource(CameraSource):
             return None
         ts = np.array([r["timestamp"] for r in self.records])
         k = int(np.argmin(np.abs(ts - t)))
-        tol = 0.5 * float(np.min(np.diff(ts))) if len(ts) > 1 else 1e-3
+        gaps = np.diff(np.sort(ts))
+        gaps = gaps[gaps > 0]
+        tol = 0.5 * float(gaps.min()) if len(gaps) else 1e-3  # half a frame period
         return self.records[k].get("joints") if abs(ts[k] - t) <= tol else None
 
     def _next_set(self) -> dict:

@@ -22,7 +22,9 @@ def sim_env():
 def recording(sim_env, tmp_path_factory):
     """A 3-frame SDK recording (colour, depth, infrared pair) of the simulated ext1 camera with
     the arm at three configurations; returns (path, the frames recorded)."""
-    pytest.importorskip("pyrealsense2", reason="pyrealsense2 is not installed (pip install 'pwkit[realsense]')")
+    pytest.importorskip(
+        "pyrealsense2", reason="pyrealsense2 is not installed (pip install 'pwkit[realsense]')"
+    )
     from pwkit.sense import SimCameraSource, calibration_poses, record_realsense
 
     src = SimCameraSource(sim_env, "ext1", depth="stereo")

@@ -16,14 +16,21 @@ def test_pwkit_calibrate_recovers_the_camera_pose(seed, tmp_path, capsys):
     import pwkit.sim as S
     from pwkit.annotate import perturb_extrinsic, pose_error
     from pwkit.cli import main
-    from pwkit.sense import RGBDFolderSource, calibration_poses, sim_calibration_frames, write_rgbd_folder
+    from pwkit.sense import (
+        RGBDFolderSource,
+        calibration_poses,
+        sim_calibration_frames,
+        write_rgbd_folder,
+    )
 
     env = S.TabletopEnv(seed=seed)
     try:
         rng = np.random.default_rng(seed)
         truth = env.extrinsic("ext1_left")
         guess = perturb_extrinsic(truth, translation_m=0.03, rotation_deg=3.0, rng=rng)
-        frames = sim_calibration_frames(env, "ext1", calibration_poses(6, rng=rng), T_cam_world=guess)
+        frames = sim_calibration_frames(
+            env, "ext1", calibration_poses(6, rng=rng), T_cam_world=guess
+        )
     finally:
         env.close()
     folder = write_rgbd_folder(frames, tmp_path / "rig")
@@ -54,7 +61,10 @@ def test_scene_points_remove_the_robot_and_keep_the_clicked_object(sim_env):
     q = calibration_poses(1, rng=5)[0]
     sim_env.set_joint_positions(q)
     frames = [SimCameraSource(sim_env, c).read() for c in ("ext1", "ext2")]
-    seg = {c: sim_env.render(f"{c}_left", segmentation=True).segmentation.reshape(-1) for c in ("ext1", "ext2")}
+    seg = {
+        c: sim_env.render(f"{c}_left", segmentation=True).segmentation.reshape(-1)
+        for c in ("ext1", "ext2")
+    }
     robot = list(sim_env.info.robot_bodies)
     raw = scene_points(frames, remove_robot=False)
     sp = scene_points(frames)

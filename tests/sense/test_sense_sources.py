@@ -82,7 +82,9 @@ def test_realsense_recording_plays_back_through_the_sdk(recording):
     with RealSenseSource(path, depth="stereo") as s:
         st = s.read()
     assert s.baseline == pytest.approx(frames[0].extras["baseline"], abs=1e-6)
-    np.testing.assert_allclose(st.depth, frames[0].depth, atol=1e-6)  # the same SGBM on the same pair
+    np.testing.assert_allclose(
+        st.depth, frames[0].depth, atol=1e-6
+    )  # the same SGBM on the same pair
 
 
 def test_realsense_errors(recording, tmp_path):
