@@ -52,9 +52,16 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--guess-cm", type=float, default=3.0)
     p.add_argument("--guess-deg", type=float, default=3.0)
     p.add_argument("--depth", choices=["sensor", "stereo"], default="sensor")
+    p.add_argument(
+        "--texture-threshold",
+        default="auto",
+        help="count only textured pixels' depth: a Sobel threshold, 'none', or 'auto' (4 for stereo)",
+    )
     a = p.parse_args(argv)
     torch.set_num_threads(1)
-    cfg = CalibrationConfig(texture_threshold=4.0 if a.depth == "stereo" else None)
+    tex = {"auto": 4.0 if a.depth == "stereo" else None, "none": None}.get(a.texture_threshold)
+    tex = float(a.texture_threshold) if a.texture_threshold not in ("auto", "none") else tex
+    cfg = CalibrationConfig(texture_threshold=tex)
     rows = []
     for seed in parse_seeds(a.seeds):
         env = S.TabletopEnv(seed=seed)

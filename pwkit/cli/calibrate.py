@@ -31,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames",
         type=int,
-        default=6,
-        help="use this many frames, spread over the source (default 6)",
+        default=8,
+        help="use this many frames, spread over the source (default 8)",
     )
     parser.add_argument("--depth", choices=["sensor", "stereo"], default="sensor",
                         help="RealSense: the sensor's depth or the infrared pair through SGBM")  # fmt: skip
@@ -53,6 +53,8 @@ def _open(args):
     from pwkit.sense import RealSenseSource, RGBDFolderSource, read_camera_file, sidecar_paths
 
     src = Path(args.source)
+    if not src.exists():
+        raise FileNotFoundError(f"{src}: no such folder or recording")
     if src.is_dir():
         cam_file = src / "camera.json"
         guess = read_camera_file(args.guess or cam_file)["T_cam_world"]
@@ -63,8 +65,6 @@ def _open(args):
         source = RealSenseSource(
             src, depth=args.depth, T_cam_world=guess, foundation_stereo=args.foundation_stereo
         )
-    elif not src.exists():
-        raise FileNotFoundError(f"{src}: no such folder or recording")
     else:
         raise ConfigError(
             f"{src}: expected an RGB-D folder or a RealSense recording ending in .db3"

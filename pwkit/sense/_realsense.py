@@ -275,6 +275,9 @@ class RealSenseSource(CameraSource):
         self.records = []
         if self.recording is not None and sidecar_paths(self.recording)[1].exists():
             self.records = read_frames_file(sidecar_paths(self.recording)[1])
+        self._records_by_index = {
+            int(r["index"]): r for r in self.records if isinstance(r.get("index"), int)
+        }
         self.estimator = (
             stereo_depth_estimator(estimator, foundation_stereo=foundation_stereo)
             if depth == "stereo"
@@ -395,9 +398,15 @@ class RealSenseSource(CameraSource):
         self.calibration = cam
         self.set_extrinsic(cam["T_cam_world"])
 
-    def _joints_at(self, t: float) -> np.ndarray | None:
+    def _joints_at(self, t: float, number: int) -> np.ndarray | None:
+        """Joints of the frame recorded as SDK frame ``number`` at time ``t`` (s): the frames
+        file's record with that index (pwkit's recordings number frames so), else the record
+        within half a frame period of ``t``; None when none matches."""
         if not self.records:
             return None
+        by_index = self._records_by_index
+        if number in by_index:
+            return by_index[number].get("joints")
         ts = np.array([r["timestamp"] for r in self.records])
         k = int(np.argmin(np.abs(ts - t)))
         gaps = np.diff(np.sort(ts))
@@ -462,7 +471,7 @@ class RealSenseSource(CameraSource):
         if not getattr(self, "_running", False):
             raise StopIteration
         got = self._next_set()
-        rgb, t_ms, _, _ = got[(rs.stream.color, 0)]
+        rgb, t_ms, _, number = got[(rs.stream.color, 0)]
         if self.depth_mode == "sensor":
             d, _, units, _ = got[(rs.stream.depth, 0)]
             depth = d.astype(np.float32) * np.float32(units)
@@ -480,7 +489,7 @@ class RealSenseSource(CameraSource):
                 depth = reproject_depth(d_ir, self.K_ir, self.T_color_ir, self.K, self.size)
         t = t_ms / 1000.0
         f = RGBDFrame(rgb, depth, self.K, self._extrinsic(np.eye(4)), timestamp=t, serial=self.serial, name=self.name,
-                      joints=self._joints_at(t), index=self._i)  # fmt: skip
+                      joints=self._joints_at(t, number if self.recording is not None else -1), index=self._i)  # fmt: skip
         self._i += 1
         return f
 

@@ -86,3 +86,42 @@ def test_scene_points_remove_the_robot_and_keep_the_clicked_object(sim_env):
     assert len(small) == 300 and small.kept_near.sum() >= near.sum()
     d = np.linalg.norm(small.points[:, None] - sp.points[near][None], axis=-1).min(0)
     assert (d < 1e-6).all()  # every clicked point is still there
+
+
+@pytest.mark.slow
+def test_pwkit_calibrate_a_realsense_recording(sim_env, tmp_path, capsys):
+    pytest.importorskip(
+        "pyrealsense2", reason="pyrealsense2 is not installed (pip install 'pwkit[realsense]')"
+    )
+    from pwkit.annotate import perturb_extrinsic
+    from pwkit.cli import main
+    from pwkit.sense import (
+        RealSenseSource,
+        calibration_poses,
+        read_camera_file,
+        record_realsense,
+        sidecar_paths,
+        sim_calibration_frames,
+        write_camera_file,
+    )
+
+    truth = sim_env.extrinsic("ext2_left")
+    guess = perturb_extrinsic(truth, translation_m=0.03, rotation_deg=3.0, rng=7)
+    frames = sim_calibration_frames(sim_env, "ext2", calibration_poses(8, rng=7), T_cam_world=guess)
+    for k, f in enumerate(frames):
+        f.timestamp = 0.1 * k  # a recording needs distinct times
+    rec = record_realsense(frames, tmp_path / "cal.db3")
+    cam_file = sidecar_paths(rec)[0]
+    np.testing.assert_allclose(read_camera_file(cam_file)["T_cam_world"], guess)  # the rough guess
+    assert main(["calibrate", str(rec)]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["written"] == str(cam_file) and len(out["frames_used"]) == 8
+    with RealSenseSource(rec) as cam:  # the recording's source reads the new calibration
+        assert_pose_close(cam.read().T_cam_world, truth)
+    # --dry-run writes nothing; a bad source is one clear error
+    write_camera_file(cam_file, T_cam_world=guess)
+    assert main(["calibrate", str(rec), "--dry-run", "--iterations", "0"]) in (0, 1)
+    np.testing.assert_allclose(read_camera_file(cam_file)["T_cam_world"], guess)
+    capsys.readouterr()
+    assert main(["calibrate", str(tmp_path / "nothing.db3")]) == 1
+    assert "nothing.db3" in capsys.readouterr().err
