@@ -20,7 +20,20 @@ What it gives:
   camera file (``camera.json`` in a folder, ``<name>.camera.json`` beside a recording);
 - :func:`scene_points`: the model's scene from one or more frames: robot pixels removed by
   rendering the robot at its joints, a workspace crop, 1.5 cm voxels, at most 12000 points,
-  the clicked object's neighbourhood always kept.
+  the clicked object's neighbourhood always kept; :func:`model_observation` gives the same
+  frames (robot and out-of-workspace depth invalidated) as the camera dicts a ``WorldModel`` reads.
+
+Usage (a recorded RealSense file to a plan; a live camera is ``RealSenseSource(serial=...)``)::
+
+    from pwkit.sense import RealSenseSource, scene_points
+    with RealSenseSource("data/cam.db3") as cam:      # cam.camera.json holds the calibration
+        frame = cam.read()
+    scene = scene_points(frame, keep_near=clicked)   # clicked: (K, 3) points of the object
+    # plan on scene.points with pwkit.plan, execute through pwkit.control
+
+Calibrate first (the arm at a few joint configurations, each frame's joints in the frames file)::
+
+    pwkit calibrate data/cam.db3          # or an RGB-D folder; rewrites the camera file
 
 Conventions: world = robot base, metres, seconds; extrinsics world-to-camera, OpenCV axes;
 depth 0 = invalid, uint16 millimetres on disk. ``import pwkit.sense`` loads nothing heavy.
@@ -51,6 +64,7 @@ _LAZY = {
     "sim_calibration_frames": "._calibrate",
     "ScenePoints": "._scene",
     "scene_points": "._scene",
+    "model_observation": "._scene",
     "robot_pixels": "._scene",
     "WORKSPACE": "._scene",
     "VOXEL_M": "._scene",

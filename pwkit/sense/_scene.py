@@ -154,6 +154,32 @@ def scene_points(frames: RGBDFrame | list[RGBDFrame], *, joints: np.ndarray | No
                        pixel=X[first], kept_near=near, robot_pixels=removed)  # fmt: skip
 
 
+def model_observation(frames: RGBDFrame | list[RGBDFrame], *, joints: np.ndarray | None = None,
+                      remove_robot: bool = True, workspace=WORKSPACE, dilate_px: int = 3) -> list[dict]:  # fmt: skip
+    """Frames as the camera dicts a :class:`pwkit.model.WorldModel` reads (``rgb``, ``depth``,
+    ``intrinsic``, ``extrinsic``), with the depth of robot pixels and of pixels outside the
+    workspace set to 0 (invalid), so the model's own voxel grid and point cap (which keep
+    ``keep_near``'s neighbourhood) see the same scene as :func:`scene_points`.
+
+    Use: ``WorldModelDynamics(model, model_observation(frames), keep_near=clicked_points)``.
+    """
+    frames = [frames] if isinstance(frames, RGBDFrame) else list(frames)
+    if not frames:
+        raise ConfigError("model_observation: no frames given")
+    box = np.asarray(workspace, dtype=np.float64)
+    out = []
+    for f in frames:
+        from pwkit.geometry import backproject_depth, invert_transform
+
+        P = backproject_depth(f.depth.astype(np.float64), f.K, invert_transform(f.T_cam_world))
+        keep = (f.depth > 0) & ((P >= box[:, 0]) & (P <= box[:, 1])).all(-1)
+        if remove_robot:
+            keep &= ~robot_pixels(f, joints, dilate_px=dilate_px)
+        out.append({"rgb": f.rgb, "depth": np.where(keep, f.depth, 0).astype(np.float32), "intrinsic": f.K,
+                    "extrinsic": f.T_cam_world})  # fmt: skip
+    return out
+
+
 __all__ = [
     "MAX_SCENE_POINTS",
     "VOXEL_M",

@@ -125,3 +125,44 @@ def test_pwkit_calibrate_a_realsense_recording(sim_env, tmp_path, capsys):
     capsys.readouterr()
     assert main(["calibrate", str(tmp_path / "nothing.db3")]) == 1
     assert "nothing.db3" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_model_observation_hides_the_robot_from_the_shipped_model(sim_env):
+    from pathlib import Path
+
+    from scipy.spatial import cKDTree
+
+    import pwkit
+    from pwkit.annotate import robot_points_world
+    from pwkit.sense import SimCameraSource, calibration_poses, model_observation
+
+    ckpt = (
+        Path(__file__).resolve().parents[2]
+        / "data/samples/checkpoints/tiny-droid-sim/model-last.pt"
+    )
+    if not ckpt.exists():
+        pytest.skip(f"sample model {ckpt} missing")
+    q = calibration_poses(1, rng=5)[0]
+    sim_env.set_joint_positions(q)
+    frames = [SimCameraSource(sim_env, c).read() for c in ("ext1", "ext2")]
+    model = pwkit.load_model(str(ckpt))
+    robot = cKDTree(robot_points_world(q[None], n=20000)[0])
+
+    def near_robot(obs):
+        """Fraction of the model's scene points within 1 cm of the robot surface."""
+        return float(
+            np.mean(robot.query(model.scene_from_observation(obs).points.numpy())[0] < 0.01)
+        )
+
+    raw = [
+        {"rgb": f.rgb, "depth": f.depth, "intrinsic": f.K, "extrinsic": f.T_cam_world}
+        for f in frames
+    ]
+    obs = model_observation(frames)
+    assert near_robot(raw) > 0.02  # without removal the arm is part of the model's scene
+    assert near_robot(obs) < 0.2 * near_robot(raw), (near_robot(obs), near_robot(raw))
+    assert all(
+        o["depth"].dtype == np.float32 and o["depth"].shape == f.depth.shape
+        for o, f in zip(obs, frames, strict=True)
+    )
