@@ -149,6 +149,7 @@ def load_episode(
     *,
     work_width: int = 640,
     conf_dirs: tuple[str | os.PathLike, ...] = (),
+    calibration: str | os.PathLike | None = None,
     max_frames: int | None = None,
     include_wrist: bool = False,
 ) -> AnnotationEpisode:
@@ -159,6 +160,8 @@ def load_episode(
             ``recordings/MP4/<serial>-stereo.mp4``.
         work_width: width of the working images (height follows the aspect ratio).
         conf_dirs: extra folders holding ZED ``SN<serial>.conf`` calibration files.
+        calibration: one more such folder, searched first among them (``pwkit annotate
+            --calibration DIR``). The episode's own ``calibration/`` folder always wins.
         max_frames: keep at most this many canonical frames (None: all).
         include_wrist: also load the wrist camera (needed by the VGGT initialiser only).
 
@@ -185,6 +188,10 @@ def load_episode(
                 pass
         except OSError as e:
             raise FormatError(f"{h5}: not a readable HDF5 file ({e}); expected DROID's trajectory.h5") from e
+    if calibration is not None:
+        if not Path(calibration).is_dir():
+            raise ConfigError(f"calibration: {calibration} is not a folder (expected one holding SN<serial>.conf files)")
+        conf_dirs = (calibration, *conf_dirs)
     try:
         ep = read_droid_episode(ep_dir, load_video=True, conf_dirs=conf_dirs)
     except OSError as e:  # h5py raises OSError on a truncated file
@@ -205,9 +212,13 @@ def load_episode(
                 "(annotation needs the side-by-side left|right MP4)"
             )
         if c.K_left is None:
+            from pwkit.data.droid import conf_candidates
+
+            looked = [str(p) for p in conf_candidates(c.serial, ep_dir, ep.metadata, conf_dirs)]
+            hint = "" if conf_dirs else " (pass calibration=DIR / --calibration DIR for a folder of ZED .conf files)"
             raise FormatError(
-                f"{ep_dir}: camera {c.serial}: no intrinsics; expected calibration/SN{c.serial}.conf "
-                "(ZED .conf) in the episode or in conf_dirs"
+                f"{ep_dir}: camera {c.serial} ({c.role}): no intrinsics; SN{c.serial}.conf is in none of "
+                f"{looked}{hint}"
             )
         ts = _camera_timestamps(h5_path, c.serial, c.left.shape[0], ep.timestamps_ms)
         return ts, np.arange(c.left.shape[0])

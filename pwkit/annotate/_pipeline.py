@@ -59,6 +59,9 @@ class AnnotateConfig:
 
     work_width: int = 640
     """Working image width (DROID's 1280x720 is halved, as in the release)."""
+    calibration: str | None = None
+    """A folder of ZED ``SN<serial>.conf`` files (real DROID cameras); an episode's own
+    ``calibration/`` folder wins over it."""
     depth: str = "sgbm"
     """``"sgbm"`` or ``"foundation_stereo"`` (needs ``depth_options={"checkpoint": ...}``)."""
     depth_options: dict = field(default_factory=dict)
@@ -271,7 +274,8 @@ def annotate_episode(
     cv2.setNumThreads(max(1, cfg.threads))
     try:
         with tm("load"):
-            ep = load_episode(episode_dir, work_width=cfg.work_width, include_wrist=cfg.extrinsics_init == "vggt")
+            ep = load_episode(episode_dir, work_width=cfg.work_width, calibration=cfg.calibration,
+                              include_wrist=cfg.extrinsics_init == "vggt")
         with tm("clips"):
             specs = slice_clips(_ee_poses(ep), ep.finger_joint, config=cfg.clips)
             kept = [c for c in specs if c.kept]

@@ -4,6 +4,7 @@ Usage::
 
     pwkit annotate data/samples/droid --out /tmp/annotated            # every episode below
     pwkit annotate EPISODE_DIR --out OUT --perturb-m 0.03 --perturb-deg 3
+    pwkit annotate EPISODE_DIR --out OUT --calibration ~/zed/settings   # real DROID: SN<serial>.conf
     pwkit annotate 'runs/*/success/*/*' --out OUT --format wds --tracker lk
     pwkit annotate EP --out OUT --depth foundation_stereo --depth-checkpoint ckpt/23-51-11
 """
@@ -19,6 +20,8 @@ HELP = "annotate DROID episodes into PointWorld 3D point-flow clips (depth, extr
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("episodes", nargs="+", help="episode folders, folders holding episodes, or glob patterns")
     parser.add_argument("--out", required=True, help="output folder (<uuid>.h5, episodes/<uuid>.json, report.json)")
+    parser.add_argument("--calibration", default=None, metavar="DIR",
+                        help="folder of ZED SN<serial>.conf files (an episode's own calibration/ folder wins)")
     parser.add_argument("--format", choices=["h5", "wds"], default="h5", help="clip output format (default h5)")
     parser.add_argument("--depth", choices=["sgbm", "foundation_stereo"], default="sgbm", help="stereo depth stage")
     parser.add_argument("--depth-checkpoint", default=None, help="FoundationStereo .pth (cfg.yaml beside) or run folder")
@@ -99,6 +102,7 @@ def run(args: argparse.Namespace) -> int:
     if args.grid_step < 1:
         raise ConfigError(f"--grid-step: expected >= 1, got {args.grid_step}")
     cfg = AnnotateConfig(
+        calibration=str(args.calibration) if args.calibration else None,
         depth=args.depth, depth_options=depth_opts, extrinsics_init=args.extrinsics_init, vggt_options=vggt_opts,
         refine_enabled=not args.no_refine, perturb_translation_m=args.perturb_m, perturb_rotation_deg=args.perturb_deg,
         tracker=args.tracker, tracker_options=tr_opts, max_clips=args.max_clips,

@@ -57,6 +57,10 @@ _LAZY = {
     "synthetic_clip": "._synthetic",
     "synthetic_robot_surface": "._synthetic",
     "centred_to_world": "._frames",
+    "RectifiedStereo": "._zed",
+    "ZedCalibration": "._zed",
+    "read_zed_calibration": "._zed",
+    "rectify_zed": "._zed",
     "world_to_centred": "._frames",
 }
 

@@ -22,13 +22,13 @@ Conventions:
     - Timestamps (``observation/timestamp/robot_state/read_end``) are integer milliseconds.
     - DROID itself stores no intrinsics. The reader takes them from ``SN<serial>.conf`` (the ZED
       SDK format: ``[LEFT_CAM_HD]`` fx, fy, cx, cy, distortion; ``[STEREO]`` Baseline in mm),
-      found in the episode's ``calibration/`` folder or in ``conf_dirs`` (e.g. a ZED settings
-      folder for real DROID cameras), scaled to the video resolution when no section matches.
+      found in the episode's ``calibration/`` folder (which wins) or in ``conf_dirs`` (e.g. a ZED
+      settings folder for real DROID cameras), scaled to the video resolution when no section
+      matches, and rectified the way the ZED SDK rectifies (see :mod:`pwkit.data._zed`).
 """
 
 from __future__ import annotations
 
-import configparser
 import json
 import os
 from dataclasses import dataclass, field
@@ -37,11 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from pwkit._io import atomic_path, atomic_write_json, atomic_write_text
+from pwkit.data._zed import ZED_RESOLUTIONS
 from pwkit.errors import ConfigError, FormatError, ShapeError
 from pwkit.robot import DROID_GRIPPER_TO_FINGER_JOINT
 
-#: ZED resolutions by conf section suffix (width, height).
-ZED_RESOLUTIONS = {"2K": (2208, 1242), "FHD": (1920, 1080), "HD": (1280, 720), "VGA": (672, 376)}
 CAMERA_ROLES = ("ext1", "ext2", "wrist")
 #: DROID gripper_position -> Robotiq finger_joint (pwkit.robot's constant).
 FINGER_JOINT_PER_GRIPPER = DROID_GRIPPER_TO_FINGER_JOINT
@@ -172,12 +171,19 @@ def write_zed_conf(path: str | os.PathLike, K_left: np.ndarray, K_right: np.ndar
     return path
 
 
-def read_zed_conf(path: str | os.PathLike, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float]:
+def read_zed_conf(path: str | os.PathLike, size: tuple[int, int], *,
+                  rectified: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
     """Intrinsics of a ZED ``.conf`` at video ``size`` (W, H).
 
     Uses the section of that exact resolution when the file has one; otherwise scales the
     section with the same aspect ratio (HD preferred), so a 640x360 video reads ``*_CAM_HD`` at
-    half scale. Distortion terms are ignored (DROID's MP4s are rectified).
+    half scale.
+
+    Args:
+        rectified: return the rectified pair the ZED SDK serves (both eyes one pinhole, the
+            rectified baseline; see :mod:`pwkit.data._zed` for the rule), which is what DROID's
+            MP4s show. False: the raw factory pinholes and ``Baseline`` as written (distortion
+            ignored).
 
     Returns:
         ``(K_left (3, 3), K_right (3, 3), baseline m)``.
@@ -185,39 +191,13 @@ def read_zed_conf(path: str | os.PathLike, size: tuple[int, int]) -> tuple[np.nd
     Raises:
         FormatError: missing sections/keys, or no section with a compatible aspect ratio.
     """
-    path = Path(path)
-    cp = configparser.ConfigParser()
-    try:
-        with open(path) as f:
-            cp.read_file(f)
-    except (OSError, configparser.Error) as e:
-        raise FormatError(f"{path}: not a readable ZED .conf ({e})") from e
-    W, H = size
-    cands = [r for r in ("HD", "FHD", "2K", "VGA") if f"LEFT_CAM_{r}" in cp]
-    exact = [r for r in cands if ZED_RESOLUTIONS[r] == (W, H)]
-    same_aspect = [r for r in cands if abs(ZED_RESOLUTIONS[r][0] / ZED_RESOLUTIONS[r][1] - W / H) < 0.01 * W / H]
-    pick = (exact or same_aspect or [None])[0]
-    if pick is None:
-        raise FormatError(
-            f"{path}: no [LEFT_CAM_<res>] section matches video size {W}x{H} (sections: "
-            f"{cands}; resolutions {ZED_RESOLUTIONS})"
-        )
-    w, h = ZED_RESOLUTIONS[pick]
-    sx, sy = W / w, H / h
+    from pwkit.data._zed import read_zed_calibration, rectify_zed
 
-    def K_of(eye: str) -> np.ndarray:
-        sec = f"{eye}_CAM_{pick}"
-        try:
-            fx, fy, cx, cy = (float(cp[sec][k]) for k in ("fx", "fy", "cx", "cy"))
-        except KeyError as e:
-            raise FormatError(f"{path}: section [{sec}] lacks key {e}") from e
-        return np.array([[fx * sx, 0, (cx + 0.5) * sx - 0.5], [0, fy * sy, (cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
-
-    try:
-        baseline = float(cp["STEREO"]["Baseline"]) / 1000.0
-    except KeyError as e:
-        raise FormatError(f"{path}: [STEREO] Baseline (mm) missing") from e
-    return K_of("LEFT"), K_of("RIGHT") if f"RIGHT_CAM_{pick}" in cp else K_of("LEFT"), baseline
+    calib = read_zed_calibration(path, size)
+    if rectified:
+        r = rectify_zed(calib)
+        return r.K.copy(), r.K.copy(), float(r.baseline)
+    return calib.left.K, calib.right.K, float(-calib.T[0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -383,12 +363,20 @@ def find_droid_episodes(root: str | os.PathLike) -> list[Path]:
     return sorted({p.parent for p in root.rglob("metadata_*.json")})
 
 
-def _find_conf(serial: str, ep: Path, meta: dict, conf_dirs) -> Path | None:
-    rel = meta.get("pwkit", {}).get("calibration_files", {}).get(serial)
+def conf_candidates(serial: str, episode_dir: str | os.PathLike, meta: dict | None = None,
+                    conf_dirs=()) -> list[Path]:
+    """Where ``SN<serial>.conf`` is looked for, in order: the file the metadata names, the
+    episode's own ``calibration/`` folder (these two win), then each of ``conf_dirs``."""
+    ep = Path(episode_dir)
+    rel = (meta or {}).get("pwkit", {}).get("calibration_files", {}).get(serial)
     cands = [ep / rel] if rel else []
     cands += [ep / "calibration" / f"SN{serial}.conf"]
     cands += [Path(d) / f"SN{serial}.conf" for d in conf_dirs]
-    for c in cands:
+    return cands
+
+
+def _find_conf(serial: str, ep: Path, meta: dict, conf_dirs) -> Path | None:
+    for c in conf_candidates(serial, ep, meta, conf_dirs):
         if c.exists():
             return c
     return None
@@ -517,6 +505,7 @@ __all__ = [
     "ZED_RESOLUTIONS",
     "camera_T_world_cam",
     "camera_extrinsic",
+    "conf_candidates",
     "find_droid_episodes",
     "pose_to_droid6",
     "read_droid_episode",

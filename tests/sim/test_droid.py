@@ -91,10 +91,13 @@ def test_zed_conf_real_style(tmp_path):
     conf = tmp_path / "SN24400334.conf"
     conf.write_text("[LEFT_CAM_HD]\nfx=530.1\nfy=529.8\ncx=641.2\ncy=351.9\nk1=-0.05\n\n"
                     "[RIGHT_CAM_HD]\nfx=531.0\nfy=530.5\ncx=639.0\ncy=350.1\n\n[STEREO]\nBaseline=119.93\n")
-    KL, KR, b = droid.read_zed_conf(conf, (1280, 720))
+    KL, KR, b = droid.read_zed_conf(conf, (1280, 720), rectified=False)
     assert KL[0, 0] == pytest.approx(530.1) and KR[0, 2] == pytest.approx(639.0)
     assert b == pytest.approx(0.11993)
-    KL2, _, _ = droid.read_zed_conf(conf, (640, 360))
+    KLr, KRr, br = droid.read_zed_conf(conf, (1280, 720))  # the SDK's rectified pair: one pinhole
+    np.testing.assert_array_equal(KLr, KRr)
+    assert br == pytest.approx(0.11993) and KLr[0, 0] == KLr[1, 1]
+    KL2, _, _ = droid.read_zed_conf(conf, (640, 360), rectified=False)
     assert KL2[0, 0] == pytest.approx(265.05)
     assert KL2[0, 2] == pytest.approx((641.2 + 0.5) / 2 - 0.5)
     with pytest.raises(FormatError, match="800x800"):
