@@ -77,6 +77,9 @@ class DroidCamera:
     left: np.ndarray | None = None
     right: np.ndarray | None = None
     video_size: tuple[int, int] | None = None
+    conf_text: str | None = None
+    """A real ZED ``.conf`` to write as ``calibration/SN<serial>.conf`` instead of one made from
+    ``K_left`` / ``K_right`` (which then hold the rectified pinhole of that file)."""
 
 
 @dataclass
@@ -321,7 +324,10 @@ def write_droid_episode(
                 raise ConfigError(f"camera {c.serial}: left/right frames are needed to write video")
             write_mp4(mp4 / f"{c.serial}.mp4", c.left, fps=episode.hz)
             write_mp4(mp4 / f"{c.serial}-stereo.mp4", np.concatenate([c.left, c.right], axis=2), fps=episode.hz)
-        if c.K_left is not None:
+        if c.conf_text is not None:
+            conf_paths[c.serial] = root / "calibration" / f"SN{c.serial}.conf"
+            atomic_write_text(conf_paths[c.serial], c.conf_text)
+        elif c.K_left is not None:
             size = c.video_size or (c.left.shape[2], c.left.shape[1])
             K_r = c.K_right if c.K_right is not None else c.K_left
             conf_paths[c.serial] = write_zed_conf(root / "calibration" / f"SN{c.serial}.conf", c.K_left, K_r, c.baseline, size)

@@ -197,17 +197,35 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
 # DROID episodes
 
 
-def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
-    """Simulate one DROID episode; returns ``(DroidEpisode, ground_truth, arrays, lab_path)``."""
+def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig(), calibrations: dict | None = None):
+    """Simulate one DROID episode; returns ``(DroidEpisode, ground_truth, arrays, lab_path)``.
+
+    Args:
+        calibrations: optional ``{"ext1": path, "ext2": path}`` of real ZED ``SN<serial>.conf``
+            files. Such a camera takes the file's serial, its right eye moves to the file's
+            stereo baseline, and its video is rendered as the raw distorted camera and then
+            rectified the way the ZED SDK does (:mod:`pwkit.sim._zed_render`); its intrinsics
+            (and the ground truth's) are the rectified pinhole, and the episode's
+            ``calibration/SN<serial>.conf`` is the real file, unchanged.
+    """
+    from pwkit.data._zed import read_zed_calibration, rectify_zed
     from pwkit.data.droid import DroidCamera, DroidEpisode, pose_to_droid6
     from pwkit.robot import DROID_GRIPPER_TO_FINGER_JOINT
     from pwkit.sim._env import TabletopEnv
     from pwkit.sim._gt import compute_tracks
     from pwkit.sim._record import record_episode
+    from pwkit.sim._zed_render import ZedEyeRenderer, render_video_through, set_stereo_baseline
 
     rng = np.random.default_rng([seed, 2])
     vw, vh = config.video_size
+    calibrations = dict(calibrations or {})
+    bad = sorted(set(calibrations) - {"ext1", "ext2"})
+    if bad:
+        raise ConfigError(f"calibrations: only the external cameras 'ext1', 'ext2' take a real calibration, got {bad}")
+    rects = {role: rectify_zed(read_zed_calibration(p, (vw, vh))) for role, p in calibrations.items()}
     with TabletopEnv(seed=int(rng.integers(2**31))) as env:
+        for role, r in rects.items():
+            set_stereo_baseline(env, role, r.baseline)
         q_all = []
         plans = []
         start = env.get_state() if len(config.episode_skills) > 1 else None
@@ -225,12 +243,21 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
             env.set_state(start)  # deterministic physics: the recording replays the planned motion
         q_targets = np.concatenate(q_all)
         gt_cams = ("ext1_left", "ext2_left", "wrist_left")
-        eyes = [f"{c}_{e}" for c in ("ext1", "ext2", "wrist") for e in ("left", "right")]
+        eyes = [f"{c}_{e}" for c in ("ext1", "ext2", "wrist") for e in ("left", "right") if c not in rects]
         rec = record_episode(env, q_targets, cameras=gt_cams, rgb_frames=[0], video_eyes=eyes,
                              video_size=config.video_size)
         scene = env.scene
         serial = {c.name: c.serial for c in scene.cameras}
         baseline = {c.name: c.baseline for c in scene.cameras}
+        for role, r in rects.items():
+            zed = render_video_through(env, rec, role, {e: ZedEyeRenderer(r, e) for e in ("left", "right")})
+            for e in ("left", "right"):
+                rec.video[f"{role}_{e}"] = zed[e]
+                rec.video_K[f"{role}_{e}"] = r.K.copy()
+                rec.video_T_cam_world[f"{role}_{e}"] = np.broadcast_to(
+                    env.extrinsic(f"{role}_{e}"), (rec.n_frames, 4, 4)).copy()
+            serial[role] = Path(calibrations[role]).stem.removeprefix("SN")
+            baseline[role] = r.baseline
         T_l8_wrist = invert_transform(rec.T_world_link8[0]) @ invert_transform(rec.video_T_cam_world["wrist_left"][0])
         T = rec.n_frames
         cams = {}
@@ -255,6 +282,7 @@ def simulate_droid_episode(seed: int, *, config: SampleConfig = SampleConfig()):
                 K_left=K, K_right=rec.video_K[f"{role}_right"], baseline=baseline[role],
                 left=rec.video[f"{role}_left"], right=rec.video[f"{role}_right"],
                 video_size=(vw, vh),
+                conf_text=Path(calibrations[role]).read_text() if role in rects else None,
             )
             truth_cams[s] = {
                 "role": role,
