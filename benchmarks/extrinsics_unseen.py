@@ -82,7 +82,7 @@ def run_seed(d: Path, *, work_width: int, refine=None) -> dict:
         E_true = np.asarray(gt["cameras"][s]["extrinsic"])
         ti, ri = pose_error(ep.cameras[s].extrinsic_init, E_true)
         tf, rf = pose_error(res.extrinsics[s], E_true)
-        cams[s] = {"initial_cm": round(ti * 100, 2), "initial_deg": round(ri, 2), "cm": round(tf * 100, 2),
+        cams[s] = {"loss_m": round(res.per_camera_loss[s][1], 4), "points": int(np.median(res.points[s])),"initial_cm": round(ti * 100, 2), "initial_deg": round(ri, 2), "cm": round(tf * 100, 2),
                    "deg": round(rf, 2)}  # fmt: skip
     ok = all(c["cm"] <= 1.0 and c["deg"] <= 1.0 for c in cams.values())
     return {"cameras": cams, "within_1cm_1deg": ok, "accepted": res.accepted, "flagged": getattr(res, "flagged", {}),

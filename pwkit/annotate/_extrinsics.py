@@ -75,6 +75,13 @@ class RefineConfig:
     polish_lr: float = 0.03
     polish_truncation: float = 0.03
     """Truncation of the polishing stage, m."""
+    polish_edge_jump: float | None = None
+    """The polishing stage (and the stability check) leaves out observed depth within
+    ``polish_edge_window`` px of a depth jump larger than this, m: stereo smears depth across
+    silhouettes, which biases a fit that starts close enough not to need those pixels
+    (None: keep them; off by default: on tuning seeds 101-102 it moved errors by under 0.4 cm /
+    0.4 degrees either way)."""
+    polish_edge_window: int = 5
     occluder_margin: float | None = 0.05
     """Leave out points whose observed depth is this much in front of them (scene occluders)."""
     icp_iterations: int = 0
@@ -93,6 +100,16 @@ class RefineConfig:
     texture_window: int = 5
     reject_loss: float = REJECT_LOSS_M
     """Reject the episode when the final loss is at or above this, m."""
+    flag_loss: float = 0.02
+    """Flag a camera whose own final loss is at or above this, m (the episode is still kept
+    unless ``reject_loss`` rejects it; flags go into the report)."""
+    stability_check: bool = True
+    """Re-fit every camera from its result moved by ``stability_offset`` and flag the cameras
+    whose second fit lands more than ``stability_tolerance`` away (a flat or multi-modal fit)."""
+    stability_offset: tuple[float, float] = (0.01, 1.0)
+    """(m, degrees) of the restart offset, in a fixed random direction per camera."""
+    stability_tolerance: tuple[float, float] = (0.005, 0.5)
+    """(m, degrees) above which the two fits disagree."""
     seed: int = 0
     threads: int = 1
     """Torch threads while optimising (small tensors: more threads only spin on shared cores)."""
@@ -124,12 +141,15 @@ class RefinementResult:
     accepted: bool
     history: list[float] = field(default_factory=list)
     skipped: dict[str, list[int]] = field(default_factory=dict)
+    flagged: dict[str, list[str]] = field(default_factory=dict)
+    """serial -> reasons why that camera's result is doubtful (empty: none)."""
 
     def summary(self) -> dict:
         return {
             "initial_loss_m": self.initial_loss,
             "final_loss_m": self.final_loss,
             "accepted": self.accepted,
+            "flagged": self.flagged,
             "frames": self.frames,
             "per_camera": {s: {"initial_loss_m": a, "final_loss_m": b, "robot_points": self.points.get(s, []),
                                "frames_skipped": self.skipped.get(s, [])}
@@ -288,6 +308,20 @@ def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.
     return E
 
 
+def edge_filtered(depth: np.ndarray, *, jump: float, window: int = 5) -> np.ndarray:
+    """(F, H, W) depth with pixels zeroed where the valid depth within a ``window`` box spans
+    more than ``jump`` m (silhouettes, where stereo smears foreground and background)."""
+    import cv2
+
+    k = np.ones((window, window), np.uint8)
+    out = np.empty(depth.shape, np.float32)
+    for i, d in enumerate(np.asarray(depth, dtype=np.float32)):
+        hi = cv2.dilate(np.where(d > 0, d, 0).astype(np.float32), k)
+        lo = cv2.erode(np.where(d > 0, d, np.float32(1e3)).astype(np.float32), k)
+        out[i] = np.where(hi - lo < jump, d, 0)
+    return out
+
+
 def textured(image: np.ndarray, *, threshold: float, window: int = 5) -> np.ndarray:
     """(H, W) bool: pixels of an RGB ``image`` whose mean absolute horizontal Sobel response over
     a ``window`` box exceeds ``threshold`` (grey levels / px) - where stereo has a signal."""
@@ -347,10 +381,18 @@ def refine_extrinsics(
                 raise
             depth = raw  # too little texture on the robot: fall back to all depth
             res = _refine(initial, depth, K, q, cfg)
+        polish_depth = depth
+        if cfg.polish_edge_jump is not None:
+            polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
+                            for s_, d_ in depth.items()}  # fmt: skip
         if cfg.polish_iterations > 0 and cfg.iterations > 0:
             pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
                                      truncation=cfg.polish_truncation, icp_iterations=0)
-            res2 = _refine(res.extrinsics, depth, K, q, pc)
+            try:
+                res2 = _refine(res.extrinsics, polish_depth, K, q, pc)
+            except FormatError:  # too few robot points left by the edge filter
+                polish_depth = depth
+                res2 = _refine(res.extrinsics, depth, K, q, pc)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
             res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
             res2.history = res.history + res2.history[1:]
@@ -364,6 +406,7 @@ def refine_extrinsics(
             res.per_camera_loss = {s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0]) for s_ in res.per_camera_loss}
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
+        res.flagged = _flags(res, polish_depth, K, q, cfg)
         return res
     finally:
         torch.set_num_threads(prev_threads)
@@ -513,6 +556,36 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         points={s: counts[ci] for ci, s in enumerate(serials)}, frames=list(range(F)),
         accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped,
     )
+
+
+def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig) -> dict[str, list[str]]:
+    """Per camera the reasons its refined extrinsics are doubtful (see ``RefineConfig``)."""
+    F = len(res.frames)
+    flags: dict[str, list[str]] = {}
+    for s, (_, final) in res.per_camera_loss.items():
+        why = []
+        if not np.isfinite(final) or final >= cfg.flag_loss:
+            why.append(f"final robot-depth loss {final:.4f} m >= {cfg.flag_loss} m")
+        if len(res.skipped.get(s, [])) > F // 2:
+            why.append(f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points")
+        flags[s] = why
+    if cfg.stability_check and cfg.iterations > 0:
+        rng = np.random.default_rng(cfg.seed + 1)
+        dt, dr = cfg.stability_offset
+        moved = {s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng) for s, E in res.extrinsics.items()}
+        pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations or cfg.iterations, lr=cfg.polish_lr,
+                                 truncation_start=None, truncation=cfg.polish_truncation, icp_iterations=0)  # fmt: skip
+        try:
+            again = _refine(moved, depth, K, q, pc).extrinsics
+        except FormatError:
+            again = {}
+        tt, tr = cfg.stability_tolerance
+        for s, E in again.items():
+            et, er = pose_error(E, res.extrinsics[s])
+            if et > tt or er > tr:
+                flags[s].append(f"unstable: a restart {dt * 100:.0f} cm / {dr:.0f} deg away ends "
+                                f"{et * 100:.2f} cm / {er:.2f} deg from this result")  # fmt: skip
+    return {s: v for s, v in flags.items() if v}
 
 
 def refinement_frames(n_frames: int, num: int) -> np.ndarray:

@@ -343,6 +343,7 @@ def annotate_episode(
                 _remove_output(h5_target if output_format == "h5" else wds_target)
         with tm("metrics"):
             metrics = _episode_metrics(ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr)
+        metrics["alignment"] = ep.alignment
         metrics["clips"] = {"total": len(specs), "kept": len(kept),
                             "reasons": {c.key: c.reason for c in specs}}
         result = EpisodeResult(

@@ -77,6 +77,9 @@ class DroidCamera:
     left: np.ndarray | None = None
     right: np.ndarray | None = None
     video_size: tuple[int, int] | None = None
+    capture_timestamps_ms: np.ndarray | None = None
+    """(N,) capture time of each of the N video frames on the camera's clock (written as
+    ``<serial>_estimated_capture``; None: the robot timestamps, one frame per row)."""
     conf_text: str | None = None
     """A real ZED ``.conf`` to write as ``calibration/SN<serial>.conf`` instead of one made from
     ``K_left`` / ``K_right`` (which then hold the rectified pinhole of that file)."""
@@ -246,6 +249,80 @@ def read_mp4(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(np.stack(frames))
 
 
+def probe_video(path: str | os.PathLike) -> tuple[int, int, int]:
+    """``(width, height, frames)`` of a video file without decoding it (container metadata).
+
+    Raises:
+        FormatError: the file is missing or not a video OpenCV can open.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: video file missing")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise FormatError(f"{path}: not a video OpenCV can open")
+        W = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+        H = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()
+    if W <= 0 or H <= 0:
+        raise FormatError(f"{path}: the container reports no frame size")
+    return W, H, n
+
+
+def iter_video(path: str | os.PathLike, *, keep=None, size: tuple[int, int] | None = None, stereo: bool = False):
+    """Decode a video as a stream: yields ``(index, left, right)`` uint8 RGB frames.
+
+    Only frames whose index is in ``keep`` (None: all) are converted; each is resized to
+    ``size`` (W, H) per eye right away (``INTER_AREA`` when shrinking), so memory holds one
+    full-size frame at a time. With ``stereo`` the frame is a side-by-side ``left | right``
+    pair and is split first; otherwise ``right`` is None.
+
+    Raises:
+        FormatError: the file is missing, or not a single frame decodes.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: video file missing")
+    keep = None if keep is None else {int(k) for k in keep}
+    last = max(keep) if keep else None
+    cap = cv2.VideoCapture(str(path))
+    i = 0
+
+    def fit(img):
+        if size is None or (img.shape[1], img.shape[0]) == tuple(size):
+            return np.ascontiguousarray(img[..., ::-1])
+        interp = cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR
+        return cv2.resize(img, tuple(size), interpolation=interp)[..., ::-1].copy()
+
+    try:
+        while last is None or i <= last:
+            if keep is not None and i not in keep:
+                if not cap.grab():
+                    break
+                i += 1
+                continue
+            ok, f = cap.read()
+            if not ok:
+                break
+            if stereo:
+                w = f.shape[1] // 2
+                yield i, fit(f[:, :w]), fit(f[:, w:])
+            else:
+                yield i, fit(f), None
+            i += 1
+    finally:
+        cap.release()
+    if i == 0:
+        raise FormatError(f"{path}: no decodable frames")
+
+
 # ---------------------------------------------------------------------------------------------
 # writer
 
@@ -301,7 +378,8 @@ def write_droid_episode(
             f[f"{H5_EXTRINSICS}/{c.serial}_left"] = _check(f"{c.serial} extrinsics_left", c.extrinsics_left, (T, 6))
             f[f"{H5_EXTRINSICS}/{c.serial}_right"] = _check(f"{c.serial} extrinsics_right", c.extrinsics_right, (T, 6))
             f[f"{H5_CAMERA_TYPE}/{c.serial}"] = np.full(T, 0 if c.role == "wrist" else 1, dtype=np.int64)
-            f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = ts
+            cts = ts if c.capture_timestamps_ms is None else np.asarray(c.capture_timestamps_ms, dtype=np.int64)
+            f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = cts
         for k in ("controller_on", "movement_enabled"):
             f[f"{H5_CONTROLLER}/{k}"] = np.ones(T, dtype=bool)
         for k in ("failure", "success"):
@@ -513,6 +591,8 @@ __all__ = [
     "camera_extrinsic",
     "conf_candidates",
     "find_droid_episodes",
+    "iter_video",
+    "probe_video",
     "pose_to_droid6",
     "read_droid_episode",
     "read_droid_ground_truth",
