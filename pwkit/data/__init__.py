@@ -61,6 +61,8 @@ _LAZY = {
     "ZedCalibration": "._zed",
     "read_zed_calibration": "._zed",
     "rectify_zed": "._zed",
+    "iter_svo": "._svo",
+    "svo_calibration": "._svo",
     "world_to_centred": "._frames",
 }
 
