@@ -174,3 +174,21 @@ def test_vggt_adapter_through_loading_code(tmp_path):
     torch.save({"other": torch.zeros(2)}, bad)
     with pytest.raises(FormatError, match="do not fit"):
         VGGTInitializer(VGGTConfig(weights=str(bad)), model=_StandInVGGT())
+
+
+def test_doubtful_cameras_are_flagged_not_rejected(scene):
+    """A camera whose depth disagrees with the robot model is flagged in the report (the
+    episode's own acceptance still follows the release's 0.10 m rule)."""
+    q, truth, depth = scene
+    rng = np.random.default_rng(1)
+    init = {s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng) for s, E in truth.items()}
+    noisy = dict(depth)
+    noise = np.random.default_rng(2).normal(0, 0.05, depth["b"].shape).astype(np.float32)
+    noisy["b"] = np.where(depth["b"] > 0, depth["b"] + noise, 0).astype(np.float32)  # 5 cm depth noise
+    cfg = RefineConfig(robot_points=3000, min_robot_points=50, iterations=60, polish_iterations=40,
+                       stability_check=False)  # a short fit: the restart check needs the full one
+    res = refine_extrinsics(init, noisy, {"a": K, "b": K}, q, config=cfg)
+    assert "b" in res.flagged and any("loss" in w for w in res.flagged["b"]), res.flagged
+    assert "a" not in res.flagged, res.flagged
+    assert res.accepted == (res.final_loss < cfg.reject_loss)
+    assert res.summary()["flagged"] == res.flagged
