@@ -8,7 +8,16 @@ in a coarse z-buffer count (self-occlusion), only observed depth within the trus
 0.3-2.0 m counts, only depth at pixels with image texture counts when the images are given
 (stereo fills flat-coloured surfaces in from their edges, with a bias), and camera-frames with
 fewer than ``min_robot_points`` such points are left out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
-is 0.10 m or more are rejected, as the release does.
+is 0.10 m or more are rejected, as the release does. Cameras whose result is doubtful are
+*flagged* in the result (``RefinementResult.flagged``, reported per episode): their own loss is
+at or above ``flag_loss``, most frames show too few robot points, or a restart 1 cm / 1 degree
+away ends elsewhere (the objective is flat there).
+
+Known limit (measured on simulated episodes, ``benchmarks/extrinsics_unseen.py``): with SGBM
+depth the mean-L1 robot-depth objective does not resolve 1 cm / 1 degree on every camera; on
+one tuning camera a fit started at the *true* extrinsics drifts to 1.6 cm / 1.6 degrees at an
+equal loss (1.1 cm). More frames (30), ICP pre-alignment and an edge-filtered polish did not
+change that on the tuning seeds 100-103.
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """
