@@ -22,13 +22,13 @@ Conventions:
     - Timestamps (``observation/timestamp/robot_state/read_end``) are integer milliseconds.
     - DROID itself stores no intrinsics. The reader takes them from ``SN<serial>.conf`` (the ZED
       SDK format: ``[LEFT_CAM_HD]`` fx, fy, cx, cy, distortion; ``[STEREO]`` Baseline in mm),
-      found in the episode's ``calibration/`` folder or in ``conf_dirs`` (e.g. a ZED settings
-      folder for real DROID cameras), scaled to the video resolution when no section matches.
+      found in the episode's ``calibration/`` folder (which wins) or in ``conf_dirs`` (e.g. a ZED
+      settings folder for real DROID cameras), scaled to the video resolution when no section
+      matches, and rectified the way the ZED SDK rectifies (see :mod:`pwkit.data._zed`).
 """
 
 from __future__ import annotations
 
-import configparser
 import json
 import os
 from dataclasses import dataclass, field
@@ -37,11 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from pwkit._io import atomic_path, atomic_write_json, atomic_write_text
+from pwkit.data._zed import ZED_RESOLUTIONS
 from pwkit.errors import ConfigError, FormatError, ShapeError
 from pwkit.robot import DROID_GRIPPER_TO_FINGER_JOINT
 
-#: ZED resolutions by conf section suffix (width, height).
-ZED_RESOLUTIONS = {"2K": (2208, 1242), "FHD": (1920, 1080), "HD": (1280, 720), "VGA": (672, 376)}
 CAMERA_ROLES = ("ext1", "ext2", "wrist")
 #: DROID gripper_position -> Robotiq finger_joint (pwkit.robot's constant).
 FINGER_JOINT_PER_GRIPPER = DROID_GRIPPER_TO_FINGER_JOINT
@@ -78,6 +77,12 @@ class DroidCamera:
     left: np.ndarray | None = None
     right: np.ndarray | None = None
     video_size: tuple[int, int] | None = None
+    capture_timestamps_ms: np.ndarray | None = None
+    """(N,) capture time of each of the N video frames on the camera's clock (written as
+    ``<serial>_estimated_capture``; None: the robot timestamps, one frame per row)."""
+    conf_text: str | None = None
+    """A real ZED ``.conf`` to write as ``calibration/SN<serial>.conf`` instead of one made from
+    ``K_left`` / ``K_right`` (which then hold the rectified pinhole of that file)."""
 
 
 @dataclass
@@ -172,12 +177,19 @@ def write_zed_conf(path: str | os.PathLike, K_left: np.ndarray, K_right: np.ndar
     return path
 
 
-def read_zed_conf(path: str | os.PathLike, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, float]:
+def read_zed_conf(path: str | os.PathLike, size: tuple[int, int], *,
+                  rectified: bool = True) -> tuple[np.ndarray, np.ndarray, float]:
     """Intrinsics of a ZED ``.conf`` at video ``size`` (W, H).
 
     Uses the section of that exact resolution when the file has one; otherwise scales the
     section with the same aspect ratio (HD preferred), so a 640x360 video reads ``*_CAM_HD`` at
-    half scale. Distortion terms are ignored (DROID's MP4s are rectified).
+    half scale.
+
+    Args:
+        rectified: return the rectified pair the ZED SDK serves (both eyes one pinhole, the
+            rectified baseline; see :mod:`pwkit.data._zed` for the rule), which is what DROID's
+            MP4s show. False: the raw factory pinholes and ``Baseline`` as written (distortion
+            ignored).
 
     Returns:
         ``(K_left (3, 3), K_right (3, 3), baseline m)``.
@@ -185,39 +197,13 @@ def read_zed_conf(path: str | os.PathLike, size: tuple[int, int]) -> tuple[np.nd
     Raises:
         FormatError: missing sections/keys, or no section with a compatible aspect ratio.
     """
-    path = Path(path)
-    cp = configparser.ConfigParser()
-    try:
-        with open(path) as f:
-            cp.read_file(f)
-    except (OSError, configparser.Error) as e:
-        raise FormatError(f"{path}: not a readable ZED .conf ({e})") from e
-    W, H = size
-    cands = [r for r in ("HD", "FHD", "2K", "VGA") if f"LEFT_CAM_{r}" in cp]
-    exact = [r for r in cands if ZED_RESOLUTIONS[r] == (W, H)]
-    same_aspect = [r for r in cands if abs(ZED_RESOLUTIONS[r][0] / ZED_RESOLUTIONS[r][1] - W / H) < 0.01 * W / H]
-    pick = (exact or same_aspect or [None])[0]
-    if pick is None:
-        raise FormatError(
-            f"{path}: no [LEFT_CAM_<res>] section matches video size {W}x{H} (sections: "
-            f"{cands}; resolutions {ZED_RESOLUTIONS})"
-        )
-    w, h = ZED_RESOLUTIONS[pick]
-    sx, sy = W / w, H / h
+    from pwkit.data._zed import read_zed_calibration, rectify_zed
 
-    def K_of(eye: str) -> np.ndarray:
-        sec = f"{eye}_CAM_{pick}"
-        try:
-            fx, fy, cx, cy = (float(cp[sec][k]) for k in ("fx", "fy", "cx", "cy"))
-        except KeyError as e:
-            raise FormatError(f"{path}: section [{sec}] lacks key {e}") from e
-        return np.array([[fx * sx, 0, (cx + 0.5) * sx - 0.5], [0, fy * sy, (cy + 0.5) * sy - 0.5], [0, 0, 1.0]])
-
-    try:
-        baseline = float(cp["STEREO"]["Baseline"]) / 1000.0
-    except KeyError as e:
-        raise FormatError(f"{path}: [STEREO] Baseline (mm) missing") from e
-    return K_of("LEFT"), K_of("RIGHT") if f"RIGHT_CAM_{pick}" in cp else K_of("LEFT"), baseline
+    calib = read_zed_calibration(path, size)
+    if rectified:
+        r = rectify_zed(calib)
+        return r.K.copy(), r.K.copy(), float(r.baseline)
+    return calib.left.K, calib.right.K, float(-calib.T[0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -261,6 +247,80 @@ def read_mp4(path: str | os.PathLike) -> np.ndarray:
     if not frames:
         raise FormatError(f"{path}: no decodable frames")
     return np.ascontiguousarray(np.stack(frames))
+
+
+def probe_video(path: str | os.PathLike) -> tuple[int, int, int]:
+    """``(width, height, frames)`` of a video file without decoding it (container metadata).
+
+    Raises:
+        FormatError: the file is missing or not a video OpenCV can open.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: video file missing")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise FormatError(f"{path}: not a video OpenCV can open")
+        W = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH))
+        H = int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+    finally:
+        cap.release()
+    if W <= 0 or H <= 0:
+        raise FormatError(f"{path}: the container reports no frame size")
+    return W, H, n
+
+
+def iter_video(path: str | os.PathLike, *, keep=None, size: tuple[int, int] | None = None, stereo: bool = False):
+    """Decode a video as a stream: yields ``(index, left, right)`` uint8 RGB frames.
+
+    Only frames whose index is in ``keep`` (None: all) are converted; each is resized to
+    ``size`` (W, H) per eye right away (``INTER_AREA`` when shrinking), so memory holds one
+    full-size frame at a time. With ``stereo`` the frame is a side-by-side ``left | right``
+    pair and is split first; otherwise ``right`` is None.
+
+    Raises:
+        FormatError: the file is missing, or not a single frame decodes.
+    """
+    import cv2
+
+    path = Path(path)
+    if not path.exists():
+        raise FormatError(f"{path}: video file missing")
+    keep = None if keep is None else {int(k) for k in keep}
+    last = max(keep) if keep else None
+    cap = cv2.VideoCapture(str(path))
+    i = 0
+
+    def fit(img):
+        if size is None or (img.shape[1], img.shape[0]) == tuple(size):
+            return np.ascontiguousarray(img[..., ::-1])
+        interp = cv2.INTER_AREA if size[0] < img.shape[1] else cv2.INTER_LINEAR
+        return cv2.resize(img, tuple(size), interpolation=interp)[..., ::-1].copy()
+
+    try:
+        while last is None or i <= last:
+            if keep is not None and i not in keep:
+                if not cap.grab():
+                    break
+                i += 1
+                continue
+            ok, f = cap.read()
+            if not ok:
+                break
+            if stereo:
+                w = f.shape[1] // 2
+                yield i, fit(f[:, :w]), fit(f[:, w:])
+            else:
+                yield i, fit(f), None
+            i += 1
+    finally:
+        cap.release()
+    if i == 0:
+        raise FormatError(f"{path}: no decodable frames")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -318,7 +378,8 @@ def write_droid_episode(
             f[f"{H5_EXTRINSICS}/{c.serial}_left"] = _check(f"{c.serial} extrinsics_left", c.extrinsics_left, (T, 6))
             f[f"{H5_EXTRINSICS}/{c.serial}_right"] = _check(f"{c.serial} extrinsics_right", c.extrinsics_right, (T, 6))
             f[f"{H5_CAMERA_TYPE}/{c.serial}"] = np.full(T, 0 if c.role == "wrist" else 1, dtype=np.int64)
-            f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = ts
+            cts = ts if c.capture_timestamps_ms is None else np.asarray(c.capture_timestamps_ms, dtype=np.int64)
+            f[f"{H5_CAMERA_TIMESTAMPS}/{c.serial}_estimated_capture"] = cts
         for k in ("controller_on", "movement_enabled"):
             f[f"{H5_CONTROLLER}/{k}"] = np.ones(T, dtype=bool)
         for k in ("failure", "success"):
@@ -341,7 +402,10 @@ def write_droid_episode(
                 raise ConfigError(f"camera {c.serial}: left/right frames are needed to write video")
             write_mp4(mp4 / f"{c.serial}.mp4", c.left, fps=episode.hz)
             write_mp4(mp4 / f"{c.serial}-stereo.mp4", np.concatenate([c.left, c.right], axis=2), fps=episode.hz)
-        if c.K_left is not None:
+        if c.conf_text is not None:
+            conf_paths[c.serial] = root / "calibration" / f"SN{c.serial}.conf"
+            atomic_write_text(conf_paths[c.serial], c.conf_text)
+        elif c.K_left is not None:
             size = c.video_size or (c.left.shape[2], c.left.shape[1])
             K_r = c.K_right if c.K_right is not None else c.K_left
             conf_paths[c.serial] = write_zed_conf(root / "calibration" / f"SN{c.serial}.conf", c.K_left, K_r, c.baseline, size)
@@ -383,12 +447,20 @@ def find_droid_episodes(root: str | os.PathLike) -> list[Path]:
     return sorted({p.parent for p in root.rglob("metadata_*.json")})
 
 
-def _find_conf(serial: str, ep: Path, meta: dict, conf_dirs) -> Path | None:
-    rel = meta.get("pwkit", {}).get("calibration_files", {}).get(serial)
+def conf_candidates(serial: str, episode_dir: str | os.PathLike, meta: dict | None = None,
+                    conf_dirs=()) -> list[Path]:
+    """Where ``SN<serial>.conf`` is looked for, in order: the file the metadata names, the
+    episode's own ``calibration/`` folder (these two win), then each of ``conf_dirs``."""
+    ep = Path(episode_dir)
+    rel = (meta or {}).get("pwkit", {}).get("calibration_files", {}).get(serial)
     cands = [ep / rel] if rel else []
     cands += [ep / "calibration" / f"SN{serial}.conf"]
     cands += [Path(d) / f"SN{serial}.conf" for d in conf_dirs]
-    for c in cands:
+    return cands
+
+
+def _find_conf(serial: str, ep: Path, meta: dict, conf_dirs) -> Path | None:
+    for c in conf_candidates(serial, ep, meta, conf_dirs):
         if c.exists():
             return c
     return None
@@ -517,7 +589,10 @@ __all__ = [
     "ZED_RESOLUTIONS",
     "camera_T_world_cam",
     "camera_extrinsic",
+    "conf_candidates",
     "find_droid_episodes",
+    "iter_video",
+    "probe_video",
     "pose_to_droid6",
     "read_droid_episode",
     "read_droid_ground_truth",
