@@ -11,6 +11,7 @@ _LAZY = {
     "depth_to_rgb": ".clip_browser",
     "GoalPicker": ".goal_picker",
     "mppi_callback": ".goal_picker",
+    "world_model_callback": ".goal_picker",
 }
 
 

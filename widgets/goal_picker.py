@@ -8,20 +8,23 @@ Jupyter kernel only, as the **Execute** button of :attr:`GoalPicker.controls` (i
 displayed under the view by ``show()``) or the Python call ``picker.execute()``. In the view:
 
 - **click** an object: the scene point nearest the click ray is found (points themselves take no
-  clicks in viser), and the object it belongs to (its ``labels`` segment, or the points connected
-  to it within ``grow_radius``) becomes a new goal group;
+  clicks in viser), and the object it belongs to (its ``labels`` segment, else the ``segmenter``'s
+  mask, e.g. SAM2 on the camera images, else the points connected to it within ``grow_radius``)
+  becomes a new goal group;
 - **shift + drag** a rectangle: the points inside it become a new group;
 - **drag the gizmo** of a group (or type its "goal offset" in the panel) to place the group's goal;
-- buttons **Plan** (calls your ``planner``; the predicted rollout is drawn), **Stop** (the
-  driver's ``stop()``: it only ever holds the arm still) and **Reset**.
+- buttons **Plan** (calls your ``planner`` in a worker thread; the predicted flows are drawn),
+  **Stop** (cancels a running plan after its current iteration, and the driver's ``stop()``: it
+  only ever holds the arm still) and **Reset**.
 
-In the notebook, under the view: **Execute** (runs the previewed plan on your ``driver`` or
-``executor``) and **Stop**. Execute refuses a plan whose goals changed after it was made (press
+In the notebook, under the view: **Plan** (the same, in a worker thread, so the kernel and the
+view stay live), a progress bar (one step per MPPI iteration), **Execute** (runs the previewed
+plan on your ``driver`` or ``executor``), **Stop** and the status (with the plan time). Execute refuses a plan whose goals changed after it was made (press
 Plan again). Callbacks registered with ``on_change`` / ``on_plan`` run for events from any viser
 client: never execute from them.
 
 Everything is readable and settable from Python (``value``, ``add_group``, ``set_goal``,
-``plan()``, ``execute()``), so SMOKE runs and tests drive it without a mouse. The picking math
+``plan()``, ``plan(background=True)`` + ``wait_plan()``, ``execute()``), so SMOKE runs and tests drive it without a mouse. The picking math
 lives in :mod:`pwkit.control` (``nearest_point_to_ray``, ``points_in_rect``, ``grow_region``).
 
 Conventions: points (N, 3) m in the world (= robot base) frame; goals are rigid motions of a
@@ -53,6 +56,7 @@ GROUP_COLORS = np.array(
     [[255, 200, 0], [0, 200, 255], [120, 255, 80], [255, 90, 200], [255, 140, 40], [160, 120, 255]], np.uint8
 )
 ROLLOUT_COLOR = (255, 60, 60)
+GRIPPER_PATH_COLOR = (40, 40, 40)
 
 
 def _free_port(host: str) -> int:
@@ -102,13 +106,20 @@ class GoalPicker:
         labels: (N,) int segment ids; a click selects the clicked point's whole segment
             (negative ids: not selectable). Without labels, clicks grow a region.
         planner: ``planner(points (N, 3), groups: list[GoalGroup]) -> result``; ``result`` (an
-            object or dict) may carry ``predicted_points`` (T, N, 3), ``robot_points`` (T, R, 3),
-            ``ee_plan`` (T, 7) with ``gripper`` (T,), or ``joint_plan`` (T, 7|8).
+            object or dict) may carry ``predicted_points`` (T, N, 3), or ``flows`` (1 + T, M, 3)
+            over any point set (e.g. the world model's own; step 0 the start), ``robot_points``
+            (T, R, 3), ``ee_plan`` (T, 7) with ``gripper`` (T,), or ``joint_plan`` (T, 7|8). A
+            planner with the attribute ``supports_progress = True`` is called with
+            ``progress=fn``: it calls ``fn(iteration, total)`` after each iteration and stops
+            when that returns True (the Stop buttons); :func:`mppi_callback` does.
         driver: a connected ``pwkit.control.FrankaDriver``; Execute (kernel side only) runs the
             result's ``ee_plan`` (or ``joint_plan``) on it.
         executor: instead of ``driver``, ``executor(result) -> report``.
         ignore_below_z: points below this height (m) are never picked (e.g. the table top).
         grow_radius: neighbour distance (m) for region growing.
+        segmenter: ``segmenter(points, seed, pickable) -> indices | None`` for clicks without
+            ``labels`` (e.g. :class:`pwkit.control.ClickSegmenter`: SAM2 on the camera images);
+            None, or a None result, grows a region.
         point_size: drawn point size, m.
         camera: initial view ``(position (3,), look_at (3,))`` in world coordinates, z up.
         host: bind address (127.0.0.1: this machine only). port: default a free one.
@@ -125,6 +136,7 @@ class GoalPicker:
         executor: Callable[[Any], Any] | None = None,
         ignore_below_z: float | None = None,
         grow_radius: float = 0.02,
+        segmenter: Callable[..., Any] | None = None,
         point_size: float = 0.006,
         camera: tuple[Any, Any] | None = ((1.25, 0.0, 0.75), (0.5, 0.0, 0.05)),
         host: str = "127.0.0.1",
@@ -137,6 +149,9 @@ class GoalPicker:
         self._lock = threading.RLock()
         self.planner, self.driver, self.executor = planner, driver, executor
         self.ignore_below_z, self.grow_radius, self.point_size = ignore_below_z, float(grow_radius), float(point_size)
+        self.segmenter = segmenter
+        self._cancel = threading.Event()
+        self._progress_widget: Any = None
         self._groups: list[GoalGroup] = []
         self._callbacks: list[Callable[[list[GoalGroup]], None]] = []
         self._plan_callbacks: list[Callable[[Any], None]] = []
@@ -261,7 +276,7 @@ class GoalPicker:
             self._groups = []
             self.last_plan = None
             self._plan_groups = None
-            self._remove("rollout", "rollout_robot")
+            self._remove("rollout", "rollout_robot", "rollout_gripper")
             self._redraw_groups()
             self._status("cleared")
         self._changed()
@@ -287,25 +302,65 @@ class GoalPicker:
             fn(groups)
 
     # -- plan / execute ----------------------------------------------------------------------
-    def plan(self):
-        """Call the planner on the current groups, draw its predicted rollout, return the result."""
+    def plan(self, *, background: bool = False):
+        """Call the planner on the current groups, draw its predicted flows, return the result.
+
+        With ``background=True`` the plan runs in a worker thread (as the Plan buttons do) and
+        this returns None at once: the kernel stays free, so the view, the progress bar and
+        Stop stay live; :meth:`wait_plan` returns the result (or raises the planner's error)."""
         if self.planner is None:
             raise ConfigError("GoalPicker.plan(): no planner; pass planner=fn(points, groups)")
         groups = self.value
         if not groups:
             raise ConfigError("GoalPicker.plan(): nothing selected; click an object or call add_group()")
+        if background:
+            self._guarded(self.plan)
+            return None
+        self._cancel.clear()
+        self.stopped_plan = False
         self.timings["plan_start"] = time.perf_counter()
+        self._progress(0, None)
         self._status("planning ...")
-        result = self.planner(self.points, groups)
+        if getattr(self.planner, "supports_progress", False):
+            result = self.planner(self.points, groups, progress=self._plan_progress)
+        else:
+            result = self.planner(self.points, groups)
         self.timings["plan_end"] = time.perf_counter()
         with self._lock:
             self.last_plan = result
             self._plan_groups = groups
             self._draw_rollout(result)
-        self._status(f"planned in {self.timings['plan_end'] - self.timings['plan_start']:.2f} s")
+        took = self.timings["plan_end"] - self.timings["plan_start"]
+        self.stopped_plan = self._cancel.is_set()
+        self._status(f"planned in {took:.1f} s" + (" (stopped early: the best plan so far)" if self.stopped_plan else "")
+                     + "; the predicted flows are drawn (red): Execute under the view runs it")  # fmt: skip
         for fn in list(self._plan_callbacks):
             fn(result)
         return result
+
+    def _plan_progress(self, iteration: int, total: int) -> bool:
+        """A planner's per-iteration report: update the progress; True asks it to stop."""
+        self._progress(iteration + 1, total)
+        self._status(f"planning: iteration {iteration + 1} / {total}, "
+                     f"{time.perf_counter() - self.timings['plan_start']:.1f} s")  # fmt: skip
+        return self._cancel.is_set()
+
+    def _progress(self, done: int, total: int | None) -> None:
+        bar = self._progress_widget
+        if bar is not None:
+            if total is not None:
+                bar.max = max(1, int(total))
+            bar.value = min(int(done), bar.max)
+
+    def wait_plan(self, timeout: float = 600.0):
+        """Wait for a plan started with ``plan(background=True)`` (or a Plan button) and return
+        it; re-raises the planner's error."""
+        self.wait_idle(timeout)
+        if self.last_error is not None:
+            raise self.last_error
+        if self.last_plan is None:
+            raise ConfigError("GoalPicker.wait_plan(): no plan was made; call plan(background=True) first")
+        return self.last_plan
 
     def execute(self):
         """Run the last plan (``driver`` or ``executor``); returns the execution report.
@@ -341,10 +396,12 @@ class GoalPicker:
         return report
 
     def stop(self) -> None:
-        """Stop a running execution (the driver's ``stop()``; works while Execute runs)."""
+        """Stop: a running plan ends after its current iteration (keeping the best plan so far),
+        and a running execution stops (the driver's ``stop()``, which only holds the arm)."""
+        self._cancel.set()
         if self.driver is not None:
             self.driver.stop()
-            self._status("stopped")
+        self._status("stopped")
 
     def _guarded(self, fn: Callable[[], Any]) -> None:
         """Run a button's action in a worker thread (so Stop and the view stay responsive),
@@ -376,7 +433,11 @@ class GoalPicker:
             if self._labels is not None:
                 idx = np.flatnonzero(self._labels == self._labels[seed])
             else:
-                idx = grow_region(self._points, seed, radius=self.grow_radius, mask=self._pickable())
+                idx = None
+                if self.segmenter is not None:
+                    idx = self.segmenter(self._points, int(seed), self._pickable())
+                if idx is None:
+                    idx = grow_region(self._points, seed, radius=self.grow_radius, mask=self._pickable())
         self.timings["pick"] = time.perf_counter()
         self.add_group(idx)
         self._status(f"group {len(self._groups) - 1}: {len(idx)} points")
@@ -451,16 +512,30 @@ class GoalPicker:
         from pwkit.viz import flow_segments
 
         self._remove("rollout", "rollout_robot")
-        pred = _get(result, "predicted_points")
+        pred, flows = _get(result, "predicted_points"), _get(result, "flows")
         if pred is not None:
             pred = np.asarray(pred, np.float32)
             if pred.ndim != 3 or pred.shape[1:] != self._points.shape:
                 raise ShapeError(f"predicted_points: expected shape (T, {len(self._points)}, 3), got {pred.shape}")
             flows = np.concatenate([self._points[None], pred]) if not np.allclose(pred[0], self._points) else pred
+        elif flows is not None:
+            flows = np.asarray(flows, np.float32)
+            if flows.ndim != 3 or flows.shape[0] < 2 or flows.shape[2] != 3:
+                raise ShapeError(f"flows: expected shape (1 + T, M, 3) with T >= 1, got {flows.shape}")
+        if flows is not None:
             moving = np.linalg.norm(flows[-1] - flows[0], axis=1) > 0.005
             seg, col = flow_segments(flows, upto=len(flows) - 1, stride=1, mask=moving)
             if len(seg):
                 self._nodes["rollout"] = self.server.scene.add_line_segments("/rollout/flows", seg, col, thickness=0.002)
+        ee = _get(result, "ee_plan")
+        self._remove("rollout_gripper")
+        if ee is not None and not isinstance(ee, str):
+            ee = np.asarray(ee, np.float32)
+            path = ee[:, :3, 3] if ee.ndim == 3 else ee[:, :3] if ee.ndim == 2 else None
+            if path is not None and len(path) > 1:
+                seg = np.stack([path[:-1], path[1:]], 1)
+                self._nodes["rollout_gripper"] = self.server.scene.add_line_segments(
+                    "/rollout/gripper", seg, GRIPPER_PATH_COLOR, thickness=0.004)  # fmt: skip
         robot = _get(result, "robot_points")
         if robot is not None:
             r = np.asarray(robot, np.float32).reshape(-1, 3)
@@ -504,31 +579,47 @@ class GoalPicker:
     # -- kernel-side controls (the only way to execute) --------------------------------------
     @property
     def controls(self):
-        """The kernel-side panel (ipywidgets ``HBox``): **Execute** (runs :meth:`execute` in a
-        worker thread, so Stop stays responsive; errors land in ``last_error`` and the status),
-        **Stop** and a status line. Its events reach Python through the Jupyter kernel, whose
+        """The kernel-side panel (ipywidgets ``HBox``): **Plan** (:meth:`plan` in a worker
+        thread), a progress bar (MPPI iterations), **Execute** (runs :meth:`execute` in a worker
+        thread, so Stop stays responsive; errors land in ``last_error`` and the status), **Stop**
+        and a status line (last). Its events reach Python through the Jupyter kernel, whose
         connection is authenticated, unlike the viser page's."""
         if self._controls is None:
             import ipywidgets as ipw
 
+            plan = ipw.Button(description="Plan", icon="search", tooltip="Plan toward the goals (worker thread)")
+            progress = ipw.IntProgress(value=0, min=0, max=1, description="plan", layout=ipw.Layout(width="180px"))
             execute = ipw.Button(description="Execute", button_style="warning", icon="play",
                                  tooltip="Run the previewed plan on the robot")  # fmt: skip
-            stop = ipw.Button(description="Stop", button_style="danger", icon="stop")
+            stop = ipw.Button(description="Stop", button_style="danger", icon="stop",
+                              tooltip="Stop planning (keeps the best plan so far) or the running motion")  # fmt: skip
             status = ipw.Label("status: ready")
+            plan.on_click(lambda _: self._guarded(self.plan))
             execute.on_click(lambda _: self._guarded(self.execute))
             stop.on_click(lambda _: self.stop())
-            self._controls = ipw.HBox([execute, stop, status])
+            self._progress_widget = progress
+            self._controls = ipw.HBox([plan, progress, execute, stop, status])
         return self._controls
+
+    @property
+    def plan_button(self):
+        """The kernel-side Plan button (``ipywidgets.Button``; ``.click()`` presses it)."""
+        return self.controls.children[0]
+
+    @property
+    def progress_bar(self):
+        """The kernel-side progress bar (``ipywidgets.IntProgress``: iterations done / planned)."""
+        return self.controls.children[1]
 
     @property
     def execute_button(self):
         """The kernel-side Execute button (``ipywidgets.Button``; ``.click()`` presses it)."""
-        return self.controls.children[0]
+        return self.controls.children[2]
 
     @property
     def stop_button(self):
         """The kernel-side Stop button."""
-        return self.controls.children[1]
+        return self.controls.children[3]
 
     def wait_idle(self, timeout: float = 60.0) -> None:
         """Block until the action started by a button (Plan, Execute, Reset) has finished."""
@@ -564,6 +655,7 @@ class GoalPicker:
         if server is not None:
             server.stop()
         controls, self._controls = getattr(self, "_controls", None), None
+        self._progress_widget = None
         if controls is not None:
             for w in (*controls.children, controls):
                 w.close()
@@ -582,30 +674,99 @@ class GoalPicker:
 
 
 
-def mppi_callback(planner, driver) -> Callable[[np.ndarray, list[GoalGroup]], dict]:
-    """A GoalPicker ``planner`` callback around a ``pwkit.plan.MPPIPlanner``: plans from the
+def _check_tool_frame(ik, who: str) -> None:
+    from pwkit.robot import DROID_T_LINK8_TCP
+
+    if getattr(ik, "ee_link", "panda_link8") != "panda_link8" or not np.allclose(ik.T_link_ee, DROID_T_LINK8_TCP):
+        raise ConfigError(f"{who}: expected a planner whose IK aims pwkit.robot's tool frame "
+                          f"(panda_link8 @ DROID_T_LINK8_TCP), got {ik.ee_link!r}")  # fmt: skip
+
+
+def _plan_dict(res, *, same_points: bool, groups: list[GoalGroup], points: np.ndarray) -> dict:
+    from pwkit.robot import FINGER_CLOSED, FINGER_OPEN
+
+    T = res.T_ee[1:].detach().cpu().numpy().astype(np.float64)
+    joints = res.joints[1:].detach().cpu().numpy()
+    flows = res.flows.detach().cpu().numpy()
+    out = {"flows": flows, "flow_points": points, "flow_groups": groups, "ee_plan": T,
+           "gripper": np.clip(joints[:, 7], FINGER_OPEN, FINGER_CLOSED), "joint_plan": joints, "result": res}  # fmt: skip
+    if same_points:
+        out["predicted_points"] = flows[1:]
+    return out
+
+
+def _progress_callback(progress, total: int):
+    if progress is None:
+        return None
+    return lambda it, info: progress(it, total)
+
+
+def mppi_callback(planner, driver, *, rng: int | None = None) -> Callable[..., dict]:
+    """A GoalPicker ``planner`` callback around a ``pwkit.plan.MPPIPlanner`` whose dynamics
+    predict from the picker's own points (the toy, the simulator oracle): plans from the
     driver's current joints toward the groups' goal points and returns ``predicted_points``
-    (H, N, 3), ``ee_plan`` (H, 4, 4) of the tool frame (for display), ``gripper`` (H,),
-    ``joint_plan`` (H, 8) (what Execute runs) and the planner's ``result``."""
+    (H, N, 3), ``flows`` (1 + H, N, 3), ``ee_plan`` (H, 4, 4) of the tool frame (for display),
+    ``gripper`` (H,), ``joint_plan`` (H, 8) (what Execute runs) and the planner's ``result``.
+    Reports each MPPI iteration to the picker's progress bar and stops on its Stop buttons."""
     from pwkit.plan import PointGoal
-    from pwkit.robot import DROID_T_LINK8_TCP, FINGER_CLOSED, FINGER_OPEN
 
-    if getattr(planner.ik, "ee_link", "panda_link8") != "panda_link8" or not np.allclose(
-        planner.ik.T_link_ee, DROID_T_LINK8_TCP
-    ):
-        raise ConfigError("mppi_callback: expected a planner whose IK aims pwkit.robot's tool frame "
-                          f"(panda_link8 @ DROID_T_LINK8_TCP), got {planner.ik.ee_link!r}")  # fmt: skip
+    _check_tool_frame(planner.ik, "mppi_callback")
 
-    def plan(points: np.ndarray, groups: list[GoalGroup]) -> dict:
+    def plan(points: np.ndarray, groups: list[GoalGroup], *, progress=None) -> dict:
         goals = [PointGoal(g.indices, g.goal_points(points)) for g in groups]
         q0 = driver.state().joint_vector
-        res = planner.plan(points, q0, goals)
-        T = res.T_ee[1:].detach().cpu().numpy().astype(np.float64)
-        joints = res.joints[1:].detach().cpu().numpy()
-        return {"predicted_points": res.flows[1:].detach().cpu().numpy(), "ee_plan": T,
-                "gripper": np.clip(joints[:, 7], FINGER_OPEN, FINGER_CLOSED), "joint_plan": joints, "result": res}  # fmt: skip
+        res = planner.plan(points, q0, goals, rng=rng,
+                           callback=_progress_callback(progress, planner.config.num_iterations))  # fmt: skip
+        return _plan_dict(res, same_points=True, groups=groups, points=np.asarray(points))
 
+    plan.supports_progress = True
     return plan
 
 
-__all__ = ["GoalPicker", "mppi_callback"]
+def world_model_callback(model, cameras, driver, config=None, *, ik=None, max_batch: int | None = None,
+                         radius: float = 0.015, rng: int | None = None) -> Callable[..., dict]:  # fmt: skip
+    """A GoalPicker ``planner`` callback that plans through a PointWorld world model.
+
+    On each plan the model's scene is built from ``cameras`` (as ``pwkit.tasks.run_episode``
+    does) keeping the neighbourhood of the clicked points under the model's point budget
+    (``keep_near``); each group moves to the model's points near it
+    (:func:`pwkit.control.transfer_group`, same rigid goal); MPPI plans from the driver's
+    current joints. Returns ``flows`` (1 + H, M, 3) over the model's M points, ``flow_points``
+    (M, 3), ``flow_groups`` (the groups over them), ``ee_plan``, ``gripper``, ``joint_plan`` and
+    ``result``, as :func:`mppi_callback`; reports progress and stops on Stop the same way.
+
+    Args:
+        model: a ``pwkit.model.WorldModel`` (``pwkit.load_model(path, device=...)``).
+        cameras: the camera dicts (``rgb``, ``depth``, ``intrinsic``, ``extrinsic``) of the scene.
+        driver: a connected ``pwkit.control.FrankaDriver`` (its joints start the plan).
+        config: ``pwkit.plan.MPPIConfig``.
+        ik: a ``pwkit.robot.IKSolver`` (default: the DROID tool frame).
+        max_batch: candidates per model call (see ``WorldModelDynamics``).
+        radius: how near (m) a model point must be to a clicked point to join its group.
+        rng: seed of the MPPI noise (default: the config's).
+    """
+    from pwkit.control import transfer_group
+    from pwkit.plan import MPPIPlanner, PointGoal, WorldModelDynamics
+    from pwkit.robot import IKSolver
+
+    ik = ik or IKSolver()
+    _check_tool_frame(ik, "world_model_callback")
+    cams = [{k: c[k] for k in ("rgb", "depth", "intrinsic", "extrinsic")} for c in cameras]
+
+    def plan(points: np.ndarray, groups: list[GoalGroup], *, progress=None) -> dict:
+        points = np.asarray(points)
+        clicked = points[np.unique(np.concatenate([g.indices for g in groups]))]
+        dyn = WorldModelDynamics(model, cams, keep_near=clicked, max_batch=max_batch)
+        mpts = dyn.points.detach().cpu().numpy()
+        mgroups = [transfer_group(g, points, mpts, radius=radius) for g in groups]
+        planner = MPPIPlanner(dyn, config, ik=ik)
+        goals = [PointGoal(g.indices, g.goal_points(mpts)) for g in mgroups]
+        res = planner.plan(mpts, driver.state().joint_vector, goals, rng=rng,
+                           callback=_progress_callback(progress, planner.config.num_iterations))  # fmt: skip
+        return _plan_dict(res, same_points=False, groups=mgroups, points=mpts)
+
+    plan.supports_progress = True
+    return plan
+
+
+__all__ = ["GoalPicker", "mppi_callback", "world_model_callback"]

@@ -11,7 +11,9 @@ the reason. Every reference a backend streams is checked again right before stre
 refused). An arm outside its position limits less ``position_margin`` accepts only the slow
 ``driver.recover_into_limits(speed=0.1)``, which moves the joints that are outside back in.
 Goal picking helpers (:class:`GoalGroup`, :func:`nearest_point_to_ray`,
-:func:`points_in_rect`) serve ``widgets.GoalPicker``.
+:func:`points_in_rect`, :func:`transfer_group`) serve ``widgets.GoalPicker``; a click's object
+mask comes from region growing, or from SAM2 on the camera images (:class:`ClickSegmenter`,
+:class:`Sam2Segmenter`: local weights only, the optional ``sam2`` extra).
 
 Conventions: arm joints ``panda_joint1..7`` rad, gripper ``finger_joint`` rad (0 open .. 0.8
 closed), poses ``[x, y, z, qx, qy, qz, qw]`` or (4, 4) in the robot base frame, end effector
@@ -60,6 +62,12 @@ _LAZY = {
     "project_points": "._goals",
     "goal_points": "._goals",
     "grow_region": "._goals",
+    "transfer_group": "._goals",
+    "ClickSegmenter": "._segment",
+    "Sam2Segmenter": "._segment",
+    "points_in_image_mask": "._segment",
+    "SAM2_CHECKPOINT_ENV": "._segment",
+    "sam2_weights_present": "._segment",
     "camera_matrix_from_viser": "._goals",
     "make_driver": "._registry",
     "DRIVERS": "._registry",

@@ -65,6 +65,36 @@ class GoalGroup:
         return self.centroid(points) + self.translation
 
 
+def transfer_group(group: GoalGroup, points, new_points, *, radius: float = 0.015) -> GoalGroup:
+    """The same goal on another point set of the same scene (e.g. the world model's own,
+    capped point set): the points of ``new_points`` whose nearest point in ``points`` is one of
+    the group's and lies within ``radius`` (m), with the translation adjusted so that every
+    point gets the same rigid motion as before (rotation about the original centroid).
+
+    Args:
+        group: a group over ``points``.
+        points: (N, 3) the points ``group`` indexes, m, world frame.
+        new_points: (M, 3) the other point set, m, world frame.
+        radius: largest distance (m) from a new point to its nearest old point.
+
+    Raises:
+        ShapeError: no point of ``new_points`` lies within ``radius`` of the group.
+    """
+    from scipy.spatial import cKDTree
+
+    p, q = _points(points), _points(new_points)
+    in_group = np.zeros(len(p), bool)
+    in_group[group.indices] = True
+    dist, nearest = cKDTree(p).query(q, k=1)
+    idx = np.flatnonzero((dist <= radius) & in_group[nearest])
+    if idx.size == 0:
+        raise ShapeError(f"transfer_group: none of the {len(q)} new points lies within {radius} m of the "
+                         f"group's {group.indices.size} points")  # fmt: skip
+    c, c_new = group.centroid(p), q[idx].mean(0)
+    t_new = group.rotation @ (c_new - c) + c - c_new + group.translation
+    return GoalGroup(idx, t_new, group.rotation.copy())
+
+
 def goal_points(points, groups: list[GoalGroup]) -> tuple[np.ndarray, np.ndarray]:
     """All groups' ``(indices (M,), goals (M, 3))`` concatenated (a planner's task-cost input)."""
     if not groups:
@@ -166,4 +196,5 @@ __all__ = [
     "nearest_point_to_ray",
     "points_in_rect",
     "project_points",
+    "transfer_group",
 ]

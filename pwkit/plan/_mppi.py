@@ -199,7 +199,9 @@ class MPPIPlanner:
             goals: one or more :class:`PointGoal`.
             warm_start: (H, 7) initial nominal (e.g. :meth:`shift` of the previous plan).
             rng: seed or ``torch.Generator`` of the noise (default: ``config.seed``).
-            callback: ``callback(iteration, info)`` after each iteration.
+            callback: ``callback(iteration, info)`` after each iteration; returning ``True``
+                stops planning there (a Stop button): the plan is the nominal so far, and
+                ``history`` holds the iterations that ran.
 
         Returns:
             :class:`PlanResult`.
@@ -256,8 +258,8 @@ class MPPIPlanner:
                     "seconds": time.perf_counter() - t_it}  # fmt: skip
             history.append(info)
             last = (flows, T, cost, w)
-            if callback is not None:
-                callback(it, info)
+            if callback is not None and callback(it, info) is True:
+                break
         cost, terms, flows, T, q, ik = self._evaluate(pts, q0, nominal[None], q_nom, goals, c.nominal_ik_iters)
         cands = {}
         if c.keep_candidates > 0 and last is not None:

@@ -100,3 +100,18 @@ def test_config_and_input_errors(ik, q_home, toy_scene):
         pl.plan(pts[:, :2], q_home, g)
     with pytest.raises(ShapeError, match="warm_start"):
         pl.plan(pts, q_home, g, warm_start=np.zeros((10, 7)))
+
+
+def test_callback_returning_true_stops_planning_between_iterations(ik, q_home, toy_scene):
+    pts, idx = toy_scene
+    goal = PointGoal.translate(pts, idx, [0.10, 0.0, 0.0])
+    seen = []
+
+    def stop_after_two(it, info):
+        seen.append(it)
+        return it == 1  # a Stop button pressed during the second iteration
+
+    res = MPPIPlanner(FollowGripperDynamics(radius=0.04, ik=ik), MPPIConfig(num_samples=8, num_iterations=6),
+                      ik=ik).plan(pts, q_home, goal, callback=stop_after_two)  # fmt: skip
+    assert seen == [0, 1] and len(res.history) == 2
+    assert res.joints.shape == (31, 8)  # still a whole plan: the nominal after two iterations
