@@ -7,7 +7,13 @@ Conventions (see DESIGN.md): metres, radians, seconds; poses `[x, y, z, qx, qy, 
 
 from __future__ import annotations
 
+import os as _os
+
 __version__ = "0.1.0"
+
+# pwkit uses Open3D for geometry only; in a notebook its import would print a banner and start
+# a WebRTC viewer backend (set the variable yourself to keep Open3D's Jupyter viewer).
+_os.environ.setdefault("OPEN3D_DISABLE_WEB_VISUALIZER", "true")
 
 # Heavy entry points load on first use, so `import pwkit` stays light.
 from pwkit._lazy import lazy_getattr  # noqa: E402

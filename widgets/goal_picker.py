@@ -638,16 +638,15 @@ class GoalPicker:
         return (f'<iframe src="{_html.escape(self.url)}" style="width:100%;height:{int(height)}px;border:0" '
                 'allow="fullscreen"></iframe>')  # fmt: skip
 
-    def show(self, height: int = 520, *, controls: bool = True):
+    def show(self, height: int = 520, *, controls: bool = True) -> None:
         """Display the live view in the notebook (an IFrame to the 127.0.0.1 server) and, under
         it, the kernel-side :attr:`controls` (Execute, Stop)."""
-        from IPython.display import HTML, display
+        from IPython.display import display
 
-        obj = HTML(self.iframe_html(height))
-        display(obj)
+        html = self.iframe_html(height)
+        display({"text/html": html}, raw=True)  # raw HTML: IPython's HTML() warns about iframes
         if controls:
             display(self.controls)
-        return obj
 
     def close(self) -> None:
         """Stop the server (idempotent)."""

@@ -31,10 +31,14 @@ SAM2_CONFIG_ENV = "PWKIT_SAM2_CONFIG"
 DEFAULT_SAM2_CONFIG = "configs/sam2.1/sam2.1_hiera_t.yaml"
 
 
-def _camera(cam: Mapping[str, Any], i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _camera(
+    cam: Mapping[str, Any], i: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     for key in ("rgb", "depth", "intrinsic", "extrinsic"):
         if key not in cam:
-            raise ShapeError(f"camera {i}: missing {key!r}; expected rgb, depth, intrinsic, extrinsic")
+            raise ShapeError(
+                f"camera {i}: missing {key!r}; expected rgb, depth, intrinsic, extrinsic"
+            )
     depth = np.asarray(cam["depth"], np.float64)
     K, T = np.asarray(cam["intrinsic"], np.float64), np.asarray(cam["extrinsic"], np.float64)
     if depth.ndim != 2 or K.shape != (3, 3) or T.shape != (4, 4):
@@ -59,7 +63,9 @@ def _visible_pixels(points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_cam_
     return u, v, ok
 
 
-def points_in_image_mask(points, mask, intrinsic, extrinsic, depth, *, tol: float = 0.01) -> np.ndarray:
+def points_in_image_mask(
+    points, mask, intrinsic, extrinsic, depth, *, tol: float = 0.01
+) -> np.ndarray:
     """Which scene points a camera sees inside an image mask.
 
     Args:
@@ -79,7 +85,9 @@ def points_in_image_mask(points, mask, intrinsic, extrinsic, depth, *, tol: floa
         raise ShapeError(f"points: expected shape (N, 3), got {p.shape}")
     if m.shape != d.shape:
         raise ShapeError(f"mask: expected the depth image's shape {d.shape}, got {m.shape}")
-    u, v, ok = _visible_pixels(p, d, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), tol)
+    u, v, ok = _visible_pixels(
+        p, d, np.asarray(intrinsic, np.float64), np.asarray(extrinsic, np.float64), tol
+    )
     out = np.zeros(len(p), bool)
     out[ok] = m[v[ok], u[ok]]
     return out
@@ -160,11 +168,15 @@ class ClickSegmenter:
                  image_segmenter: Any = None, checkpoint: str | os.PathLike | None = None,
                  tol: float = 0.01) -> None:  # fmt: skip
         if method not in ("auto", "sam2", "region"):
-            raise ConfigError(f"ClickSegmenter: method {method!r} unknown; choose from ['auto', 'sam2', 'region']")
+            raise ConfigError(
+                f"ClickSegmenter: method {method!r} unknown; choose from ['auto', 'sam2', 'region']"
+            )
         self.cameras = [_camera(c, i) for i, c in enumerate(cameras)]
         self.tol = float(tol)
         self.method = method
-        if image_segmenter is None and (method == "sam2" or (method == "auto" and sam2_weights_present(checkpoint))):
+        if image_segmenter is None and (
+            method == "sam2" or (method == "auto" and sam2_weights_present(checkpoint))
+        ):
             image_segmenter = Sam2Segmenter(checkpoint)
         self.image_segmenter = None if method == "region" else image_segmenter
 
@@ -178,7 +190,11 @@ class ClickSegmenter:
         """``"sam2"``, the image segmenter's class name, or ``"region growing"``."""
         if self.image_segmenter is None:
             return "region growing"
-        return "sam2" if isinstance(self.image_segmenter, Sam2Segmenter) else type(self.image_segmenter).__name__
+        return (
+            "sam2"
+            if isinstance(self.image_segmenter, Sam2Segmenter)
+            else type(self.image_segmenter).__name__
+        )
 
     def __call__(self, points, seed: int, mask: np.ndarray | None = None) -> np.ndarray | None:
         """Indices (sorted) of the clicked object's points, or None (no image mask: the caller
@@ -209,6 +225,12 @@ class ClickSegmenter:
         return np.flatnonzero(sel)
 
 
-
-__all__ = ["DEFAULT_SAM2_CONFIG", "SAM2_CHECKPOINT_ENV", "SAM2_CONFIG_ENV", "ClickSegmenter", "Sam2Segmenter",
-           "points_in_image_mask", "sam2_weights_present"]
+__all__ = [
+    "DEFAULT_SAM2_CONFIG",
+    "SAM2_CHECKPOINT_ENV",
+    "SAM2_CONFIG_ENV",
+    "ClickSegmenter",
+    "Sam2Segmenter",
+    "points_in_image_mask",
+    "sam2_weights_present",
+]

@@ -18,7 +18,7 @@ from pwkit._lazy import lazy_getattr
 
 _LAZY = {name: "._tasks" for name in (
     "TASKS", "TaskSpec", "EpisodeResult", "make_task", "setup_env", "observe_points", "label_points",
-    "goal_for", "object_position", "task_distance", "task_success", "run_episode",
+    "goal_for", "object_position", "color_points", "PLANAR_PUSH", "task_distance", "task_success", "run_episode",
 )}  # fmt: skip
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

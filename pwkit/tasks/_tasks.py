@@ -212,6 +212,27 @@ def label_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
     return out
 
 
+def color_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
+    """Colour (N, 3) uint8 of each point from the first camera's RGB that sees it (depth
+    within ``tol``, m); grey where none does."""
+    from pwkit.geometry import project_points
+
+    pts = np.asarray(points, dtype=np.float64)
+    out = np.full((len(pts), 3), 128, dtype=np.uint8)
+    done = np.zeros(len(pts), bool)
+    for c in cams:
+        uv, z = project_points(pts, np.asarray(c["intrinsic"], np.float64), np.asarray(c["extrinsic"], np.float64))
+        H, W = c["depth"].shape
+        u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+        ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H) & ~done
+        d = np.zeros(len(pts))
+        d[ok] = c["depth"][v[ok], u[ok]]
+        ok &= np.abs(d - z) < tol
+        out[ok] = np.asarray(c["rgb"])[v[ok], u[ok], :3]
+        done |= ok
+    return out
+
+
 def goal_for(task: TaskSpec, env, points: np.ndarray, body_ids: np.ndarray) -> PointGoal:
     """The target object's points (from segmentation) moved so the object reaches its goal."""
     body = env.info.object_bodies[task.target]
@@ -333,5 +354,5 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             env.close()
 
 
-__all__ = ["TASKS", "EpisodeResult", "TaskSpec", "goal_for", "label_points", "make_task", "object_position",
+__all__ = ["PLANAR_PUSH", "TASKS", "EpisodeResult", "TaskSpec", "color_points", "goal_for", "label_points", "make_task", "object_position",
            "observe_points", "run_episode", "setup_env", "task_distance", "task_success"]

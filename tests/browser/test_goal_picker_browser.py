@@ -138,3 +138,105 @@ def test_click_object_set_goal_plan_execute_in_browser(browser_page, scene):
         "selection": {"points": int(len(sel)), "precision": round(float(precision), 3), "recall": round(float(recall), 3)},
         "execution": rep.summary(),
     }))  # fmt: skip
+
+
+@pytest.fixture()
+def push_scene():
+    """Notebook 05's default scene and planner: push task seed 2, the shipped sample world model,
+    MPPI 32 x 6 in the table plane, SimFranka executing, the picker served the same way."""
+    pytest.importorskip("mujoco")
+    import torch
+
+    from pwkit import load_model
+    from pwkit.control import SimFranka
+    from pwkit.plan import MPPIConfig
+    from pwkit.robot import IKSolver
+    from pwkit.sim import TabletopEnv
+    from pwkit.tasks import PLANAR_PUSH, color_points, make_task, observe_points, setup_env
+    from widgets.goal_picker import GoalPicker, world_model_callback
+
+    torch.set_num_threads(1)
+    seed = 2
+    ik = IKSolver()
+    task = make_task("push", seed)
+    env = TabletopEnv(scene=task.scene)
+    setup_env(env, task, ik)
+    robot = SimFranka(env, plan_dt=2 * env.dt, settle_s=0.0).connect()
+    points, bodies, cams = observe_points(env, rng=seed)
+    model = load_model(os.path.join(os.path.dirname(__file__), "..", "..", "data", "samples", "checkpoints",
+                                    "tiny-droid-sim", "model-last.pt"))  # fmt: skip
+    config = MPPIConfig(num_samples=32, num_iterations=6, horizon=30, action_mask=PLANAR_PUSH)
+    planner = world_model_callback(model, cams, robot, config, ik=ik, rng=1000 * seed)
+    picker = GoalPicker(points, color_points(points, cams), planner=planner, driver=robot, ignore_below_z=0.004)
+    try:
+        yield task, env, robot, picker, bodies
+    finally:
+        picker.close()
+        robot.disconnect()
+        env.close()
+
+
+@pytest.mark.slow
+def test_click_plan_through_the_world_model_execute_moves_the_object_to_its_goal(browser_page, push_scene):
+    """Done-when of the click-plan-execute issue: a click in the page, the goal typed in its panel,
+    Plan pressed in the page (the shipped world model, in a worker thread), Execute through the
+    kernel-side button on SimFranka, and the box ends nearer its goal (success within 3 cm)."""
+    from pwkit.control import camera_matrix_from_viser, project_points
+    from pwkit.tasks import object_position, task_distance, task_success
+
+    task, env, robot, picker, bodies = push_scene
+    page = browser_page
+    page.goto(picker.url)
+    page.wait_for_selector("canvas")
+    page.get_by_text("Connected").wait_for()
+    client = _wait(lambda: next(iter(picker.server.get_clients().values()), None), 30, "the page's websocket client")
+    cam = client.camera
+    _wait(lambda: cam.update_timestamp > 0, 30, "the page's camera state")
+    time.sleep(1.0)
+
+    obj = np.flatnonzero(bodies == env.info.object_bodies[task.target])
+    obj_above = obj[picker.points[obj, 2] >= 0.004]
+    T = camera_matrix_from_viser(cam.position, cam.wxyz)
+    uv, _ = project_points(picker.points[obj_above], T, float(cam.fov), float(cam.aspect))
+    u, v = np.median(uv, axis=0)
+    box = page.locator("canvas").first.bounding_box()
+    t_click = time.perf_counter()
+    page.mouse.click(box["x"] + u * box["width"], box["y"] + v * box["height"])
+    _wait(lambda: picker.value, 20, "a selection from the click")
+    sel = picker.value[0].indices
+    precision, recall = np.isin(sel, obj).mean(), np.isin(obj_above, sel).mean()
+    assert precision >= 0.9 and recall >= 0.7, (precision, recall, len(sel), len(obj_above))
+
+    # the task's goal, typed into the page's panel (x and y of the centroid offset, m)
+    offset = task.goal_xyz - object_position(env, task)
+    field = page.get_by_text("goal offset (m)").locator("xpath=ancestor::*[.//input][1]").locator("input")
+    for k in (0, 1):
+        field.nth(k).fill(f"{offset[k]:.4f}")
+        field.nth(k).press("Enter")
+    _wait(lambda: np.abs(picker.value[0].translation[:2] - offset[:2]).max() < 1e-3, 20, "the goal typed in the page")
+
+    d0 = task_distance(env, task)
+    page.get_by_role("button", name="Plan").click()
+    _wait(lambda: picker.last_plan is not None or picker.last_error is not None, 600, "the world-model plan")
+    assert picker.last_error is None, picker.last_error
+    t_planned = time.perf_counter()
+    assert "rollout" in picker._nodes  # the predicted flows are drawn before anything moves
+    page.get_by_text("planned in").wait_for()  # the plan time is shown in the page
+    plan = picker.last_plan
+    sel_m = plan["flow_groups"][0].indices
+    predicted = np.linalg.norm(plan["flows"][-1, sel_m].mean(0) - plan["flows"][0, sel_m].mean(0))
+
+    picker.execute_button.click()
+    _wait(lambda: picker.last_report is not None or picker.last_error is not None, 120, "the execution")
+    assert picker.last_error is None, picker.last_error
+    d1 = task_distance(env, task)
+    page.screenshot(path=os.path.join(tempfile.gettempdir(), "pwkit_goal_picker_world_model_after.png"))
+    print(json.dumps({
+        "click_to_plan_s": round(t_planned - t_click, 2),
+        "plan_s": round(picker.timings["plan_end"] - picker.timings["plan_start"], 2),
+        "predicted_object_motion_cm": round(float(predicted) * 100, 2),
+        "distance_to_goal_cm": {"before": round(d0 * 100, 2), "after": round(d1 * 100, 2)},
+        "success": bool(task_success(env, task)),
+    }))  # fmt: skip
+    assert predicted > 0.02  # the model predicts the push
+    assert d1 < d0 - 0.03  # the box moved toward its goal

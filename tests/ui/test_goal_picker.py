@@ -115,3 +115,76 @@ def test_dragging_a_gizmo_moves_the_groups_goal(picker):
     np.testing.assert_allclose(grp.translation, [0.0, -0.07, 0.0], atol=1e-6)
     np.testing.assert_allclose(grp.rotation[:2, :2], [[np.cos(0.4), -np.sin(0.4)], [np.sin(0.4), np.cos(0.4)]], atol=1e-6)
     assert len(seen) == 2
+
+
+def test_click_uses_the_segmenter_and_falls_back_to_region_growing(picker):
+    picker._labels = None
+    seen = []
+
+    def segmenter(points, seed, pickable):
+        seen.append(seed)
+        return np.arange(400, 420) if len(seen) == 1 else None  # a mask, then "no image mask"
+
+    picker.segmenter = segmenter
+    ray = SimpleNamespace(ray_origin=(0.5, 0.0, 1.0), ray_direction=(0.0, 0.0, -1.0))
+    picker._on_click(ray)
+    assert list(picker.value[0].indices) == list(range(400, 420))
+    picker.reset()
+    picker._on_click(ray)  # the segmenter gave None: region growing finds the whole box
+    assert len(seen) == 2 and set(picker.value[0].indices) <= set(range(400, 460)) and len(picker.value[0].indices) >= 50
+
+
+class _SlowPlanner:
+    """A planner that reports progress per iteration and honours Stop (as mppi_callback does)."""
+
+    supports_progress = True
+
+    def __init__(self, iterations=50, pause=0.02):
+        import threading
+
+        self.iterations, self.pause, self.ran = iterations, pause, 0
+        self.started = threading.Event()
+
+    def __call__(self, points, groups, *, progress=None):
+        import time
+
+        self.started.set()
+        for it in range(self.iterations):
+            time.sleep(self.pause)
+            self.ran = it + 1
+            if progress is not None and progress(it, self.iterations):
+                break
+        flows = np.repeat(points[None], 3, 0)
+        flows[1:, groups[0].indices] += groups[0].translation
+        return {"flows": flows[:, ::2], "ee_plan": np.tile(np.eye(4), (2, 1, 1))}
+
+
+def test_background_plan_reports_progress_and_stops_between_iterations(picker):
+    picker.planner = _SlowPlanner(iterations=200)
+    bar = picker.progress_bar
+    picker.add_group(np.arange(400, 460), translation=[0.1, 0.0, 0.0])
+    assert picker.plan(background=True) is None  # returns at once: the kernel stays free
+    assert picker.planner.started.wait(5)
+    import time
+
+    t0 = time.monotonic()
+    while picker.planner.ran < 3 and time.monotonic() - t0 < 5:
+        time.sleep(0.01)
+    picker.stop_button.click()  # Stop: ends the plan after the current iteration
+    result = picker.wait_plan(timeout=10)
+    assert 3 <= picker.planner.ran < 200 and picker.stopped_plan
+    assert bar.max == 200 and bar.value == picker.planner.ran
+    assert "planned in" in picker.controls.children[-1].value and "stopped early" in picker.controls.children[-1].value
+    assert "rollout" in picker._nodes and "rollout_gripper" in picker._nodes  # flows over another point set drawn
+    assert result["flows"].shape[1] == len(picker.points[::2])
+
+
+def test_plan_button_under_the_view_plans_in_a_worker(picker):
+    picker.planner = _SlowPlanner(iterations=3, pause=0.0)
+    picker.add_group(np.arange(400, 460), translation=[0.0, 0.05, 0.0])
+    picker.plan_button.click()
+    res = picker.wait_plan(timeout=10)
+    assert picker.planner.ran == 3 and not picker.stopped_plan and res is picker.last_plan
+    assert picker.progress_bar.value == 3
+    with pytest.raises(Exception, match="flows: expected shape"):
+        picker._draw_rollout({"flows": np.zeros((1, 5, 3))})
