@@ -34,6 +34,7 @@ converted here only.
 
 from __future__ import annotations
 
+import contextlib
 import html as _html
 import socket
 import threading
@@ -63,6 +64,24 @@ def _free_port(host: str) -> int:
     with socket.socket() as s:
         s.bind((host, 0))
         return int(s.getsockname()[1])
+
+
+@contextlib.contextmanager
+def _quiet_viser():
+    """Silence rich's console for a moment: viser prints its address banner on start and
+    "Server stopped" on stop through rich even with ``verbose=False`` (a notebook shows both)."""
+    try:
+        import rich
+    except ImportError:  # pragma: no cover - viser depends on rich
+        yield
+        return
+    console = rich.get_console()
+    quiet = console.quiet
+    console.quiet = True
+    try:
+        yield
+    finally:
+        console.quiet = quiet
 
 
 def _get(result: Any, name: str):
@@ -167,7 +186,8 @@ class GoalPicker:
         self._busy = threading.Event()
         self.host = host
         self.port = int(port or _free_port(host))
-        self.server = viser.ViserServer(host=host, port=self.port, verbose=False)
+        with _quiet_viser():
+            self.server = viser.ViserServer(host=host, port=self.port, verbose=False)
         self.server.scene.set_up_direction("+z")
         if camera is not None:
             self.server.initial_camera.position = tuple(map(float, camera[0]))
@@ -551,7 +571,7 @@ class GoalPicker:
             "help": gui.add_markdown("Click an object (or shift-drag a box) to select it; drag its gizmo "
                                      "or type its goal offset; then Plan. Execute from the notebook "
                                      "(the Execute button under this view, or picker.execute())."),  # fmt: skip
-            "offset": gui.add_vector3("goal offset (m)", initial_value=(0.0, 0.0, 0.0), step=0.01),
+            "offset": gui.add_vector3("goal offset (m)", initial_value=(0.0, 0.0, 0.0), step=0.001),
             "plan": gui.add_button("Plan"),
             "stop": gui.add_button("Stop", color="red"),
             "reset": gui.add_button("Reset"),
@@ -652,7 +672,8 @@ class GoalPicker:
         """Stop the server (idempotent)."""
         server, self.server = getattr(self, "server", None), None
         if server is not None:
-            server.stop()
+            with _quiet_viser():
+                server.stop()
         controls, self._controls = getattr(self, "_controls", None), None
         self._progress_widget = None
         if controls is not None:

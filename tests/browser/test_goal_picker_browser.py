@@ -211,7 +211,7 @@ def test_click_plan_through_the_world_model_execute_moves_the_object_to_its_goal
     offset = task.goal_xyz - object_position(env, task)
     field = page.get_by_text("goal offset (m)").locator("xpath=ancestor::*[.//input][1]").locator("input")
     for k in (0, 1):
-        field.nth(k).fill(f"{offset[k]:.4f}")
+        field.nth(k).fill(f"{offset[k]:.3f}")
         field.nth(k).press("Enter")
     _wait(lambda: np.abs(picker.value[0].translation[:2] - offset[:2]).max() < 1e-3, 20, "the goal typed in the page")
 
