@@ -19,12 +19,14 @@ displayed under the view by ``show()``) or the Python call ``picker.execute()``.
 
 In the notebook, under the view: **Plan** (the same, in a worker thread, so the kernel and the
 view stay live), a progress bar (one step per MPPI iteration), **Execute** (runs the previewed
-plan on your ``driver`` or ``executor``), **Stop** and the status (with the plan time). Execute refuses a plan whose goals changed after it was made (press
+plan on your ``driver`` or ``executor``), **Stop** and the status (with the plan time). Execute
+refuses a plan whose goals changed after it was made (press
 Plan again). Callbacks registered with ``on_change`` / ``on_plan`` run for events from any viser
 client: never execute from them.
 
 Everything is readable and settable from Python (``value``, ``add_group``, ``set_goal``,
-``plan()``, ``plan(background=True)`` + ``wait_plan()``, ``execute()``), so SMOKE runs and tests drive it without a mouse. The picking math
+``plan()``, ``plan(background=True)`` + ``wait_plan()``, ``execute()``), so SMOKE runs and
+tests drive it without a mouse. The picking math
 lives in :mod:`pwkit.control` (``nearest_point_to_ray``, ``points_in_rect``, ``grow_region``).
 
 Conventions: points (N, 3) m in the world (= robot base) frame; goals are rigid motions of a
@@ -170,6 +172,7 @@ class GoalPicker:
         self.ignore_below_z, self.grow_radius, self.point_size = ignore_below_z, float(grow_radius), float(point_size)
         self.segmenter = segmenter
         self._cancel = threading.Event()
+        self.stopped_plan = False
         self._progress_widget: Any = None
         self._groups: list[GoalGroup] = []
         self._callbacks: list[Callable[[list[GoalGroup]], None]] = []
@@ -334,6 +337,9 @@ class GoalPicker:
         if not groups:
             raise ConfigError("GoalPicker.plan(): nothing selected; click an object or call add_group()")
         if background:
+            if self._busy.is_set():
+                raise ConfigError("GoalPicker.plan(): a plan or execution is running; wait_plan() / "
+                                  "wait_idle(), or press Stop, then plan again")  # fmt: skip
             self._guarded(self.plan)
             return None
         self._cancel.clear()
