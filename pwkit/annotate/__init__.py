@@ -8,10 +8,15 @@ and :func:`robot_points_world` (whole-robot surface points at joint configuratio
 
 Conventions: world = robot base, metres; extrinsics world-to-camera 4x4 (OpenCV axes); the
 annotation timeline is 7.5 Hz; clips are 11 frames; output clips follow the released H5 layout.
+
+At dataset scale :func:`annotate_batch` runs episodes on local processes (``workers``) or Ray
+(``ray_address``), resumably, and :func:`write_annotated_shards` turns the finished episodes into
+released-layout WebDataset shards with their split manifest.
 """
 
 from __future__ import annotations
 
+from ._batch import write_annotated_shards as write_annotated_shards
 from ._clips import ClipConfig as ClipConfig
 from ._clips import ClipSpec as ClipSpec
 from ._clips import slice_clips as slice_clips
@@ -80,4 +85,5 @@ __all__ = [
     "slice_clips",
     "track_errors_vs_truth",
     "two_view_f1",
+    "write_annotated_shards",
 ]

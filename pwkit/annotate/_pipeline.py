@@ -553,6 +553,65 @@ def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
         return None
 
 
+def _skip_entry(d: Path, out: Path, cfg: AnnotateConfig, *, resume: bool, retry_failed: bool,
+                output_format: str) -> dict | None:
+    """The recorded entry of an episode a batch need not run again (None: run it)."""
+    prev = episode_status(out, _episode_uuid(d)) if resume else None
+    same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
+    if (same and prev.get("status") in ("done", "rejected")
+            and (prev.get("h5") is None or Path(prev["h5"]).exists())):  # fmt: skip
+        prev["skipped"] = True
+        return prev
+    if same and prev.get("status") == "failed" and not retry_failed:
+        return prev
+    return None
+
+
+def _remove_stale_temporaries(out: Path, uuid: str) -> None:
+    """Temporary files a killed run left for this episode (``.<name>.<random>.tmp``, see
+    `pwkit._io.atomic_path`): its output file or folder and its status file."""
+    import shutil
+
+    for pattern in (f".{uuid}.h5.*.tmp", f"{STATUS_DIR}/.{uuid}.json.*.tmp", f"wds/.{uuid}.*.tmp"):
+        for p in out.glob(pattern):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+def run_batch_episode(episode_dir: str | os.PathLike, out_dir: str | os.PathLike, config: AnnotateConfig, *,
+                      output_format: str = "h5", progress: bool = False) -> tuple[dict, EpisodeResult | None]:
+    """Annotate one episode of a batch, recording a failure instead of raising.
+
+    The unit of work that :func:`annotate_batch` runs, in this process or in a worker (a local
+    process or a Ray task). It removes the temporaries a killed earlier run left for this
+    episode, runs :func:`annotate_episode` (which writes the output and then the status file,
+    each atomically) and, when that raises, writes a ``failed`` status file with the error and
+    removes the episode's earlier output. Returns ``(status entry, result or None)``.
+    """
+    d, out = Path(episode_dir), Path(out_dir)
+    uuid = _episode_uuid(d)
+    _remove_stale_temporaries(out, uuid)
+    try:
+        r = annotate_episode(d, out, config=config, progress=progress, output_format=output_format)
+        return r.to_dict(), r
+    except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
+        rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
+              "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, config, output_format)}
+        # an earlier run's clips came from other options or code: never leave them beside "failed"
+        _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
+        _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
+        return rd, None
+
+
+def _counts(eps) -> dict:
+    eps = list(eps)
+    return {"episodes": len(eps),
+            "done": sum(e.get("status") == "done" for e in eps),
+            "rejected": sum(e.get("status") == "rejected" for e in eps),
+            "failed": sum(e.get("status") == "failed" for e in eps),
+            "skipped": sum(bool(e.get("skipped")) for e in eps),
+            "clips": sum(len(e.get("clips", [])) for e in eps)}  # fmt: skip
+
+
 def annotate_batch(
     episode_dirs: Iterable[str | os.PathLike],
     out_dir: str | os.PathLike,
@@ -563,6 +622,9 @@ def annotate_batch(
     progress: bool = True,
     output_format: str = "h5",
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
+    report_every_s: float = 30.0,
 ) -> dict:
     """Annotate many episodes; returns (and writes to ``<out>/report.json``) the batch report.
 
@@ -571,66 +633,115 @@ def annotate_batch(
     when ``resume``; any other is annotated again. A failing episode is recorded with its error
     and the batch goes on. ``report.json`` accumulates: episodes of earlier batches into the same
     ``out_dir`` stay in it (this batch's entries replace theirs) and the summary counts them all.
+
+    Episodes run one after another in this process (``workers=1``), on ``workers`` local
+    processes, or as Ray tasks (``ray_address``: ``"local"`` starts a local instance with
+    ``workers`` CPUs, anything else is passed to ``ray.init(address=...)``, e.g. ``"auto"``
+    or ``"host:port"``; every node must see ``out_dir`` and the episodes at the same paths). See
+    `pwkit.annotate._batch`. Each episode's output and status file are written atomically by
+    the worker that ran it, so a batch killed at any moment loses at most the episodes then
+    running, and a re-run into the same ``out_dir`` redoes exactly those. ``report.json`` is
+    rewritten at most every ``report_every_s`` seconds while the batch runs, and at its end.
+    Only one batch may write into an ``out_dir`` at a time (a lock file says so).
+
+    ``on_episode`` is called in this process with each finished episode's result (serial runs
+    only; a parallel run has no in-memory results to hand back).
     """
+    from ._batch import batch_lock, iter_parallel
+
     cfg = config or AnnotateConfig()
     if output_format not in ("h5", "wds"):
         raise ConfigError(f"output_format: unknown {output_format!r}; choose from ['h5', 'wds']")
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers: expected an int >= 1, got {workers!r}")
+    parallel = workers > 1 or ray_address is not None
+    if parallel and on_episode is not None:
+        raise ConfigError("on_episode: only a serial batch (workers=1, no ray_address) can call it")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dirs = [Path(d) for d in episode_dirs]
-    report: dict = {"config": cfg.to_dict(), "episodes": _earlier_episodes(out / "report.json"), "summary": {}}
-    t0 = time.perf_counter()
-    this_batch: list[str] = []
-    it = dirs
-    if progress:
-        from tqdm.auto import tqdm
+    with batch_lock(out):
+        for p in out.glob(".report.json.*.tmp"):
+            p.unlink(missing_ok=True)
+        report: dict = {"config": cfg.to_dict(), "episodes": _earlier_episodes(out / "report.json"), "summary": {}}
+        t0 = time.perf_counter()
+        this_batch: list[str] = []
+        todo: list[tuple[str, Path]] = []
+        first_dir: dict[str, Path] = {}
+        for d in dirs:
+            try:
+                uuid = _episode_uuid(d)
+                if uuid in first_dir:
+                    raise FormatError(f"{d}: episode uuid {uuid!r} is also that of {first_dir[uuid]}; "
+                                      "annotate each episode once (remove the copy)")  # fmt: skip
+                first_dir[uuid] = d
+                entry = _skip_entry(d, out, cfg, resume=resume, retry_failed=retry_failed, output_format=output_format)
+            except PwkitError as e:
+                report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
+                this_batch.append(str(d))
+                continue
+            this_batch.append(uuid)
+            if entry is not None:
+                report["episodes"][uuid] = entry
+            else:
+                todo.append((uuid, d))
 
-        it = tqdm(dirs, desc="episodes")
-    for d in it:
-        try:
-            uuid = _episode_uuid(d)
-        except PwkitError as e:
-            report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
-            this_batch.append(str(d))
-            continue
-        this_batch.append(uuid)
-        prev = episode_status(out, uuid) if resume else None
-        same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
-        if (same and prev.get("status") in ("done", "rejected")
-                and (prev.get("h5") is None or Path(prev["h5"]).exists())):  # fmt: skip
-            prev["skipped"] = True
-            report["episodes"][uuid] = prev
-            continue
-        if same and prev.get("status") == "failed" and not retry_failed:
-            report["episodes"][uuid] = prev
-            continue
-        try:
-            r = annotate_episode(d, out, config=cfg, progress=progress, output_format=output_format)
-            rd = r.to_dict()
-        except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
-            rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
-                  "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, cfg, output_format)}
-            # an earlier run's clips came from other options or code: never leave them beside "failed"
-            _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
-            _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
-            r = None
-        report["episodes"][uuid] = rd
-        if on_episode is not None and r is not None:
-            on_episode(r)
-    def counts(eps) -> dict:
-        eps = list(eps)
-        return {"episodes": len(eps),
-                "done": sum(e.get("status") == "done" for e in eps),
-                "rejected": sum(e.get("status") == "rejected" for e in eps),
-                "failed": sum(e.get("status") == "failed" for e in eps),
-                "skipped": sum(bool(e.get("skipped")) for e in eps),
-                "clips": sum(len(e.get("clips", [])) for e in eps)}  # fmt: skip
+        def summarise() -> None:
+            report["summary"] = {**_counts(report["episodes"].values()), "seconds": round(time.perf_counter() - t0, 2),
+                                 "this_batch": _counts(report["episodes"][k] for k in this_batch
+                                                       if k in report["episodes"])}  # fmt: skip
 
-    report["summary"] = {**counts(report["episodes"].values()), "seconds": round(time.perf_counter() - t0, 2),
-                         "this_batch": counts(report["episodes"][k] for k in this_batch)}
-    _write_json(out / "report.json", report)
+        bars = _BatchBars(len(dirs), len(dirs) - len(todo), progress)
+        last_write = time.perf_counter()
+        if parallel:
+            results = iter_parallel([str(d) for _, d in todo], str(out), cfg, output_format=output_format,
+                                    workers=workers, ray_address=ray_address)
+        else:
+            results = ((u, *run_batch_episode(d, out, cfg, output_format=output_format, progress=progress))
+                       for u, d in todo)
+        try:
+            for uuid, rd, r in results:
+                report["episodes"][uuid] = rd
+                bars.update(rd)
+                if on_episode is not None and r is not None:
+                    on_episode(r)
+                if time.perf_counter() - last_write > report_every_s:
+                    summarise()
+                    _write_json(out / "report.json", report)
+                    last_write = time.perf_counter()
+        finally:
+            bars.close()
+            if hasattr(results, "close"):
+                results.close()
+        summarise()
+        _write_json(out / "report.json", report)
     return report
 
 
+class _BatchBars:
+    """Two tqdm bars: episodes (finished of all, skipped ones counted at once) and clips written."""
+
+    def __init__(self, total: int, already: int, enabled: bool) -> None:
+        self.ep = self.clips = None
+        if enabled:
+            from tqdm.auto import tqdm
+
+            self.ep = tqdm(total=total, initial=already, desc="episodes", unit="ep", position=0)
+            self.clips = tqdm(desc="clips", unit="clip", position=1)
+        self.failed = 0
+
+    def update(self, entry: dict) -> None:
+        self.failed += entry.get("status") == "failed"
+        if self.ep is not None:
+            self.ep.update(1)
+            self.ep.set_postfix(failed=self.failed, refresh=False)
+            self.clips.update(len(entry.get("clips") or []))
+
+    def close(self) -> None:
+        if self.ep is not None:
+            self.ep.close()
+            self.clips.close()
+
+
 __all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status",
-           "resume_key"]
+           "resume_key", "run_batch_episode"]
