@@ -2,6 +2,7 @@
 
 Usage:
     pwkit train --data data/samples/wds --preset tiny --out runs/tiny --steps 300
+    pwkit train --data annotated/wds --init model-best.pt --out runs/finetune   # 5 % of its steps
     torchrun --nproc_per_node 2 .venv/bin/pwkit train --data ... --preset tiny --out runs/ddp
 """
 
@@ -50,6 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="prepare the training samples once and keep them (and memoise the frozen DINOv3 tokens)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--deterministic", action="store_true", help="deterministic algorithms")
+    p.add_argument("--init", default=None, metavar="CKPT",
+                   help="finetune: start from this released-format checkpoint's weights (its architecture; "
+                        "--preset then only sets defaults) with a fresh optimizer; --steps defaults to 5%% of "
+                        "the checkpoint's batch_count; its norm statistics are kept unless --recompute-stats")
+    p.add_argument("--recompute-stats", action="store_true",
+                   help="with --init: replace the checkpoint's norm statistics by ones computed from the "
+                        "training split (or given with --norm-stats)")
     p.add_argument("--resume", default=None, metavar="CKPT|auto",
                    help="resume from a checkpoint ('auto': <out>/model-last.pt when it exists)")
     p.add_argument("--save-every", type=int, default=0, help="save model-last.pt every N batches")
@@ -101,6 +109,11 @@ def validate_args(args: argparse.Namespace) -> None:
             check_number(w, "--mix", minimum=0)
         if sum(args.mix) <= 0:
             raise ConfigError(f"--mix: weights must have a positive sum, got {args.mix}")
+    if args.recompute_stats and not args.init:
+        raise ConfigError("--recompute-stats: only with --init CKPT (a fresh run always computes its statistics)")
+    if args.init and args.norm_stats and not args.recompute_stats:
+        raise ConfigError("--norm-stats with --init replaces the checkpoint's statistics: add --recompute-stats "
+                          "to say so (or leave --norm-stats out to keep them)")
     if not [d for d in args.domains.split(",") if d.strip()]:
         raise ConfigError(f"--domains: expected comma-separated domain names, got {args.domains!r}")
 
@@ -128,17 +141,30 @@ def run(args: argparse.Namespace) -> int:
     preset = get_preset(args.preset)
     domains = [d.strip() for d in args.domains.split(",") if d.strip()]
     out = Path(args.out)
-    max_points = given_or(args.max_scene_points, preset.max_scene_points)
+    init = None
+    if args.init:
+        from pwkit.train import model_for_finetune
+
+        init = model_for_finetune(args.init, data_domains=domains)
+        max_points = given_or(args.max_scene_points, init.model_contract["max_scene_points"])
+    else:
+        max_points = given_or(args.max_scene_points, preset.max_scene_points)
     from pwkit.data import PipelineConfig
 
     pcfg = PipelineConfig(max_scene_points=max_points, max_robot_points=args.max_robot_points)
-    stats = _norm_stats(args, domains, pcfg, out) if ddp.is_main_process() else None
-    if ddp.is_distributed():
+    wants_stats = init is None or args.recompute_stats
+    stats = _norm_stats(args, domains, pcfg, out) if wants_stats and ddp.is_main_process() else None
+    if ddp.is_distributed() and wants_stats:
         box = [stats]
         torch.distributed.broadcast_object_list(box, src=0)
         stats = box[0]
     torch.manual_seed(args.seed)
-    model = make_model(preset, domains, norm_stats=stats)
+    if init is not None:
+        if stats is not None:
+            init.replace_norm_stats(stats)
+        model = init.model
+    else:
+        model = make_model(preset, domains, norm_stats=stats)
     if args.cache:
         from pwkit.train import cache_patch_tokens
 
@@ -161,7 +187,8 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = TrainConfig(lr=given_or(args.lr, preset.lr), lr_schedule=args.lr_schedule, warmup_steps=args.warmup,
                       weight_decay=args.weight_decay, grad_clip=args.grad_clip,
-                      max_steps=given_or(args.steps, preset.max_steps), amp=args.amp, seed=args.seed,
+                      max_steps=given_or(args.steps, init.default_steps(preset.max_steps) if init else preset.max_steps),
+                      amp=args.amp, seed=args.seed,
                       deterministic=args.deterministic, log_every=args.log_every, save_every=args.save_every,
                       eval_every=args.eval_every, out_dir=str(out), exp_name=out.name,
                       progress=not args.no_progress, tensorboard=args.tensorboard)
@@ -169,7 +196,9 @@ def run(args: argparse.Namespace) -> int:
     trainer = Trainer(model, cfg, device=device, eval_fn=eval_fn, loss_config=LossConfig(sim_domain_keywords=sim_keywords),
                       args={"preset": preset.name, "max_scene_points": max_points, "batch_size": bs,
                             "max_robot_points": args.max_robot_points, "sim_domain_keywords": list(sim_keywords),
-                            "data_dirs": [str(d) for d in args.data], "seed": args.seed})
+                            "data_dirs": [str(d) for d in args.data], "seed": args.seed,
+                            **({"init_checkpoint": str(init.path), "init_original_steps": init.original_steps,
+                                "init_norm_stats": init.norm_stats} if init else {})})
     resume = args.resume
     if resume == "auto":
         resume = str(out / "model-last.pt") if (out / "model-last.pt").exists() else None
@@ -181,7 +210,8 @@ def run(args: argparse.Namespace) -> int:
     if ddp.is_main_process():
         last = rows[-1] if rows else {}
         print(json.dumps({"out": str(out), "batch_count": trainer.batch_count, "step": trainer.step,
-                          "loss": last.get("loss"), "skipped": trainer.skipped_total}))
+                          "loss": last.get("loss"), "skipped": trainer.skipped_total,
+                          **({"init": str(init.path), "norm_stats": init.norm_stats} if init else {})}))
     trainer.close()
     if ddp.is_distributed():
         torch.distributed.destroy_process_group()

@@ -40,6 +40,9 @@ _LAZY = {
     "get_preset": "._presets",
     "make_model": "._presets",
     "WdsBatches": "._data",
+    "FINETUNE_FRACTION": "._finetune",
+    "FinetuneInit": "._finetune",
+    "model_for_finetune": "._finetune",
     "cache_patch_tokens": "._token_cache",
     "ddp": "._ddp:",  # the torchrun helpers (rank, world size, init_from_env, ...)
 }

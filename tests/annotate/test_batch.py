@@ -68,7 +68,7 @@ def _check_complete(out: Path, shards: Path, eps: dict[str, Path]) -> None:
 @pytest.mark.slow
 def test_ray_run_killed_midway_resumes_without_loss_or_duplicates(tmp_path):
     pytest.importorskip("ray")
-    eps = _tree(tmp_path / "droid", [11, 12, 13, 14, 15], failure=(14,))
+    eps = _tree(tmp_path / "droid", [11, 12, 13, 14], failure=(14,))
     out, shards = tmp_path / "out", tmp_path / "shards"
     args = ["annotate", str(tmp_path / "droid"), "--out", str(out), "--ray", "local", "--workers", "2",
             "--shards", str(shards), *FAST_ARGS]  # fmt: skip
@@ -79,15 +79,18 @@ def test_ray_run_killed_midway_resumes_without_loss_or_duplicates(tmp_path):
         deadline = time.monotonic() + 150
         while not _statuses(out) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        done_before = _statuses(out)
         assert proc.poll() is None, f"the batch ended before it could be killed: {proc.stdout.read().decode()[-2000:]}"
-        assert 1 <= len(done_before) < len(eps)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started in its session
         proc.wait(30)
+    time.sleep(1.5)
+    done_before = _statuses(out)
+    assert 1 <= len(done_before) < len(eps)  # killed midway
+    assert all(s["status"] == "done" for s in done_before.values())
     assert not (shards / "wds_manifest.json").exists()  # killed before the shards
     mtimes = {u: (out / "episodes" / f"{u}.json").stat().st_mtime_ns for u in done_before}
-    time.sleep(1.0)  # anything the killed run left behind would write now
+    time.sleep(1.5)
+    assert _statuses(out) == done_before  # nothing the killed run started still runs
     from pwkit.cli import main
 
     assert main(args) == 0
