@@ -65,9 +65,13 @@ def batch_lock(out_dir: str | os.PathLike) -> Iterator[Path]:
         os.close(fd)  # closing the descriptor releases the lock
 
 
-def _episode_task(episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str) -> dict:
+def _episode_task(
+    episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str
+) -> dict:
     """One episode in a worker: the status entry only (results stay on disk)."""
-    return run_batch_episode(episode_dir, out_dir, config, output_format=output_format, progress=False)[0]
+    return run_batch_episode(
+        episode_dir, out_dir, config, output_format=output_format, progress=False
+    )[0]
 
 
 def _init_worker() -> None:
@@ -75,14 +79,21 @@ def _init_worker() -> None:
     os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 
-def _died(episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str, why: str) -> dict:
+def _died(
+    episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str, why: str
+) -> dict:
     """The ``failed`` entry of an episode whose worker died; written as its status file too."""
     from ._pipeline import _episode_uuid, _write_json
 
     d = Path(episode_dir)
     uuid = _episode_uuid(d)
-    rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"worker died: {why}",
-          "resume_key": resume_key(d, config, output_format)}
+    rd = {
+        "uuid": uuid,
+        "path": str(d),
+        "status": "failed",
+        "error": f"worker died: {why}",
+        "resume_key": resume_key(d, config, output_format),
+    }
     _write_json(Path(out_dir) / STATUS_DIR / f"{uuid}.json", rd)
     return rd
 
@@ -117,7 +128,9 @@ def iter_parallel(
         yield from _iter_ray(episode_dirs, out_dir, config, output_format, workers, ray_address)
 
 
-def _iter_processes(dirs, out_dir, config, output_format, workers) -> Iterator[tuple[str, dict, None]]:
+def _iter_processes(
+    dirs, out_dir, config, output_format, workers
+) -> Iterator[tuple[str, dict, None]]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
     from concurrent.futures.process import BrokenProcessPool
@@ -126,7 +139,9 @@ def _iter_processes(dirs, out_dir, config, output_format, workers) -> Iterator[t
     deaths: dict[str, int] = {}
     window = 2 * workers
     while queue:
-        pool = ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+        pool = ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_init_worker
+        )
         pending: dict = {}
         broken = False
         try:
@@ -159,11 +174,15 @@ def _import_ray():
     try:
         import ray
     except ImportError as e:
-        raise OptionalDependencyError("--ray / ray_address needs Ray: pip install 'pwkit[ray]'") from e
+        raise OptionalDependencyError(
+            "--ray / ray_address needs Ray: pip install 'pwkit[ray]'"
+        ) from e
     return ray
 
 
-def _iter_ray(dirs, out_dir, config, output_format, workers, address) -> Iterator[tuple[str, dict, None]]:
+def _iter_ray(
+    dirs, out_dir, config, output_format, workers, address
+) -> Iterator[tuple[str, dict, None]]:
     ray = _import_ray()
     started = False
     if not ray.is_initialized():
@@ -210,7 +229,9 @@ def _done_h5_files(out: Path, include_rejected: bool) -> list[tuple[str, Path]]:
         try:
             st = json.loads(p.read_text())
         except (OSError, json.JSONDecodeError) as e:
-            raise FormatError(f"{p}: unreadable episode status ({e}); re-run 'pwkit annotate' into {out}") from e
+            raise FormatError(
+                f"{p}: unreadable episode status ({e}); re-run 'pwkit annotate' into {out}"
+            ) from e
         if st.get("status") not in ok or not st.get("clips") or not st.get("h5"):
             continue
         h5 = Path(st["h5"])
@@ -218,14 +239,19 @@ def _done_h5_files(out: Path, include_rejected: bool) -> list[tuple[str, Path]]:
             raise ConfigError(f"{p}: episode written as WebDataset ({h5}); shards are made from H5 output "
                               "(annotate with --format h5)")  # fmt: skip
         if not h5.is_file():
-            raise FormatError(f"{p}: says done, but its clips {h5} are missing; re-run 'pwkit annotate' into {out}")
+            raise FormatError(
+                f"{p}: says done, but its clips {h5} are missing; re-run 'pwkit annotate' into {out}"
+            )
         found.append((st.get("uuid", p.stem), h5))
     return found
 
 
 def _is_annotate_shards(path: Path) -> bool:
     try:
-        return json.loads((path / "wds_manifest.json").read_text()).get("pwkit", {}).get("writer") == SHARDS_WRITER
+        return (
+            json.loads((path / "wds_manifest.json").read_text()).get("pwkit", {}).get("writer")
+            == SHARDS_WRITER
+        )
     except (OSError, ValueError, AttributeError):
         return False
 
@@ -276,25 +302,37 @@ def write_annotated_shards(
         raise ConfigError(f"{dst}: exists and was not written by write_annotated_shards / "
                           "'pwkit annotate --shards'; choose another folder")  # fmt: skip
     if dst.resolve() == out.resolve():
-        raise ConfigError(f"{dst}: would overwrite the annotation folder {out}; choose another folder")
+        raise ConfigError(
+            f"{dst}: would overwrite the annotation folder {out}; choose another folder"
+        )
     eps = _done_h5_files(out, include_rejected)
     given = load_manifest(manifest, domain=domain) if manifest is not None else None
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent))
     try:
         h5s = [h for _, h in eps]
-        kw = {"manifest": manifest} if manifest is not None else {"test_keys": list(test_keys or ())}
+        kw = (
+            {"manifest": manifest} if manifest is not None else {"test_keys": list(test_keys or ())}
+        )
         paths = convert_h5_to_wds(h5s, tmp, samples_per_shard=samples_per_shard, **kw)
         from pwkit.data import iter_wds_samples
 
         keys = {split: [s["__key__"] for s in iter_wds_samples(tmp, shards=ps, decode_rgb=False, validate=False)]
                 for split, ps in paths.items()}  # fmt: skip
         every = sorted(k for ks in keys.values() for k in ks)
-        m = {"schema_version": MANIFEST_SCHEMA, "domain": domain, "test_clip_keys": sorted(keys.get("test", [])),
-             "include_clip_keys": every,
-             "pwkit": {"writer": SHARDS_WRITER, "source": str(out.resolve()), "episodes": sorted(u for u, _ in eps),
-                       "clips": {s: len(k) for s, k in keys.items()},
-                       "split_manifest": str(manifest) if given is not None else None}}
+        m = {
+            "schema_version": MANIFEST_SCHEMA,
+            "domain": domain,
+            "test_clip_keys": sorted(keys.get("test", [])),
+            "include_clip_keys": every,
+            "pwkit": {
+                "writer": SHARDS_WRITER,
+                "source": str(out.resolve()),
+                "episodes": sorted(u for u, _ in eps),
+                "clips": {s: len(k) for s, k in keys.items()},
+                "split_manifest": str(manifest) if given is not None else None,
+            },
+        }
         from pwkit._io import atomic_write_json
 
         atomic_write_json(tmp / "wds_manifest.json", m, indent=1)

@@ -5,7 +5,9 @@ lifting, clean-up, write, metrics), timing each, and writes ``<out>/<uuid>.h5`` 
 H5 layout, one group per kept clip, cameras ``camera_<serial>_ext`` with the refined
 ``extrinsic``) plus ``<out>/episodes/<uuid>.json`` (status, timings, metrics).
 ``annotate_batch(dirs, out)`` skips episodes already done, records a failing episode and goes on,
-and writes ``<out>/report.json`` (atomic writes throughout).
+and writes ``<out>/report.json`` (atomic writes throughout); with ``workers=N`` or
+``ray_address`` its episodes run in parallel (`pwkit.annotate._batch`), each through
+:func:`run_batch_episode`.
 """
 
 from __future__ import annotations

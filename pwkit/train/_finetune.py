@@ -126,11 +126,16 @@ def _replace_norm_stats(model, stats: Mapping, *, where: str) -> list[str]:
              "scene_norm_mean", "scene_norm_var")  # fmt: skip
     keep = {n: getattr(model, n).detach().clone() for n in names}
     # set_norm_stats wants every domain: give it the new ones, and the old values elsewhere
-    full = {"statistics": dict(s), "per_timestep_statistics": dict(stats["per_timestep_statistics"])}
+    full = {
+        "statistics": dict(s),
+        "per_timestep_statistics": dict(stats["per_timestep_statistics"]),
+    }
     for d in model.domains:
         if d not in doms:
             full["statistics"][d] = next(iter(s.values()))
-            full["per_timestep_statistics"][d] = next(iter(stats["per_timestep_statistics"].values()))
+            full["per_timestep_statistics"][d] = next(
+                iter(stats["per_timestep_statistics"].values())
+            )
     model.set_norm_stats(full)
     with torch.no_grad():
         for n in names:

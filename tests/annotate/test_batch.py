@@ -18,7 +18,15 @@ from pwkit.annotate import load_episode
 from .conftest import write_synthetic_episode
 
 # the CLI options of a small, quick batch (these episodes have no rendered robot: no refinement)
-FAST_ARGS = ["--no-refine", "--max-clips", "1", "--keep-all-clips", "--work-width", "320", "--quiet"]
+FAST_ARGS = [
+    "--no-refine",
+    "--max-clips",
+    "1",
+    "--keep-all-clips",
+    "--work-width",
+    "320",
+    "--quiet",
+]
 RUN_CLI = "import sys; from pwkit.cli import main; sys.exit(main(sys.argv[1:]))"
 
 
@@ -27,13 +35,19 @@ def _tree(root: Path, seeds, *, failure=()) -> dict[str, Path]:
     eps = {}
     for i, seed in enumerate(seeds):
         outcome = "failure" if seed in failure else "success"
-        d = write_synthetic_episode(root / "TEST" / outcome / f"2026-12-0{1 + i % 2}", seed=seed, T=22, moving=False)
+        d = write_synthetic_episode(
+            root / "TEST" / outcome / f"2026-12-0{1 + i % 2}", seed=seed, T=22, moving=False
+        )
         eps[load_episode(d).uuid] = d
     return eps
 
 
 def _statuses(out: Path) -> dict[str, dict]:
-    return {p.stem: json.loads(p.read_text()) for p in (out / "episodes").glob("*.json") if not p.name.startswith(".")}
+    return {
+        p.stem: json.loads(p.read_text())
+        for p in (out / "episodes").glob("*.json")
+        if not p.name.startswith(".")
+    }
 
 
 def _shard_keys(shards: Path) -> list[str]:
@@ -56,7 +70,9 @@ def _check_complete(out: Path, shards: Path, eps: dict[str, Path]) -> None:
     assert not [p for p in out.rglob("*") if p.name.endswith(".tmp")]
     assert sorted(p.stem for p in out.glob("*.h5")) == sorted(eps)
     for u in eps:
-        assert [c["__key__"] for c in iter_h5_clips(out / f"{u}.h5", decode_rgb=False)] == [f"{u}-0:11"]
+        assert [c["__key__"] for c in iter_h5_clips(out / f"{u}.h5", decode_rgb=False)] == [
+            f"{u}-0:11"
+        ]
     keys = _shard_keys(shards)
     assert sorted(keys) == sorted(f"{u}-0:11" for u in eps)  # nothing lost, nothing twice
     m = json.loads((shards / "wds_manifest.json").read_text())
@@ -79,7 +95,9 @@ def test_ray_run_killed_midway_resumes_without_loss_or_duplicates(tmp_path):
         deadline = time.monotonic() + 150
         while not _statuses(out) and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.1)
-        assert proc.poll() is None, f"the batch ended before it could be killed: {proc.stdout.read().decode()[-2000:]}"
+        assert proc.poll() is None, (
+            f"the batch ended before it could be killed: {proc.stdout.read().decode()[-2000:]}"
+        )
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started in its session
         proc.wait(30)
@@ -125,7 +143,10 @@ def test_two_local_workers_record_failures_and_resume(tmp_path, capsys):
             *FAST_ARGS]  # fmt: skip
     assert main(args) == 1  # one episode failed
     rep = json.loads((out / "report.json").read_text())
-    assert rep["episodes"]["bad-uuid"]["status"] == "failed" and "trajectory.h5" in rep["episodes"]["bad-uuid"]["error"]
+    assert (
+        rep["episodes"]["bad-uuid"]["status"] == "failed"
+        and "trajectory.h5" in rep["episodes"]["bad-uuid"]["error"]
+    )
     assert rep["summary"]["this_batch"] == {"episodes": 4, "done": 3, "rejected": 0, "failed": 1, "skipped": 0,
                                             "clips": 3}  # fmt: skip
     assert _statuses(out)["bad-uuid"]["status"] == "failed"
@@ -133,9 +154,15 @@ def test_two_local_workers_record_failures_and_resume(tmp_path, capsys):
     import shutil
 
     shutil.rmtree(bad)
-    assert main(args) == 0  # the good ones are skipped
+    capsys.readouterr()
+    assert main([a for a in args if a != "--quiet"]) == 0  # the good ones are skipped
+    err = capsys.readouterr().err
+    assert "episodes: 100%" in err and "3/3" in err and "clips" in err  # the progress bars
     rep = json.loads((out / "report.json").read_text())
-    assert rep["summary"]["this_batch"]["skipped"] == 3 and rep["summary"]["this_batch"]["episodes"] == 3
+    assert (
+        rep["summary"]["this_batch"]["skipped"] == 3
+        and rep["summary"]["this_batch"]["episodes"] == 3
+    )
     from pwkit.annotate import write_annotated_shards
 
     m = write_annotated_shards(out, shards)  # rewriting an earlier output: allowed
@@ -178,6 +205,9 @@ def test_one_batch_per_output_folder(tmp_path):
              "try:\n    batch_lock(sys.argv[1]).__enter__()\nexcept Exception as e:\n    print(type(e).__name__, e)",
              str(tmp_path)], capture_output=True, text=True, env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})  # fmt: skip
         assert "ConfigError" in probe.stdout and "another 'pwkit annotate' batch" in probe.stdout
-    with batch_lock(tmp_path), pytest.raises(ConfigError, match="another"):  # released, then held again
+    with (
+        batch_lock(tmp_path),
+        pytest.raises(ConfigError, match="another"),
+    ):  # released, then held again
         with batch_lock(tmp_path):
             pass

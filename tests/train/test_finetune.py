@@ -70,18 +70,42 @@ def _train(shards: Path, out: Path, ckpt: Path, *extra: str) -> int:
     from pwkit.cli import main
 
     torch.set_num_threads(1)
-    return main(["train", "--data", str(shards), "--init", str(ckpt), "--out", str(out), "--batch-size", "2",
-                 "--log-every", "1", "--no-progress", "--max-scene-points", "512", "--sim-domains", "droid", *extra])
+    return main(
+        [
+            "train",
+            "--data",
+            str(shards),
+            "--init",
+            str(ckpt),
+            "--out",
+            str(out),
+            "--batch-size",
+            "2",
+            "--log-every",
+            "1",
+            "--no-progress",
+            "--max-scene-points",
+            "512",
+            "--sim-domains",
+            "droid",
+            *extra,
+        ]
+    )
 
 
 @pytest.mark.slow
-def test_init_keeps_weights_and_stats_with_a_fresh_optimizer(annotated_shards, released_checkpoint, tmp_path):
+def test_init_keeps_weights_and_stats_with_a_fresh_optimizer(
+    annotated_shards, released_checkpoint, tmp_path
+):
     run = tmp_path / "run"
     assert _train(annotated_shards, run, released_checkpoint, "--lr", "1e-12") == 0
     src = torch.load(released_checkpoint, weights_only=False)
     ck = torch.load(run / "model-last.pt", weights_only=False)
     assert ck["batch_count"] == 2  # 5 % of the checkpoint's 40 steps
-    assert ck["args"].init_checkpoint == str(released_checkpoint) and ck["args"].init_original_steps == 40
+    assert (
+        ck["args"].init_checkpoint == str(released_checkpoint)
+        and ck["args"].init_original_steps == 40
+    )
     steps = {float(s["step"]) for s in ck["optimizer"]["state"].values()}
     assert steps == {2.0}  # a fresh AdamW, not the checkpoint's (at 40)
     for k in NORM:
@@ -94,19 +118,28 @@ def test_init_keeps_weights_and_stats_with_a_fresh_optimizer(annotated_shards, r
     from pwkit.train import make_model
 
     fresh = make_model("tiny", ["droid"]).state_dict()
-    k = next(k for k, v in src["model"].items() if v.is_floating_point() and v.ndim == 2 and k in fresh)
+    k = next(
+        k for k, v in src["model"].items() if v.is_floating_point() and v.ndim == 2 and k in fresh
+    )
     assert not torch.allclose(fresh[k], ck["model"][k])  # not a fresh initialisation
     from pwkit.model import checkpoint
 
     reloaded = checkpoint.load(run / "model-last.pt")  # the finetuned file is released-format too
-    want = {**checkpoint.load(released_checkpoint).model_contract, "max_scene_points": 512}  # as --max-scene-points
+    want = {
+        **checkpoint.load(released_checkpoint).model_contract,
+        "max_scene_points": 512,
+    }  # as --max-scene-points
     assert reloaded.domains == ["droid"] and reloaded.model_contract == want
 
 
 @pytest.mark.slow
-def test_recompute_stats_replaces_them_from_the_annotated_shards(annotated_shards, released_checkpoint, tmp_path):
+def test_recompute_stats_replaces_them_from_the_annotated_shards(
+    annotated_shards, released_checkpoint, tmp_path
+):
     run = tmp_path / "run"
-    assert _train(annotated_shards, run, released_checkpoint, "--steps", "1", "--recompute-stats") == 0
+    assert (
+        _train(annotated_shards, run, released_checkpoint, "--steps", "1", "--recompute-stats") == 0
+    )
     src = torch.load(released_checkpoint, weights_only=False)
     ck = torch.load(run / "model-last.pt", weights_only=False)
     assert ck["batch_count"] == 1 and ck["args"].init_norm_stats == "replaced"
@@ -117,7 +150,9 @@ def test_recompute_stats_replaces_them_from_the_annotated_shards(annotated_shard
     expect.set_norm_stats(stats)
     for k in NORM:
         assert torch.equal(ck["model"][k], getattr(expect, k)), k
-    assert not torch.equal(ck["model"]["norm_stats_per_step_var"], src["model"]["norm_stats_per_step_var"])
+    assert not torch.equal(
+        ck["model"]["norm_stats_per_step_var"], src["model"]["norm_stats_per_step_var"]
+    )
 
 
 def test_init_errors_name_the_flag(released_checkpoint, tmp_path, capsys):
