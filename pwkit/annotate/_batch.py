@@ -308,6 +308,8 @@ def write_annotated_shards(
     eps = _done_h5_files(out, include_rejected)
     given = load_manifest(manifest, domain=domain) if manifest is not None else None
     dst.parent.mkdir(parents=True, exist_ok=True)
+    for stale in dst.parent.glob(f".{dst.name}.*.tmp"):  # what a killed earlier call left
+        shutil.rmtree(stale, ignore_errors=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{dst.name}.", suffix=".tmp", dir=dst.parent))
     try:
         h5s = [h for _, h in eps]
