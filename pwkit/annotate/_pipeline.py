@@ -87,11 +87,17 @@ class AnnotateConfig:
 
     def __post_init__(self) -> None:
         if self.depth not in ("sgbm", "foundation_stereo"):
-            raise ConfigError(f"AnnotateConfig.depth: unknown {self.depth!r}; choose from ['foundation_stereo', 'sgbm']")
+            raise ConfigError(
+                f"AnnotateConfig.depth: unknown {self.depth!r}; choose from ['foundation_stereo', 'sgbm']"
+            )
         if self.extrinsics_init not in ("metadata", "vggt"):
-            raise ConfigError(f"AnnotateConfig.extrinsics_init: unknown {self.extrinsics_init!r}; choose from ['metadata', 'vggt']")
+            raise ConfigError(
+                f"AnnotateConfig.extrinsics_init: unknown {self.extrinsics_init!r}; choose from ['metadata', 'vggt']"
+            )
         if self.tracker not in ("dis", "lk", "cotracker3"):
-            raise ConfigError(f"AnnotateConfig.tracker: unknown {self.tracker!r}; choose from ['cotracker3', 'dis', 'lk']")
+            raise ConfigError(
+                f"AnnotateConfig.tracker: unknown {self.tracker!r}; choose from ['cotracker3', 'dis', 'lk']"
+            )
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self), default=str))
@@ -123,8 +129,12 @@ def resume_key(episode_dir: str | os.PathLike, config: AnnotateConfig, output_fo
     the same key (and its output still exists)."""
     from pwkit import __version__
 
-    return {"source": str(Path(episode_dir).resolve()), "config": config.to_dict(),
-            "output_format": output_format, "pwkit": __version__}
+    return {
+        "source": str(Path(episode_dir).resolve()),
+        "config": config.to_dict(),
+        "output_format": output_format,
+        "pwkit": __version__,
+    }
 
 
 def _remove_output(path: Path) -> None:
@@ -209,15 +219,24 @@ def _initial_extrinsics(ep: AnnotationEpisode, cfg: AnnotateConfig) -> dict[str,
         from ._extrinsics import VGGTConfig, VGGTInitializer
 
         if ep.wrist is None:
-            raise FormatError(f"{ep.path}: the VGGT initialiser needs the wrist camera (video + calibration)")
+            raise FormatError(
+                f"{ep.path}: the VGGT initialiser needs the wrist camera (video + calibration)"
+            )
         vggt = VGGTInitializer(VGGTConfig(**cfg.vggt_options))
         fr = refinement_frames(ep.n_frames, 4)
         T_wrist = _wrist_poses(ep, fr)
         init = vggt({s: c.left[fr] for s, c in ep.cameras.items()}, ep.wrist.left[fr], T_wrist)
     if cfg.perturb_translation_m > 0 or cfg.perturb_rotation_deg > 0:
         rng = np.random.default_rng(cfg.perturb_seed)
-        init = {s: perturb_extrinsic(E, translation_m=cfg.perturb_translation_m,
-                                     rotation_deg=cfg.perturb_rotation_deg, rng=rng) for s, E in init.items()}
+        init = {
+            s: perturb_extrinsic(
+                E,
+                translation_m=cfg.perturb_translation_m,
+                rotation_deg=cfg.perturb_rotation_deg,
+                rng=rng,
+            )
+            for s, E in init.items()
+        }
     return init
 
 
@@ -230,7 +249,9 @@ def _wrist_poses(ep: AnnotationEpisode, fr) -> np.ndarray:
     with h5py.File(ep.path / "trajectory.h5", "r") as f:
         key = f"observation/camera_extrinsics/{ep.wrist.serial}_left"
         if key not in f:
-            raise FormatError(f"{ep.path / 'trajectory.h5'}: key {key!r} missing (wrist camera poses)")
+            raise FormatError(
+                f"{ep.path / 'trajectory.h5'}: key {key!r} missing (wrist camera poses)"
+            )
         six = np.asarray(f[key])[ep.recording_index[fr]]
     return camera_T_world_cam(six)
 
@@ -273,7 +294,9 @@ def annotate_episode(
     cv2.setNumThreads(max(1, cfg.threads))
     try:
         with tm("load"):
-            ep = load_episode(episode_dir, work_width=cfg.work_width, include_wrist=cfg.extrinsics_init == "vggt")
+            ep = load_episode(
+                episode_dir, work_width=cfg.work_width, include_wrist=cfg.extrinsics_init == "vggt"
+            )
         with tm("clips"):
             specs = slice_clips(_ee_poses(ep), ep.finger_joint, config=cfg.clips)
             kept = [c for c in specs if c.kept]
@@ -293,9 +316,14 @@ def annotate_episode(
         accepted = True
         if cfg.refine_enabled:
             with tm("extrinsics_refine"):
-                res = refine_extrinsics(init, {s: depth.stack(s, fr) for s in serials},
-                                        {s: ep.cameras[s].K for s in serials}, ep.q[fr], config=cfg.refine,
-                                        images={s: ep.cameras[s].left[fr] for s in serials})
+                res = refine_extrinsics(
+                    init,
+                    {s: depth.stack(s, fr) for s in serials},
+                    {s: ep.cameras[s].K for s in serials},
+                    ep.q[fr],
+                    config=cfg.refine,
+                    images={s: ep.cameras[s].left[fr] for s in serials},
+                )
             extr = res.extrinsics
             refine_summary = res.summary()
             accepted = res.accepted
@@ -329,7 +357,9 @@ def annotate_episode(
                 from pwkit.data import write_wds_shards
 
                 wds_target.parent.mkdir(parents=True, exist_ok=True)
-                tmp_dir = Path(tempfile.mkdtemp(prefix=f".{ep.uuid}.", suffix=".tmp", dir=wds_target.parent))
+                tmp_dir = Path(
+                    tempfile.mkdtemp(prefix=f".{ep.uuid}.", suffix=".tmp", dir=wds_target.parent)
+                )
                 try:
                     paths = write_wds_shards(samples, tmp_dir, split="train", warn_small=False)
                     _remove_output(wds_target)
@@ -340,13 +370,26 @@ def annotate_episode(
             if h5_path is None:  # no clips this time (rejected, or none kept)
                 _remove_output(h5_target if output_format == "h5" else wds_target)
         with tm("metrics"):
-            metrics = _episode_metrics(ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr)
-        metrics["clips"] = {"total": len(specs), "kept": len(kept),
-                            "reasons": {c.key: c.reason for c in specs}}
+            metrics = _episode_metrics(
+                ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr
+            )
+        metrics["clips"] = {
+            "total": len(specs),
+            "kept": len(kept),
+            "reasons": {c.key: c.reason for c in specs},
+        }
         result = EpisodeResult(
-            uuid=ep.uuid, path=str(ep.path), status=status, h5=h5_path, clips=[c.key for c in kept] if samples else [],
-            timings=tm.as_dict(), metrics=metrics,
-            extrinsics={s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()} for s in serials},
+            uuid=ep.uuid,
+            path=str(ep.path),
+            status=status,
+            h5=h5_path,
+            clips=[c.key for c in kept] if samples else [],
+            timings=tm.as_dict(),
+            metrics=metrics,
+            extrinsics={
+                s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()}
+                for s in serials
+            },
             resume_key=resume_key(episode_dir, cfg, output_format),
             samples=samples if keep_samples else None,
         )
@@ -374,8 +417,12 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         with tm("depth"):
             D = depth.stack(serial, fidx)
         with tm("masks"):
-            ws = workspace_mask(cam.K, E, (W, H), bounds_min=lc.workspace_min, bounds_max=lc.workspace_max)
-            rm = robot_pixels(q[0], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=lc.robot_mask_dilate_px)
+            ws = workspace_mask(
+                cam.K, E, (W, H), bounds_min=lc.workspace_min, bounds_max=lc.workspace_max
+            )
+            rm = robot_pixels(
+                q[0], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=lc.robot_mask_dilate_px
+            )
             seeds = grid_queries((W, H), lc.grid_step, ws & ~rm)
         with tm("tracking"):
             tracks, vis = tracker(cam.left[fidx], seeds)
@@ -398,14 +445,25 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         per_cam[serial] = dict(pts=pts, vis=vis, dv=dvalid, colors=colors, seeds=seeds, E=E)
     with tm("cleanup"):
         for d in per_cam.values():
-            d["keep"] = relaxed_workspace_keep(d["pts"], bounds_min=lc.workspace_min, bounds_max=lc.workspace_max,
-                                               margin=lc.relaxed_margin)
+            d["keep"] = relaxed_workspace_keep(
+                d["pts"],
+                bounds_min=lc.workspace_min,
+                bounds_max=lc.workspace_max,
+                margin=lc.relaxed_margin,
+            )
         if lc.outlier_scope == "global":
             order = list(per_cam)
             cat = np.concatenate([per_cam[k]["pts"][:, per_cam[k]["keep"]] for k in order], 1)
-            valid = np.concatenate([(per_cam[k]["vis"] & per_cam[k]["dv"])[:, per_cam[k]["keep"]] for k in order], 1)
-            out = dbscan_outliers(cat, valid, eps=lc.dbscan_eps, min_points=lc.dbscan_min_points,
-                                  frames_ratio=lc.outlier_frames_ratio)
+            valid = np.concatenate(
+                [(per_cam[k]["vis"] & per_cam[k]["dv"])[:, per_cam[k]["keep"]] for k in order], 1
+            )
+            out = dbscan_outliers(
+                cat,
+                valid,
+                eps=lc.dbscan_eps,
+                min_points=lc.dbscan_min_points,
+                frames_ratio=lc.outlier_frames_ratio,
+            )
             o = 0
             for k in order:
                 idx = np.nonzero(per_cam[k]["keep"])[0]
@@ -414,27 +472,43 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         elif lc.outlier_scope == "per_camera":
             for d in per_cam.values():
                 idx = np.nonzero(d["keep"])[0]
-                out = dbscan_outliers(d["pts"][:, idx], (d["vis"] & d["dv"])[:, idx], eps=lc.dbscan_eps,
-                                      min_points=lc.dbscan_min_points, frames_ratio=lc.outlier_frames_ratio)
+                out = dbscan_outliers(
+                    d["pts"][:, idx],
+                    (d["vis"] & d["dv"])[:, idx],
+                    eps=lc.dbscan_eps,
+                    min_points=lc.dbscan_min_points,
+                    frames_ratio=lc.outlier_frames_ratio,
+                )
                 d["keep"][idx[out]] = False
-    with tm("normals"):  # only the kept tracks are written (and the dropped outliers are no neighbours)
+    with tm(
+        "normals"
+    ):  # only the kept tracks are written (and the dropped outliers are no neighbours)
         for d in per_cam.values():
-            d["normals"] = estimate_normals(d["pts"], d["E"], radius=lc.normal_radius, max_nn=lc.normal_max_nn,
-                                            valid=d["dv"] & d["keep"][None])
+            d["normals"] = estimate_normals(
+                d["pts"],
+                d["E"],
+                radius=lc.normal_radius,
+                max_nn=lc.normal_max_nn,
+                valid=d["dv"] & d["keep"][None],
+            )
     for serial, d in per_cam.items():
         cam = ep.cameras[serial]
         k = d["keep"]
         p = f"camera_{serial}_ext_"
         T = len(fidx)
         s[p + K.SCENE_FLOWS] = d["pts"][:, k].astype(np.float16)
-        s[p + K.SCENE_COLORS] = np.ascontiguousarray(np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))).astype(np.uint8)
+        s[p + K.SCENE_COLORS] = np.ascontiguousarray(
+            np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))
+        ).astype(np.uint8)
         s[p + K.SCENE_NORMALS] = quantize_normals(d["normals"][:, k])
         s[p + K.SCENE_VISIBILITY] = d["vis"][:, k].astype(bool)
         s[p + K.SCENE_DEPTH_VALID_MASK] = d["dv"][:, k].astype(bool)
         rgb0 = cam.left[fidx[0]]
         s[p + K.INITIAL_RGB] = cv2.resize(rgb0, OUT_SIZE, interpolation=cv2.INTER_AREA)
         d0 = depth.get(serial, int(fidx[0]))
-        s[p + K.INITIAL_DEPTH] = depth_to_mm(cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST))
+        s[p + K.INITIAL_DEPTH] = depth_to_mm(
+            cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST)
+        )
         s[p + K.INTRINSIC] = scale_intrinsics(cam.K, cam.size, OUT_SIZE).astype(np.float32)
         s[p + K.EXTRINSIC] = d["E"].astype(np.float32)
         meta["cameras"][serial] = {"seeds": int(len(k)), "kept": int(k.sum()), "_d": d}
@@ -445,7 +519,9 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
     return s, meta
 
 
-def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summary, use_truth: bool, fr) -> dict:
+def _episode_metrics(
+    ep, init, extr, depth: _DepthCache, clip_meta, refine_summary, use_truth: bool, fr
+) -> dict:
     from ._lift import WORKSPACE_BOUNDS_MAX, WORKSPACE_BOUNDS_MIN
     from ._metrics import depth_abs_rel, track_errors_vs_truth, two_view_f1
 
@@ -458,11 +534,22 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
         a, b = serials[:2]
         f1s = []
         for i in fr[:: max(1, len(fr) // 3)]:
-            f1s.append(two_view_f1(depth.get(a, i), ep.cameras[a].K, extr[a], depth.get(b, i), ep.cameras[b].K, extr[b],
-                                   bounds=(WORKSPACE_BOUNDS_MIN, WORKSPACE_BOUNDS_MAX)))
+            f1s.append(
+                two_view_f1(
+                    depth.get(a, i),
+                    ep.cameras[a].K,
+                    extr[a],
+                    depth.get(b, i),
+                    ep.cameras[b].K,
+                    extr[b],
+                    bounds=(WORKSPACE_BOUNDS_MIN, WORKSPACE_BOUNDS_MAX),
+                )
+            )
         m["two_view_f1@5mm"] = _nanmean([f.get("f1@5mm") for f in f1s])
         m["two_view_f1@20mm"] = _nanmean([f.get("f1@20mm") for f in f1s])
-    m["kept_points"] = {k: {s: v["kept"] for s, v in cm["cameras"].items()} for k, cm in clip_meta.items()}
+    m["kept_points"] = {
+        k: {s: v["kept"] for s, v in cm["cameras"].items()} for k, cm in clip_meta.items()
+    }
     gt_json = ep.path / "ground_truth.json"
     if not (use_truth and gt_json.exists()):
         return m
@@ -477,25 +564,45 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
         E_true = np.asarray(g["extrinsic"], dtype=np.float64)
         ti, ri = pose_error(init[s], E_true)
         tf, rf = pose_error(extr[s], E_true)
-        truth["extrinsics"][s] = {"initial_translation_m": ti, "initial_rotation_deg": ri,
-                                  "translation_m": tf, "rotation_deg": rf}
+        truth["extrinsics"][s] = {
+            "initial_translation_m": ti,
+            "initial_rotation_deg": ri,
+            "translation_m": tf,
+            "rotation_deg": rf,
+        }
         dk, kk = f"{s}_depth_mm", f"{s}_depth_intrinsic"
         if dk in arrays and kk in arrays:
-            rel = [depth_abs_rel(depth.get(s, i), ep.cameras[s].K, arrays[dk][ep.recording_index[i]] / 1000.0, arrays[kk])
-                   for i in fr]
-            truth["depth"][s] = {"abs_rel": _nanmean([r["abs_rel"] for r in rel]),
-                                 "median_abs_m": _nanmean([r["median_abs_m"] for r in rel]),
-                                 "coverage": _nanmean([r["coverage"] for r in rel])}
+            rel = [
+                depth_abs_rel(
+                    depth.get(s, i),
+                    ep.cameras[s].K,
+                    arrays[dk][ep.recording_index[i]] / 1000.0,
+                    arrays[kk],
+                )
+                for i in fr
+            ]
+            truth["depth"][s] = {
+                "abs_rel": _nanmean([r["abs_rel"] for r in rel]),
+                "median_abs_m": _nanmean([r["median_abs_m"] for r in rel]),
+                "coverage": _nanmean([r["coverage"] for r in rel]),
+            }
         pk, vk = f"{s}_track_points", f"{s}_track_visibility"
         if pk in arrays and vk in arrays:
             per_clip = {}
             for key, cm in clip_meta.items():
                 d = cm["cameras"][s]["_d"]
                 rec = ep.recording_index[np.asarray(cm["frames"])]
-                per_clip[key] = track_errors_vs_truth(d["seeds"], d["pts"], d["vis"], d["dv"], d["keep"],
-                                                      arrays[pk][rec].astype(np.float64), arrays[vk][rec],
-                                                      ep.cameras[s].K, arrays[f"{s}_extrinsic"][rec[0]]
-                                                      if f"{s}_extrinsic" in arrays else E_true)
+                per_clip[key] = track_errors_vs_truth(
+                    d["seeds"],
+                    d["pts"],
+                    d["vis"],
+                    d["dv"],
+                    d["keep"],
+                    arrays[pk][rec].astype(np.float64),
+                    arrays[vk][rec],
+                    ep.cameras[s].K,
+                    arrays[f"{s}_extrinsic"][rec[0]] if f"{s}_extrinsic" in arrays else E_true,
+                )
             truth["tracks"][s] = per_clip
     ex = list(truth["extrinsics"].values())
     if ex:
@@ -523,12 +630,14 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
 def _episode_uuid(episode_dir: Path) -> str:
     metas = sorted(episode_dir.glob("metadata_*.json"))
     if len(metas) != 1:
-        raise FormatError(f"{episode_dir}: expected exactly one metadata_<uuid>.json, found {[m.name for m in metas]}")
+        raise FormatError(
+            f"{episode_dir}: expected exactly one metadata_<uuid>.json, found {[m.name for m in metas]}"
+        )
     try:
         meta = json.loads(metas[0].read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise FormatError(f"{metas[0]}: not readable JSON ({e})") from e
-    return str(meta.get("uuid") or metas[0].stem[len("metadata_"):])
+    return str(meta.get("uuid") or metas[0].stem[len("metadata_") :])
 
 
 def _earlier_episodes(path: Path) -> dict:
@@ -538,10 +647,18 @@ def _earlier_episodes(path: Path) -> dict:
     try:
         eps = json.loads(path.read_text()).get("episodes", {})
     except (OSError, ValueError, AttributeError) as e:
-        raise FormatError(f"{path}: unreadable report of an earlier batch ({e}); move it away to start a new one") from e
+        raise FormatError(
+            f"{path}: unreadable report of an earlier batch ({e}); move it away to start a new one"
+        ) from e
     if not isinstance(eps, dict):
-        raise FormatError(f"{path}: 'episodes' is not a mapping; move the file away to start a new report")
-    return {k: {f: v for f, v in e.items() if f != "skipped"} for k, e in eps.items() if isinstance(e, dict)}
+        raise FormatError(
+            f"{path}: 'episodes' is not a mapping; move the file away to start a new report"
+        )
+    return {
+        k: {f: v for f, v in e.items() if f != "skipped"}
+        for k, e in eps.items()
+        if isinstance(e, dict)
+    }
 
 
 def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
@@ -555,8 +672,9 @@ def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
         return None
 
 
-def _skip_entry(d: Path, out: Path, cfg: AnnotateConfig, *, resume: bool, retry_failed: bool,
-                output_format: str) -> dict | None:
+def _skip_entry(
+    d: Path, out: Path, cfg: AnnotateConfig, *, resume: bool, retry_failed: bool, output_format: str
+) -> dict | None:
     """The recorded entry of an episode a batch need not run again (None: run it)."""
     prev = episode_status(out, _episode_uuid(d)) if resume else None
     same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
@@ -579,8 +697,14 @@ def _remove_stale_temporaries(out: Path, uuid: str) -> None:
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
-def run_batch_episode(episode_dir: str | os.PathLike, out_dir: str | os.PathLike, config: AnnotateConfig, *,
-                      output_format: str = "h5", progress: bool = False) -> tuple[dict, EpisodeResult | None]:
+def run_batch_episode(
+    episode_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    config: AnnotateConfig,
+    *,
+    output_format: str = "h5",
+    progress: bool = False,
+) -> tuple[dict, EpisodeResult | None]:
     """Annotate one episode of a batch, recording a failure instead of raising.
 
     The unit of work that :func:`annotate_batch` runs, in this process or in a worker (a local
@@ -596,8 +720,14 @@ def run_batch_episode(episode_dir: str | os.PathLike, out_dir: str | os.PathLike
         r = annotate_episode(d, out, config=config, progress=progress, output_format=output_format)
         return r.to_dict(), r
     except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
-        rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
-              "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, config, output_format)}
+        rd = {
+            "uuid": uuid,
+            "path": str(d),
+            "status": "failed",
+            "error": f"{type(e).__name__}: {e}",
+            "traceback": traceback.format_exc(limit=5),
+            "resume_key": resume_key(d, config, output_format),
+        }
         # an earlier run's clips came from other options or code: never leave them beside "failed"
         _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
         _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
@@ -665,7 +795,11 @@ def annotate_batch(
     with batch_lock(out):
         for p in out.glob(".report.json.*.tmp"):
             p.unlink(missing_ok=True)
-        report: dict = {"config": cfg.to_dict(), "episodes": _earlier_episodes(out / "report.json"), "summary": {}}
+        report: dict = {
+            "config": cfg.to_dict(),
+            "episodes": _earlier_episodes(out / "report.json"),
+            "summary": {},
+        }
         t0 = time.perf_counter()
         this_batch: list[str] = []
         todo: list[tuple[str, Path]] = []
@@ -677,7 +811,14 @@ def annotate_batch(
                     raise FormatError(f"{d}: episode uuid {uuid!r} is also that of {first_dir[uuid]}; "
                                       "annotate each episode once (remove the copy)")  # fmt: skip
                 first_dir[uuid] = d
-                entry = _skip_entry(d, out, cfg, resume=resume, retry_failed=retry_failed, output_format=output_format)
+                entry = _skip_entry(
+                    d,
+                    out,
+                    cfg,
+                    resume=resume,
+                    retry_failed=retry_failed,
+                    output_format=output_format,
+                )
             except PwkitError as e:
                 report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
                 this_batch.append(str(d))
@@ -696,11 +837,19 @@ def annotate_batch(
         bars = _BatchBars(len(dirs), len(dirs) - len(todo), progress)
         last_write = time.perf_counter()
         if parallel:
-            results = iter_parallel([str(d) for _, d in todo], str(out), cfg, output_format=output_format,
-                                    workers=workers, ray_address=ray_address)
+            results = iter_parallel(
+                [str(d) for _, d in todo],
+                str(out),
+                cfg,
+                output_format=output_format,
+                workers=workers,
+                ray_address=ray_address,
+            )
         else:
-            results = ((u, *run_batch_episode(d, out, cfg, output_format=output_format, progress=progress))
-                       for u, d in todo)
+            results = (
+                (u, *run_batch_episode(d, out, cfg, output_format=output_format, progress=progress))
+                for u, d in todo
+            )
         try:
             for uuid, rd, r in results:
                 report["episodes"][uuid] = rd
@@ -745,5 +894,13 @@ class _BatchBars:
             self.clips.close()
 
 
-__all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status",
-           "resume_key", "run_batch_episode"]
+__all__ = [
+    "AnnotateConfig",
+    "EpisodeResult",
+    "Timings",
+    "annotate_batch",
+    "annotate_episode",
+    "episode_status",
+    "resume_key",
+    "run_batch_episode",
+]
