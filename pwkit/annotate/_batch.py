@@ -10,6 +10,10 @@ Crash safety: a worker writes an episode's output and then its status file, each
 moment (the driver, a worker or the whole machine) therefore loses only the episodes then
 running: they have no status file (or the one of an earlier run with other options) and are
 annotated again; the temporaries a killed writer left are removed before an episode reruns.
+A worker holds the episode's lock file (``episodes/.<uuid>.lock``, an ``flock``) while it works,
+so a re-run started while a worker of the killed batch still finishes (Ray reaps a dead driver's
+workers after a few seconds) waits for that episode and then skips it instead of interleaving
+writes (``flock`` must work on the output's file system: local disks do, some NFS set-ups not).
 
 - Local processes: a ``spawn`` process pool, each worker pinned to one thread. A worker that dies
   (killed, out of memory) breaks the pool: the episodes then in flight are retried once in a
@@ -66,11 +70,11 @@ def batch_lock(out_dir: str | os.PathLike) -> Iterator[Path]:
 
 
 def _episode_task(
-    episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str
+    episode_dir: str, out_dir: str, config: AnnotateConfig, output_format: str, resume: bool = True
 ) -> dict:
     """One episode in a worker: the status entry only (results stay on disk)."""
     return run_batch_episode(
-        episode_dir, out_dir, config, output_format=output_format, progress=False
+        episode_dir, out_dir, config, output_format=output_format, progress=False, resume=resume
     )[0]
 
 
@@ -106,6 +110,7 @@ def iter_parallel(
     output_format: str = "h5",
     workers: int = 2,
     ray_address: str | None = None,
+    resume: bool = True,
 ) -> Iterator[tuple[str, dict, None]]:
     """Annotate episodes in parallel; yield ``(uuid, status entry, None)`` as each finishes.
 
@@ -116,6 +121,7 @@ def iter_parallel(
         output_format: ``"h5"`` or ``"wds"``.
         workers: local processes, or the CPUs of a ``"local"`` Ray instance.
         ray_address: None for local processes; else a Ray address (see module docstring).
+        resume: skip an episode whose status says done by the time its worker takes it.
 
     Raises:
         OptionalDependencyError: ``ray_address`` given and Ray is not installed.
@@ -123,13 +129,15 @@ def iter_parallel(
     if not episode_dirs:
         return
     if ray_address is None:
-        yield from _iter_processes(episode_dirs, out_dir, config, output_format, workers)
+        yield from _iter_processes(episode_dirs, out_dir, config, output_format, workers, resume)
     else:
-        yield from _iter_ray(episode_dirs, out_dir, config, output_format, workers, ray_address)
+        yield from _iter_ray(
+            episode_dirs, out_dir, config, output_format, workers, ray_address, resume
+        )
 
 
 def _iter_processes(
-    dirs, out_dir, config, output_format, workers
+    dirs, out_dir, config, output_format, workers, resume
 ) -> Iterator[tuple[str, dict, None]]:
     import multiprocessing as mp
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -148,7 +156,9 @@ def _iter_processes(
             while queue or pending:
                 while queue and len(pending) < window and not broken:
                     d = queue.pop()
-                    pending[pool.submit(_episode_task, d, out_dir, config, output_format)] = d
+                    pending[
+                        pool.submit(_episode_task, d, out_dir, config, output_format, resume)
+                    ] = d
                 if not pending:
                     break
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
@@ -181,7 +191,7 @@ def _import_ray():
 
 
 def _iter_ray(
-    dirs, out_dir, config, output_format, workers, address
+    dirs, out_dir, config, output_format, workers, address, resume
 ) -> Iterator[tuple[str, dict, None]]:
     ray = _import_ray()
     started = False
@@ -205,7 +215,7 @@ def _iter_ray(
         while queue or pending:
             while queue and len(pending) < window:
                 d = queue.pop()
-                pending[task.remote(d, out_dir, cfg_ref, output_format)] = d
+                pending[task.remote(d, out_dir, cfg_ref, output_format, resume)] = d
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
                 d = pending.pop(ref)

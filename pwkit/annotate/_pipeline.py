@@ -697,6 +697,25 @@ def _remove_stale_temporaries(out: Path, uuid: str) -> None:
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
+@contextmanager
+def _episode_lock(out: Path, uuid: str):
+    """Hold ``<out>/episodes/.<uuid>.lock`` (an ``flock``) while this process works on the episode.
+
+    Waits while another process holds it: a worker of a killed earlier batch can outlive its
+    driver for a few seconds (Ray reaps a dead driver's workers with a delay), and two writers
+    of one episode must never interleave. The lock goes with its holder, killed or not."""
+    import fcntl
+
+    path = out / STATUS_DIR / f".{uuid}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
 def run_batch_episode(
     episode_dir: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -704,34 +723,46 @@ def run_batch_episode(
     *,
     output_format: str = "h5",
     progress: bool = False,
+    resume: bool = True,
 ) -> tuple[dict, EpisodeResult | None]:
     """Annotate one episode of a batch, recording a failure instead of raising.
 
     The unit of work that :func:`annotate_batch` runs, in this process or in a worker (a local
-    process or a Ray task). It removes the temporaries a killed earlier run left for this
-    episode, runs :func:`annotate_episode` (which writes the output and then the status file,
-    each atomically) and, when that raises, writes a ``failed`` status file with the error and
-    removes the episode's earlier output. Returns ``(status entry, result or None)``.
+    process or a Ray task). Under the episode's lock file it checks the status file again (with
+    ``resume``, an episode that a still-running worker of a killed earlier batch finished
+    meanwhile is skipped, not redone), removes the temporaries a killed earlier run left for
+    this episode, runs :func:`annotate_episode` (which writes the output and then the status
+    file, each atomically) and, when that raises, writes a ``failed`` status file with the error
+    and removes the episode's earlier output. Returns ``(status entry, result or None)``.
     """
     d, out = Path(episode_dir), Path(out_dir)
     uuid = _episode_uuid(d)
-    _remove_stale_temporaries(out, uuid)
-    try:
-        r = annotate_episode(d, out, config=config, progress=progress, output_format=output_format)
-        return r.to_dict(), r
-    except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
-        rd = {
-            "uuid": uuid,
-            "path": str(d),
-            "status": "failed",
-            "error": f"{type(e).__name__}: {e}",
-            "traceback": traceback.format_exc(limit=5),
-            "resume_key": resume_key(d, config, output_format),
-        }
-        # an earlier run's clips came from other options or code: never leave them beside "failed"
-        _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
-        _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
-        return rd, None
+    with _episode_lock(out, uuid):
+        if resume:
+            prev = _skip_entry(
+                d, out, config, resume=True, retry_failed=True, output_format=output_format
+            )
+            if prev is not None:
+                return prev, None
+        _remove_stale_temporaries(out, uuid)
+        try:
+            r = annotate_episode(
+                d, out, config=config, progress=progress, output_format=output_format
+            )
+            return r.to_dict(), r
+        except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
+            rd = {
+                "uuid": uuid,
+                "path": str(d),
+                "status": "failed",
+                "error": f"{type(e).__name__}: {e}",
+                "traceback": traceback.format_exc(limit=5),
+                "resume_key": resume_key(d, config, output_format),
+            }
+            # an earlier run's clips came from other options or code: never leave them beside "failed"
+            _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
+            _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
+            return rd, None
 
 
 def _counts(eps) -> dict:
@@ -844,10 +875,16 @@ def annotate_batch(
                 output_format=output_format,
                 workers=workers,
                 ray_address=ray_address,
+                resume=resume,
             )
         else:
             results = (
-                (u, *run_batch_episode(d, out, cfg, output_format=output_format, progress=progress))
+                (
+                    u,
+                    *run_batch_episode(
+                        d, out, cfg, output_format=output_format, progress=progress, resume=resume
+                    ),
+                )
                 for u, d in todo
             )
         try:

@@ -101,14 +101,12 @@ def test_ray_run_killed_midway_resumes_without_loss_or_duplicates(tmp_path):
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the driver and everything it started in its session
         proc.wait(30)
-    time.sleep(1.5)
+    # finished when the driver died (a Ray worker of the killed run may still finish one)
     done_before = _statuses(out)
     assert 1 <= len(done_before) < len(eps)  # killed midway
     assert all(s["status"] == "done" for s in done_before.values())
     assert not (shards / "wds_manifest.json").exists()  # killed before the shards
     mtimes = {u: (out / "episodes" / f"{u}.json").stat().st_mtime_ns for u in done_before}
-    time.sleep(1.5)
-    assert _statuses(out) == done_before  # nothing the killed run started still runs
     from pwkit.cli import main
 
     assert main(args) == 0
@@ -116,9 +114,10 @@ def test_ray_run_killed_midway_resumes_without_loss_or_duplicates(tmp_path):
     # what was done before the kill was skipped, not redone; the rest was annotated now
     assert {u: (out / "episodes" / f"{u}.json").stat().st_mtime_ns for u in done_before} == mtimes
     rep = json.loads((out / "report.json").read_text())
-    assert rep["summary"]["this_batch"]["skipped"] == len(done_before)
+    # skipped: those, and any that a lingering worker finished
+    assert rep["summary"]["this_batch"]["skipped"] >= len(done_before)
     assert all(e.get("skipped") for u, e in rep["episodes"].items() if u in done_before)
-    assert not any(e.get("skipped") for u, e in rep["episodes"].items() if u not in done_before)
+    assert rep["summary"]["this_batch"]["episodes"] == len(eps)
 
 
 @pytest.mark.slow
@@ -211,3 +210,29 @@ def test_one_batch_per_output_folder(tmp_path):
     ):  # released, then held again
         with batch_lock(tmp_path):
             pass
+
+
+def test_a_worker_waits_for_the_episode_lock_then_skips_what_was_finished(tmp_path):
+    """A re-run's worker never interleaves with a lingering worker of a killed batch."""
+    import threading
+
+    from pwkit.annotate import annotate_episode
+    from pwkit.annotate._pipeline import _episode_lock, run_batch_episode
+
+    from .test_pipeline import FAST
+
+    d = write_synthetic_episode(tmp_path / "eps", seed=31, T=22, moving=False)
+    out = tmp_path / "out"
+    uuid = load_episode(d).uuid
+    got = {}
+    with _episode_lock(out, uuid):  # "a lingering worker" holds the episode ...
+        t = threading.Thread(target=lambda: got.update(r=run_batch_episode(d, out, FAST)))
+        t.start()
+        time.sleep(0.5)
+        assert (
+            t.is_alive() and not (out / "episodes" / f"{uuid}.json").exists()
+        )  # ... so this one waits
+        annotate_episode(d, out, config=FAST)  # ... and finishes it
+    t.join(120)
+    entry, result = got["r"]
+    assert entry["skipped"] is True and entry["status"] == "done" and result is None
