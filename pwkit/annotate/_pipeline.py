@@ -5,7 +5,9 @@ lifting, clean-up, write, metrics), timing each, and writes ``<out>/<uuid>.h5`` 
 H5 layout, one group per kept clip, cameras ``camera_<serial>_ext`` with the refined
 ``extrinsic``) plus ``<out>/episodes/<uuid>.json`` (status, timings, metrics).
 ``annotate_batch(dirs, out)`` skips episodes already done, records a failing episode and goes on,
-and writes ``<out>/report.json`` (atomic writes throughout).
+and writes ``<out>/report.json`` (atomic writes throughout); with ``workers=N`` or
+``ray_address`` its episodes run in parallel (`pwkit.annotate._batch`), each through
+:func:`run_batch_episode`.
 """
 
 from __future__ import annotations
@@ -88,11 +90,17 @@ class AnnotateConfig:
 
     def __post_init__(self) -> None:
         if self.depth not in ("sgbm", "foundation_stereo"):
-            raise ConfigError(f"AnnotateConfig.depth: unknown {self.depth!r}; choose from ['foundation_stereo', 'sgbm']")
+            raise ConfigError(
+                f"AnnotateConfig.depth: unknown {self.depth!r}; choose from ['foundation_stereo', 'sgbm']"
+            )
         if self.extrinsics_init not in ("metadata", "vggt"):
-            raise ConfigError(f"AnnotateConfig.extrinsics_init: unknown {self.extrinsics_init!r}; choose from ['metadata', 'vggt']")
+            raise ConfigError(
+                f"AnnotateConfig.extrinsics_init: unknown {self.extrinsics_init!r}; choose from ['metadata', 'vggt']"
+            )
         if self.tracker not in ("dis", "lk", "cotracker3"):
-            raise ConfigError(f"AnnotateConfig.tracker: unknown {self.tracker!r}; choose from ['cotracker3', 'dis', 'lk']")
+            raise ConfigError(
+                f"AnnotateConfig.tracker: unknown {self.tracker!r}; choose from ['cotracker3', 'dis', 'lk']"
+            )
 
     def to_dict(self) -> dict:
         return json.loads(json.dumps(asdict(self), default=str))
@@ -124,8 +132,12 @@ def resume_key(episode_dir: str | os.PathLike, config: AnnotateConfig, output_fo
     the same key (and its output still exists)."""
     from pwkit import __version__
 
-    return {"source": str(Path(episode_dir).resolve()), "config": config.to_dict(),
-            "output_format": output_format, "pwkit": __version__}
+    return {
+        "source": str(Path(episode_dir).resolve()),
+        "config": config.to_dict(),
+        "output_format": output_format,
+        "pwkit": __version__,
+    }
 
 
 def _remove_output(path: Path) -> None:
@@ -210,15 +222,24 @@ def _initial_extrinsics(ep: AnnotationEpisode, cfg: AnnotateConfig) -> dict[str,
         from ._extrinsics import VGGTConfig, VGGTInitializer
 
         if ep.wrist is None:
-            raise FormatError(f"{ep.path}: the VGGT initialiser needs the wrist camera (video + calibration)")
+            raise FormatError(
+                f"{ep.path}: the VGGT initialiser needs the wrist camera (video + calibration)"
+            )
         vggt = VGGTInitializer(VGGTConfig(**cfg.vggt_options))
         fr = refinement_frames(ep.n_frames, 4)
         T_wrist = _wrist_poses(ep, fr)
         init = vggt({s: c.left[fr] for s, c in ep.cameras.items()}, ep.wrist.left[fr], T_wrist)
     if cfg.perturb_translation_m > 0 or cfg.perturb_rotation_deg > 0:
         rng = np.random.default_rng(cfg.perturb_seed)
-        init = {s: perturb_extrinsic(E, translation_m=cfg.perturb_translation_m,
-                                     rotation_deg=cfg.perturb_rotation_deg, rng=rng) for s, E in init.items()}
+        init = {
+            s: perturb_extrinsic(
+                E,
+                translation_m=cfg.perturb_translation_m,
+                rotation_deg=cfg.perturb_rotation_deg,
+                rng=rng,
+            )
+            for s, E in init.items()
+        }
     return init
 
 
@@ -231,7 +252,9 @@ def _wrist_poses(ep: AnnotationEpisode, fr) -> np.ndarray:
     with h5py.File(ep.path / "trajectory.h5", "r") as f:
         key = f"observation/camera_extrinsics/{ep.wrist.serial}_left"
         if key not in f:
-            raise FormatError(f"{ep.path / 'trajectory.h5'}: key {key!r} missing (wrist camera poses)")
+            raise FormatError(
+                f"{ep.path / 'trajectory.h5'}: key {key!r} missing (wrist camera poses)"
+            )
         six = np.asarray(f[key])[ep.recording_index[fr]]
     return camera_T_world_cam(six)
 
@@ -274,8 +297,12 @@ def annotate_episode(
     cv2.setNumThreads(max(1, cfg.threads))
     try:
         with tm("load"):
-            ep = load_episode(episode_dir, work_width=cfg.work_width, calibration=cfg.calibration,
-                              include_wrist=cfg.extrinsics_init == "vggt")
+            ep = load_episode(
+                episode_dir,
+                work_width=cfg.work_width,
+                calibration=cfg.calibration,
+                include_wrist=cfg.extrinsics_init == "vggt",
+            )
         with tm("clips"):
             specs = slice_clips(_ee_poses(ep), ep.finger_joint, config=cfg.clips)
             kept = [c for c in specs if c.kept]
@@ -295,9 +322,14 @@ def annotate_episode(
         accepted = True
         if cfg.refine_enabled:
             with tm("extrinsics_refine"):
-                res = refine_extrinsics(init, {s: depth.stack(s, fr) for s in serials},
-                                        {s: ep.cameras[s].K for s in serials}, ep.q[fr], config=cfg.refine,
-                                        images={s: ep.cameras[s].left[fr] for s in serials})
+                res = refine_extrinsics(
+                    init,
+                    {s: depth.stack(s, fr) for s in serials},
+                    {s: ep.cameras[s].K for s in serials},
+                    ep.q[fr],
+                    config=cfg.refine,
+                    images={s: ep.cameras[s].left[fr] for s in serials},
+                )
             extr = res.extrinsics
             refine_summary = res.summary()
             accepted = res.accepted
@@ -331,7 +363,9 @@ def annotate_episode(
                 from pwkit.data import write_wds_shards
 
                 wds_target.parent.mkdir(parents=True, exist_ok=True)
-                tmp_dir = Path(tempfile.mkdtemp(prefix=f".{ep.uuid}.", suffix=".tmp", dir=wds_target.parent))
+                tmp_dir = Path(
+                    tempfile.mkdtemp(prefix=f".{ep.uuid}.", suffix=".tmp", dir=wds_target.parent)
+                )
                 try:
                     paths = write_wds_shards(samples, tmp_dir, split="train", warn_small=False)
                     _remove_output(wds_target)
@@ -342,14 +376,27 @@ def annotate_episode(
             if h5_path is None:  # no clips this time (rejected, or none kept)
                 _remove_output(h5_target if output_format == "h5" else wds_target)
         with tm("metrics"):
-            metrics = _episode_metrics(ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr)
+            metrics = _episode_metrics(
+                ep, init, extr, depth, clip_meta, refine_summary, ground_truth, fr
+            )
         metrics["alignment"] = ep.alignment
-        metrics["clips"] = {"total": len(specs), "kept": len(kept),
-                            "reasons": {c.key: c.reason for c in specs}}
+        metrics["clips"] = {
+            "total": len(specs),
+            "kept": len(kept),
+            "reasons": {c.key: c.reason for c in specs},
+        }
         result = EpisodeResult(
-            uuid=ep.uuid, path=str(ep.path), status=status, h5=h5_path, clips=[c.key for c in kept] if samples else [],
-            timings=tm.as_dict(), metrics=metrics,
-            extrinsics={s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()} for s in serials},
+            uuid=ep.uuid,
+            path=str(ep.path),
+            status=status,
+            h5=h5_path,
+            clips=[c.key for c in kept] if samples else [],
+            timings=tm.as_dict(),
+            metrics=metrics,
+            extrinsics={
+                s: {"initial": init[s].tolist(), "refined": np.asarray(extr[s]).tolist()}
+                for s in serials
+            },
             resume_key=resume_key(episode_dir, cfg, output_format),
             samples=samples if keep_samples else None,
         )
@@ -377,8 +424,12 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         with tm("depth"):
             D = depth.stack(serial, fidx)
         with tm("masks"):
-            ws = workspace_mask(cam.K, E, (W, H), bounds_min=lc.workspace_min, bounds_max=lc.workspace_max)
-            rm = robot_pixels(q[0], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=lc.robot_mask_dilate_px)
+            ws = workspace_mask(
+                cam.K, E, (W, H), bounds_min=lc.workspace_min, bounds_max=lc.workspace_max
+            )
+            rm = robot_pixels(
+                q[0], cam.K, E, (W, H), n=lc.robot_mask_points, dilate_px=lc.robot_mask_dilate_px
+            )
             seeds = grid_queries((W, H), lc.grid_step, ws & ~rm)
         with tm("tracking"):
             tracks, vis = tracker(cam.left[fidx], seeds)
@@ -401,14 +452,25 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         per_cam[serial] = dict(pts=pts, vis=vis, dv=dvalid, colors=colors, seeds=seeds, E=E)
     with tm("cleanup"):
         for d in per_cam.values():
-            d["keep"] = relaxed_workspace_keep(d["pts"], bounds_min=lc.workspace_min, bounds_max=lc.workspace_max,
-                                               margin=lc.relaxed_margin)
+            d["keep"] = relaxed_workspace_keep(
+                d["pts"],
+                bounds_min=lc.workspace_min,
+                bounds_max=lc.workspace_max,
+                margin=lc.relaxed_margin,
+            )
         if lc.outlier_scope == "global":
             order = list(per_cam)
             cat = np.concatenate([per_cam[k]["pts"][:, per_cam[k]["keep"]] for k in order], 1)
-            valid = np.concatenate([(per_cam[k]["vis"] & per_cam[k]["dv"])[:, per_cam[k]["keep"]] for k in order], 1)
-            out = dbscan_outliers(cat, valid, eps=lc.dbscan_eps, min_points=lc.dbscan_min_points,
-                                  frames_ratio=lc.outlier_frames_ratio)
+            valid = np.concatenate(
+                [(per_cam[k]["vis"] & per_cam[k]["dv"])[:, per_cam[k]["keep"]] for k in order], 1
+            )
+            out = dbscan_outliers(
+                cat,
+                valid,
+                eps=lc.dbscan_eps,
+                min_points=lc.dbscan_min_points,
+                frames_ratio=lc.outlier_frames_ratio,
+            )
             o = 0
             for k in order:
                 idx = np.nonzero(per_cam[k]["keep"])[0]
@@ -417,27 +479,43 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
         elif lc.outlier_scope == "per_camera":
             for d in per_cam.values():
                 idx = np.nonzero(d["keep"])[0]
-                out = dbscan_outliers(d["pts"][:, idx], (d["vis"] & d["dv"])[:, idx], eps=lc.dbscan_eps,
-                                      min_points=lc.dbscan_min_points, frames_ratio=lc.outlier_frames_ratio)
+                out = dbscan_outliers(
+                    d["pts"][:, idx],
+                    (d["vis"] & d["dv"])[:, idx],
+                    eps=lc.dbscan_eps,
+                    min_points=lc.dbscan_min_points,
+                    frames_ratio=lc.outlier_frames_ratio,
+                )
                 d["keep"][idx[out]] = False
-    with tm("normals"):  # only the kept tracks are written (and the dropped outliers are no neighbours)
+    with tm(
+        "normals"
+    ):  # only the kept tracks are written (and the dropped outliers are no neighbours)
         for d in per_cam.values():
-            d["normals"] = estimate_normals(d["pts"], d["E"], radius=lc.normal_radius, max_nn=lc.normal_max_nn,
-                                            valid=d["dv"] & d["keep"][None])
+            d["normals"] = estimate_normals(
+                d["pts"],
+                d["E"],
+                radius=lc.normal_radius,
+                max_nn=lc.normal_max_nn,
+                valid=d["dv"] & d["keep"][None],
+            )
     for serial, d in per_cam.items():
         cam = ep.cameras[serial]
         k = d["keep"]
         p = f"camera_{serial}_ext_"
         T = len(fidx)
         s[p + K.SCENE_FLOWS] = d["pts"][:, k].astype(np.float16)
-        s[p + K.SCENE_COLORS] = np.ascontiguousarray(np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))).astype(np.uint8)
+        s[p + K.SCENE_COLORS] = np.ascontiguousarray(
+            np.broadcast_to(d["colors"][k], (T, int(k.sum()), 3))
+        ).astype(np.uint8)
         s[p + K.SCENE_NORMALS] = quantize_normals(d["normals"][:, k])
         s[p + K.SCENE_VISIBILITY] = d["vis"][:, k].astype(bool)
         s[p + K.SCENE_DEPTH_VALID_MASK] = d["dv"][:, k].astype(bool)
         rgb0 = cam.left[fidx[0]]
         s[p + K.INITIAL_RGB] = cv2.resize(rgb0, OUT_SIZE, interpolation=cv2.INTER_AREA)
         d0 = depth.get(serial, int(fidx[0]))
-        s[p + K.INITIAL_DEPTH] = depth_to_mm(cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST))
+        s[p + K.INITIAL_DEPTH] = depth_to_mm(
+            cv2.resize(d0, OUT_SIZE, interpolation=cv2.INTER_NEAREST)
+        )
         s[p + K.INTRINSIC] = scale_intrinsics(cam.K, cam.size, OUT_SIZE).astype(np.float32)
         s[p + K.EXTRINSIC] = d["E"].astype(np.float32)
         meta["cameras"][serial] = {"seeds": int(len(k)), "kept": int(k.sum()), "_d": d}
@@ -448,7 +526,9 @@ def _annotate_clip(ep, spec, extr, depth: _DepthCache, tracker, cfg: AnnotateCon
     return s, meta
 
 
-def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summary, use_truth: bool, fr) -> dict:
+def _episode_metrics(
+    ep, init, extr, depth: _DepthCache, clip_meta, refine_summary, use_truth: bool, fr
+) -> dict:
     from ._lift import WORKSPACE_BOUNDS_MAX, WORKSPACE_BOUNDS_MIN
     from ._metrics import depth_abs_rel, track_errors_vs_truth, two_view_f1
 
@@ -461,11 +541,22 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
         a, b = serials[:2]
         f1s = []
         for i in fr[:: max(1, len(fr) // 3)]:
-            f1s.append(two_view_f1(depth.get(a, i), ep.cameras[a].K, extr[a], depth.get(b, i), ep.cameras[b].K, extr[b],
-                                   bounds=(WORKSPACE_BOUNDS_MIN, WORKSPACE_BOUNDS_MAX)))
+            f1s.append(
+                two_view_f1(
+                    depth.get(a, i),
+                    ep.cameras[a].K,
+                    extr[a],
+                    depth.get(b, i),
+                    ep.cameras[b].K,
+                    extr[b],
+                    bounds=(WORKSPACE_BOUNDS_MIN, WORKSPACE_BOUNDS_MAX),
+                )
+            )
         m["two_view_f1@5mm"] = _nanmean([f.get("f1@5mm") for f in f1s])
         m["two_view_f1@20mm"] = _nanmean([f.get("f1@20mm") for f in f1s])
-    m["kept_points"] = {k: {s: v["kept"] for s, v in cm["cameras"].items()} for k, cm in clip_meta.items()}
+    m["kept_points"] = {
+        k: {s: v["kept"] for s, v in cm["cameras"].items()} for k, cm in clip_meta.items()
+    }
     gt_json = ep.path / "ground_truth.json"
     if not (use_truth and gt_json.exists()):
         return m
@@ -480,25 +571,45 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
         E_true = np.asarray(g["extrinsic"], dtype=np.float64)
         ti, ri = pose_error(init[s], E_true)
         tf, rf = pose_error(extr[s], E_true)
-        truth["extrinsics"][s] = {"initial_translation_m": ti, "initial_rotation_deg": ri,
-                                  "translation_m": tf, "rotation_deg": rf}
+        truth["extrinsics"][s] = {
+            "initial_translation_m": ti,
+            "initial_rotation_deg": ri,
+            "translation_m": tf,
+            "rotation_deg": rf,
+        }
         dk, kk = f"{s}_depth_mm", f"{s}_depth_intrinsic"
         if dk in arrays and kk in arrays:
-            rel = [depth_abs_rel(depth.get(s, i), ep.cameras[s].K, arrays[dk][ep.recording_index[i]] / 1000.0, arrays[kk])
-                   for i in fr]
-            truth["depth"][s] = {"abs_rel": _nanmean([r["abs_rel"] for r in rel]),
-                                 "median_abs_m": _nanmean([r["median_abs_m"] for r in rel]),
-                                 "coverage": _nanmean([r["coverage"] for r in rel])}
+            rel = [
+                depth_abs_rel(
+                    depth.get(s, i),
+                    ep.cameras[s].K,
+                    arrays[dk][ep.recording_index[i]] / 1000.0,
+                    arrays[kk],
+                )
+                for i in fr
+            ]
+            truth["depth"][s] = {
+                "abs_rel": _nanmean([r["abs_rel"] for r in rel]),
+                "median_abs_m": _nanmean([r["median_abs_m"] for r in rel]),
+                "coverage": _nanmean([r["coverage"] for r in rel]),
+            }
         pk, vk = f"{s}_track_points", f"{s}_track_visibility"
         if pk in arrays and vk in arrays:
             per_clip = {}
             for key, cm in clip_meta.items():
                 d = cm["cameras"][s]["_d"]
                 rec = ep.recording_index[np.asarray(cm["frames"])]
-                per_clip[key] = track_errors_vs_truth(d["seeds"], d["pts"], d["vis"], d["dv"], d["keep"],
-                                                      arrays[pk][rec].astype(np.float64), arrays[vk][rec],
-                                                      ep.cameras[s].K, arrays[f"{s}_extrinsic"][rec[0]]
-                                                      if f"{s}_extrinsic" in arrays else E_true)
+                per_clip[key] = track_errors_vs_truth(
+                    d["seeds"],
+                    d["pts"],
+                    d["vis"],
+                    d["dv"],
+                    d["keep"],
+                    arrays[pk][rec].astype(np.float64),
+                    arrays[vk][rec],
+                    ep.cameras[s].K,
+                    arrays[f"{s}_extrinsic"][rec[0]] if f"{s}_extrinsic" in arrays else E_true,
+                )
             truth["tracks"][s] = per_clip
     ex = list(truth["extrinsics"].values())
     if ex:
@@ -526,12 +637,14 @@ def _episode_metrics(ep, init, extr, depth: _DepthCache, clip_meta, refine_summa
 def _episode_uuid(episode_dir: Path) -> str:
     metas = sorted(episode_dir.glob("metadata_*.json"))
     if len(metas) != 1:
-        raise FormatError(f"{episode_dir}: expected exactly one metadata_<uuid>.json, found {[m.name for m in metas]}")
+        raise FormatError(
+            f"{episode_dir}: expected exactly one metadata_<uuid>.json, found {[m.name for m in metas]}"
+        )
     try:
         meta = json.loads(metas[0].read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise FormatError(f"{metas[0]}: not readable JSON ({e})") from e
-    return str(meta.get("uuid") or metas[0].stem[len("metadata_"):])
+    return str(meta.get("uuid") or metas[0].stem[len("metadata_") :])
 
 
 def _earlier_episodes(path: Path) -> dict:
@@ -541,10 +654,18 @@ def _earlier_episodes(path: Path) -> dict:
     try:
         eps = json.loads(path.read_text()).get("episodes", {})
     except (OSError, ValueError, AttributeError) as e:
-        raise FormatError(f"{path}: unreadable report of an earlier batch ({e}); move it away to start a new one") from e
+        raise FormatError(
+            f"{path}: unreadable report of an earlier batch ({e}); move it away to start a new one"
+        ) from e
     if not isinstance(eps, dict):
-        raise FormatError(f"{path}: 'episodes' is not a mapping; move the file away to start a new report")
-    return {k: {f: v for f, v in e.items() if f != "skipped"} for k, e in eps.items() if isinstance(e, dict)}
+        raise FormatError(
+            f"{path}: 'episodes' is not a mapping; move the file away to start a new report"
+        )
+    return {
+        k: {f: v for f, v in e.items() if f != "skipped"}
+        for k, e in eps.items()
+        if isinstance(e, dict)
+    }
 
 
 def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
@@ -558,6 +679,109 @@ def episode_status(out_dir: str | os.PathLike, uuid: str) -> dict | None:
         return None
 
 
+def _skip_entry(
+    d: Path, out: Path, cfg: AnnotateConfig, *, resume: bool, retry_failed: bool, output_format: str
+) -> dict | None:
+    """The recorded entry of an episode a batch need not run again (None: run it)."""
+    prev = episode_status(out, _episode_uuid(d)) if resume else None
+    same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
+    if (same and prev.get("status") in ("done", "rejected")
+            and (prev.get("h5") is None or Path(prev["h5"]).exists())):  # fmt: skip
+        prev["skipped"] = True
+        return prev
+    if same and prev.get("status") == "failed" and not retry_failed:
+        return prev
+    return None
+
+
+def _remove_stale_temporaries(out: Path, uuid: str) -> None:
+    """Temporary files a killed run left for this episode (``.<name>.<random>.tmp``, see
+    `pwkit._io.atomic_path`): its output file or folder and its status file."""
+    import shutil
+
+    for pattern in (f".{uuid}.h5.*.tmp", f"{STATUS_DIR}/.{uuid}.json.*.tmp", f"wds/.{uuid}.*.tmp"):
+        for p in out.glob(pattern):
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+@contextmanager
+def _episode_lock(out: Path, uuid: str):
+    """Hold ``<out>/episodes/.<uuid>.lock`` (an ``flock``) while this process works on the episode.
+
+    Waits while another process holds it: a worker of a killed earlier batch can outlive its
+    driver for a few seconds (Ray reaps a dead driver's workers with a delay), and two writers
+    of one episode must never interleave. The lock goes with its holder, killed or not."""
+    import fcntl
+
+    path = out / STATUS_DIR / f".{uuid}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
+
+
+def run_batch_episode(
+    episode_dir: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    config: AnnotateConfig,
+    *,
+    output_format: str = "h5",
+    progress: bool = False,
+    resume: bool = True,
+) -> tuple[dict, EpisodeResult | None]:
+    """Annotate one episode of a batch, recording a failure instead of raising.
+
+    The unit of work that :func:`annotate_batch` runs, in this process or in a worker (a local
+    process or a Ray task). Under the episode's lock file it checks the status file again (with
+    ``resume``, an episode that a still-running worker of a killed earlier batch finished
+    meanwhile is skipped, not redone), removes the temporaries a killed earlier run left for
+    this episode, runs :func:`annotate_episode` (which writes the output and then the status
+    file, each atomically) and, when that raises, writes a ``failed`` status file with the error
+    and removes the episode's earlier output. Returns ``(status entry, result or None)``.
+    """
+    d, out = Path(episode_dir), Path(out_dir)
+    uuid = _episode_uuid(d)
+    with _episode_lock(out, uuid):
+        if resume:
+            prev = _skip_entry(
+                d, out, config, resume=True, retry_failed=True, output_format=output_format
+            )
+            if prev is not None:
+                return prev, None
+        _remove_stale_temporaries(out, uuid)
+        try:
+            r = annotate_episode(
+                d, out, config=config, progress=progress, output_format=output_format
+            )
+            return r.to_dict(), r
+        except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
+            rd = {
+                "uuid": uuid,
+                "path": str(d),
+                "status": "failed",
+                "error": f"{type(e).__name__}: {e}",
+                "traceback": traceback.format_exc(limit=5),
+                "resume_key": resume_key(d, config, output_format),
+            }
+            # an earlier run's clips came from other options or code: never leave them beside "failed"
+            _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
+            _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
+            return rd, None
+
+
+def _counts(eps) -> dict:
+    eps = list(eps)
+    return {"episodes": len(eps),
+            "done": sum(e.get("status") == "done" for e in eps),
+            "rejected": sum(e.get("status") == "rejected" for e in eps),
+            "failed": sum(e.get("status") == "failed" for e in eps),
+            "skipped": sum(bool(e.get("skipped")) for e in eps),
+            "clips": sum(len(e.get("clips", [])) for e in eps)}  # fmt: skip
+
+
 def annotate_batch(
     episode_dirs: Iterable[str | os.PathLike],
     out_dir: str | os.PathLike,
@@ -568,6 +792,9 @@ def annotate_batch(
     progress: bool = True,
     output_format: str = "h5",
     on_episode: Callable[[EpisodeResult], None] | None = None,
+    workers: int = 1,
+    ray_address: str | None = None,
+    report_every_s: float = 30.0,
 ) -> dict:
     """Annotate many episodes; returns (and writes to ``<out>/report.json``) the batch report.
 
@@ -576,66 +803,148 @@ def annotate_batch(
     when ``resume``; any other is annotated again. A failing episode is recorded with its error
     and the batch goes on. ``report.json`` accumulates: episodes of earlier batches into the same
     ``out_dir`` stay in it (this batch's entries replace theirs) and the summary counts them all.
+
+    Episodes run one after another in this process (``workers=1``), on ``workers`` local
+    processes, or as Ray tasks (``ray_address``: ``"local"`` starts a local instance with
+    ``workers`` CPUs, anything else is passed to ``ray.init(address=...)``, e.g. ``"auto"``
+    or ``"host:port"``; every node must see ``out_dir`` and the episodes at the same paths). See
+    `pwkit.annotate._batch`. Each episode's output and status file are written atomically by
+    the worker that ran it, so a batch killed at any moment loses at most the episodes then
+    running, and a re-run into the same ``out_dir`` redoes exactly those. ``report.json`` is
+    rewritten at most every ``report_every_s`` seconds while the batch runs, and at its end.
+    Only one batch may write into an ``out_dir`` at a time (a lock file says so).
+
+    ``on_episode`` is called in this process with each finished episode's result (serial runs
+    only; a parallel run has no in-memory results to hand back).
     """
+    from ._batch import batch_lock, iter_parallel
+
     cfg = config or AnnotateConfig()
     if output_format not in ("h5", "wds"):
         raise ConfigError(f"output_format: unknown {output_format!r}; choose from ['h5', 'wds']")
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers: expected an int >= 1, got {workers!r}")
+    parallel = workers > 1 or ray_address is not None
+    if parallel and on_episode is not None:
+        raise ConfigError("on_episode: only a serial batch (workers=1, no ray_address) can call it")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     dirs = [Path(d) for d in episode_dirs]
-    report: dict = {"config": cfg.to_dict(), "episodes": _earlier_episodes(out / "report.json"), "summary": {}}
-    t0 = time.perf_counter()
-    this_batch: list[str] = []
-    it = dirs
-    if progress:
-        from tqdm.auto import tqdm
+    with batch_lock(out):
+        for p in out.glob(".report.json.*.tmp"):
+            p.unlink(missing_ok=True)
+        report: dict = {
+            "config": cfg.to_dict(),
+            "episodes": _earlier_episodes(out / "report.json"),
+            "summary": {},
+        }
+        t0 = time.perf_counter()
+        this_batch: list[str] = []
+        todo: list[tuple[str, Path]] = []
+        first_dir: dict[str, Path] = {}
+        for d in dirs:
+            try:
+                uuid = _episode_uuid(d)
+                if uuid in first_dir:
+                    raise FormatError(f"{d}: episode uuid {uuid!r} is also that of {first_dir[uuid]}; "
+                                      "annotate each episode once (remove the copy)")  # fmt: skip
+                first_dir[uuid] = d
+                entry = _skip_entry(
+                    d,
+                    out,
+                    cfg,
+                    resume=resume,
+                    retry_failed=retry_failed,
+                    output_format=output_format,
+                )
+            except PwkitError as e:
+                report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
+                this_batch.append(str(d))
+                continue
+            this_batch.append(uuid)
+            if entry is not None:
+                report["episodes"][uuid] = entry
+            else:
+                todo.append((uuid, d))
 
-        it = tqdm(dirs, desc="episodes")
-    for d in it:
-        try:
-            uuid = _episode_uuid(d)
-        except PwkitError as e:
-            report["episodes"][str(d)] = {"status": "failed", "path": str(d), "error": str(e)}
-            this_batch.append(str(d))
-            continue
-        this_batch.append(uuid)
-        prev = episode_status(out, uuid) if resume else None
-        same = prev is not None and prev.get("resume_key") == resume_key(d, cfg, output_format)
-        if (same and prev.get("status") in ("done", "rejected")
-                and (prev.get("h5") is None or Path(prev["h5"]).exists())):  # fmt: skip
-            prev["skipped"] = True
-            report["episodes"][uuid] = prev
-            continue
-        if same and prev.get("status") == "failed" and not retry_failed:
-            report["episodes"][uuid] = prev
-            continue
-        try:
-            r = annotate_episode(d, out, config=cfg, progress=progress, output_format=output_format)
-            rd = r.to_dict()
-        except Exception as e:  # noqa: BLE001 - one bad episode must not stop the batch
-            rd = {"uuid": uuid, "path": str(d), "status": "failed", "error": f"{type(e).__name__}: {e}",
-                  "traceback": traceback.format_exc(limit=5), "resume_key": resume_key(d, cfg, output_format)}
-            # an earlier run's clips came from other options or code: never leave them beside "failed"
-            _remove_output(out / f"{uuid}.h5" if output_format == "h5" else out / "wds" / uuid)
-            _write_json(out / STATUS_DIR / f"{uuid}.json", rd)
-            r = None
-        report["episodes"][uuid] = rd
-        if on_episode is not None and r is not None:
-            on_episode(r)
-    def counts(eps) -> dict:
-        eps = list(eps)
-        return {"episodes": len(eps),
-                "done": sum(e.get("status") == "done" for e in eps),
-                "rejected": sum(e.get("status") == "rejected" for e in eps),
-                "failed": sum(e.get("status") == "failed" for e in eps),
-                "skipped": sum(bool(e.get("skipped")) for e in eps),
-                "clips": sum(len(e.get("clips", [])) for e in eps)}  # fmt: skip
+        def summarise() -> None:
+            report["summary"] = {**_counts(report["episodes"].values()), "seconds": round(time.perf_counter() - t0, 2),
+                                 "this_batch": _counts(report["episodes"][k] for k in this_batch
+                                                       if k in report["episodes"])}  # fmt: skip
 
-    report["summary"] = {**counts(report["episodes"].values()), "seconds": round(time.perf_counter() - t0, 2),
-                         "this_batch": counts(report["episodes"][k] for k in this_batch)}
-    _write_json(out / "report.json", report)
+        bars = _BatchBars(len(dirs), len(dirs) - len(todo), progress)
+        last_write = time.perf_counter()
+        if parallel:
+            results = iter_parallel(
+                [str(d) for _, d in todo],
+                str(out),
+                cfg,
+                output_format=output_format,
+                workers=workers,
+                ray_address=ray_address,
+                resume=resume,
+            )
+        else:
+            results = (
+                (
+                    u,
+                    *run_batch_episode(
+                        d, out, cfg, output_format=output_format, progress=progress, resume=resume
+                    ),
+                )
+                for u, d in todo
+            )
+        try:
+            for uuid, rd, r in results:
+                report["episodes"][uuid] = rd
+                bars.update(rd)
+                if on_episode is not None and r is not None:
+                    on_episode(r)
+                if time.perf_counter() - last_write > report_every_s:
+                    summarise()
+                    _write_json(out / "report.json", report)
+                    last_write = time.perf_counter()
+        finally:
+            bars.close()
+            if hasattr(results, "close"):
+                results.close()
+        summarise()
+        _write_json(out / "report.json", report)
     return report
 
 
-__all__ = ["AnnotateConfig", "EpisodeResult", "Timings", "annotate_batch", "annotate_episode", "episode_status",
-           "resume_key"]
+class _BatchBars:
+    """Two tqdm bars: episodes (finished of all, skipped ones counted at once) and clips written."""
+
+    def __init__(self, total: int, already: int, enabled: bool) -> None:
+        self.ep = self.clips = None
+        if enabled:
+            from tqdm.auto import tqdm
+
+            self.ep = tqdm(total=total, initial=already, desc="episodes", unit="ep", position=0)
+            self.clips = tqdm(desc="clips", unit="clip", position=1)
+        self.failed = 0
+
+    def update(self, entry: dict) -> None:
+        self.failed += entry.get("status") == "failed"
+        if self.ep is not None:
+            self.ep.update(1)
+            self.ep.set_postfix(failed=self.failed, refresh=False)
+            self.clips.update(len(entry.get("clips") or []))
+
+    def close(self) -> None:
+        if self.ep is not None:
+            self.ep.close()
+            self.clips.close()
+
+
+__all__ = [
+    "AnnotateConfig",
+    "EpisodeResult",
+    "Timings",
+    "annotate_batch",
+    "annotate_episode",
+    "episode_status",
+    "resume_key",
+    "run_batch_episode",
+]
