@@ -68,7 +68,78 @@ def log_clip_rerun(
     return rec
 
 
-def rerun_notebook(rec, *, width: int | None = None, height: int = 500):
-    """Show a recording in the rerun notebook viewer, configured to work offline."""
+class RerunView:
+    """The rerun notebook viewer showing one clip (made by `rerun_notebook`).
+
+    Attributes:
+        viewer: the ``rerun.notebook.Viewer``.
+        recording: the ``rerun.RecordingStream`` logged into it.
+        events: the viewer's events so far (e.g. its ``RecordingOpenEvent`` once the page has
+            loaded the data), as ``rerun.notebook.ViewerEvent`` objects.
+    """
+
+    def __init__(self, viewer, recording) -> None:
+        self.viewer, self.recording = viewer, recording
+        self.events: list = []
+        viewer.on_event(self.events.append)
+
+    @property
+    def ready(self) -> bool:
+        """Whether the page's viewer has loaded and been sent the logged data."""
+        inner = getattr(self.viewer, "_viewer", None)
+        return bool(getattr(inner, "_ready", False))
+
+    def __repr__(self) -> str:
+        return f"RerunView(ready={self.ready}, events={len(self.events)})"
+
+
+def _import_notebook_viewer():
+    """Import ``rerun.notebook`` configured for offline use (``RERUN_NOTEBOOK_ASSET=inline``),
+    without its loading message."""
+    import contextlib
+    import io
+    import sys
+
     os.environ.setdefault("RERUN_NOTEBOOK_ASSET", "inline")
-    return rec.notebook_show(width=width, height=height)
+    asset = sys.modules.get("rerun_notebook")
+    if asset is not None and getattr(asset, "ASSET_ENV", "inline") != "inline":
+        from pwkit.errors import ConfigError
+
+        raise ConfigError(
+            f"rerun_notebook was imported with RERUN_NOTEBOOK_ASSET={asset.ASSET_ENV!r}: the viewer would "
+            "load from the network; restart the kernel, or set RERUN_NOTEBOOK_ASSET=inline before importing it"
+        )
+    with contextlib.redirect_stdout(io.StringIO()):
+        import rerun.notebook as rn
+    return rn
+
+
+def rerun_notebook(
+    content: SceneContent,
+    *,
+    width: int | None = None,
+    height: int = 500,
+    flow_stride: int = 4,
+    moving_only: bool = True,
+    application_id: str = "pwkit",
+) -> RerunView:
+    """Show a clip in the rerun notebook viewer, offline (``RERUN_NOTEBOOK_ASSET=inline``).
+
+    The viewer is displayed first and the clip is logged into its own recording afterwards, so
+    the viewer receives the data (a recording written to a file before the viewer attaches
+    leaves it on rerun's welcome page). The data reaches the page when it has loaded the viewer
+    (at the end of the cell). For an ``.rrd`` file use `log_clip_rerun`.
+
+    Returns:
+        A `RerunView` (``.events`` shows what the page reported back).
+    """
+    import rerun as rr
+
+    rn = _import_notebook_viewer()
+    rec = rr.RecordingStream(application_id, recording_id=(content.key or "clip") + "-notebook")
+    viewer = rn.Viewer(width=width, height=height, recording=rec, use_global_recording=False)
+    view = RerunView(viewer, rec)
+    viewer.display()
+    _log(rec, content, flow_stride=flow_stride, moving_only=moving_only)
+    rec.flush()
+    return view

@@ -8,15 +8,14 @@ server runs in viser's background thread, and the static embed is self-contained
 
 from __future__ import annotations
 
+import contextlib
+import io
 import socket
 from typing import Literal
 
 import numpy as np
 
 from ._content import MAGENTA, SceneContent, error_colors, flow_segments, turbo
-
-Mode = Literal["gt", "pred", "error"]
-
 
 def _wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     from pwkit.geometry import matrix_to_quat
@@ -32,17 +31,105 @@ def free_port(host: str = "127.0.0.1") -> int:
         return int(s.getsockname()[1])
 
 
+Layer = Literal["gt", "pred", "error"]
+Layout = Literal["overlay", "side_by_side"]
+LAYERS: tuple[Layer, ...] = ("gt", "pred", "error")
+LAYER_TITLES = {"gt": "ground truth", "pred": "prediction", "error": "error"}
+
+
+@contextlib.contextmanager
+def _quiet():
+    """Swallow what viser prints (its URL banner, "Server stopped"): a notebook cell should show
+    the view, not a dead address of a temporary server."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
+
+def quiet_viser_server(host: str = "127.0.0.1", port: int | None = None):
+    """A ``viser.ViserServer`` on ``host`` (default 127.0.0.1, a free port) that prints no banner.
+    Stop it with `stop_quietly`."""
+    import viser
+
+    with _quiet():
+        return viser.ViserServer(host=host, port=port or free_port(host), verbose=False)
+
+
+def stop_quietly(server) -> None:
+    """``server.stop()`` without viser's "Server stopped" line (stop joins its thread)."""
+    with _quiet():
+        server.stop()
+
+
+def _view_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Robust (2nd-98th percentile) box of (M, 3) points: ``(lo, hi)``."""
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    P = P[np.isfinite(P).all(1)]
+    if len(P) == 0:
+        return np.zeros(3), np.ones(3)
+    return np.percentile(P, 2, axis=0), np.percentile(P, 98, axis=0)
+
+
+def frame_camera(server, points: np.ndarray, *, direction=(1.0, 0.0, 0.75), aspect: float = 2.0,
+                 margin: float = 1.15) -> tuple[np.ndarray, np.ndarray]:
+    """Point the server's initial camera at ``points`` so that they fill the view.
+
+    Args:
+        server: a ``viser.ViserServer``.
+        points: (M, 3) float, m: what should be in view (outliers beyond the 2nd/98th
+            percentile are ignored).
+        direction: from the scene's centre toward the camera (normalised here); the default
+            looks at the robot from the far side of the table, from above.
+        aspect: the expected width / height of the view.
+        margin: extra room around the box.
+
+    Returns:
+        ``(position, look_at)`` of the camera, m.
+    """
+    lo, hi = _view_bounds(points)
+    centre, size = (lo + hi) / 2, np.maximum(hi - lo, 0.05)
+    d = np.asarray(direction, np.float64)
+    d = d / np.linalg.norm(d)
+    fov = 75.0 * np.pi / 180
+    half_v = np.tan(fov / 2)
+    half_h = half_v * aspect
+    # the box's extent across the view (horizontal: perpendicular to d in the ground plane)
+    right = np.cross(d, [0.0, 0.0, 1.0])
+    right = right / max(np.linalg.norm(right), 1e-9)
+    width = float(np.abs(right) @ size)
+    height = float(size[2] + np.abs(d[:2]) @ size[:2] * 0.5)
+    dist = margin * max(width / 2 / half_h, height / 2 / half_v) + float(np.abs(d) @ size) / 2
+    position = centre + d * dist
+    server.scene.set_up_direction("+z")
+    server.initial_camera.position = tuple(position)
+    server.initial_camera.look_at = tuple(centre)
+    server.initial_camera.up = (0.0, 0.0, 1.0)
+    return position, centre
+
+
 class ClipScene:
-    """A clip drawn into a viser server, with a frame slider, playback and display controls.
+    """A clip drawn into a viser server as switchable layers, with a frame slider, playback and
+    display controls.
+
+    Layers: ``"gt"`` (ground-truth points in their colours and their flows), ``"pred"`` (the
+    predicted points and flows), ``"error"`` (the predicted points coloured by their distance to
+    the ground truth, turbo, 0 to the 99th percentile over the clip). The last two exist only when
+    the content has a prediction. With ``layout="overlay"`` the layers are drawn in place and
+    switched on and off (GUI checkboxes, `set_layers`); with ``"side_by_side"`` every layer is
+    shown, each shifted along +y by the scene's width and labelled (what static embeds use, since
+    they have no controls).
 
     Args:
         server: a ``viser.ViserServer``.
         content: what to draw (`pwkit.viz.content_from_sample` / `content_from_prepared`).
+        layout: ``"overlay"`` or ``"side_by_side"``.
+        layers: the layers shown at the start (default: ``"gt"`` and, with a prediction,
+            ``"pred"`` in overlay; all in side by side).
         point_size: scene point size, m.
         flow_stride: draw the flow of every n-th point (density).
         moving_only: draw flows of moving points only (> 1 cm).
         gui: add the GUI controls (off for static embeds).
         prefix: scene-node name prefix (several clips in one server).
+        frame_view: point the server's initial camera at the scene (`frame_camera`).
     """
 
     def __init__(
@@ -50,18 +137,34 @@ class ClipScene:
         server,
         content: SceneContent,
         *,
+        layout: Layout = "overlay",
+        layers: tuple[Layer, ...] | list[Layer] | None = None,
         point_size: float = 0.004,
         flow_stride: int = 4,
         moving_only: bool = True,
         gui: bool = True,
         prefix: str = "/clip",
+        frame_view: bool = True,
     ):
-        self.server, self.content, self.prefix = server, content, prefix
+        if layout not in ("overlay", "side_by_side"):
+            raise ValueError(f"layout {layout!r} unknown; choose from ['overlay', 'side_by_side']")
+        self.server, self.content, self.prefix, self.layout = server, content, prefix, layout
         self.point_size, self.flow_stride, self.moving_only = point_size, flow_stride, moving_only
-        self.mode: Mode = "gt"
+        self.available: tuple[Layer, ...] = LAYERS if content.pred_flows is not None else ("gt",)
+        if layers is None:
+            layers = self.available if layout == "side_by_side" else self.available[:2]
+        self.layers: dict[Layer, bool] = {k: False for k in self.available}
+        self._set_layers_quiet(layers)
         self.frame = 0
         self._nodes: dict[str, object] = {}
         self._gui: dict[str, object] = {}
+        lo, hi = _view_bounds(content.flows[0])
+        self._shift = np.array([0.0, 1.15 * max(float(hi[1] - lo[1]), 0.1), 0.0], np.float32)
+        if content.pred_flows is not None:
+            err = np.linalg.norm(content.pred_flows - content.flows, axis=-1)
+            self.error_vmax = float(np.percentile(err, 99)) if err.size else 1.0
+        else:
+            self.error_vmax = None
         for cam in content.cameras:
             T = cam.T_world_cam
             H, W = (cam.rgb.shape[:2] if cam.rgb is not None else (180, 320))
@@ -71,57 +174,115 @@ class ClipScene:
                 image=cam.rgb, format="jpeg", wxyz=_wxyz_from_matrix(T[:3, :3]), position=T[:3, 3],
                 thickness=0.002,
             )  # fmt: skip
+        if layout == "side_by_side" and len(self.available) > 1:
+            top = float(hi[2]) + 0.05
+            for k in self.available:
+                title = LAYER_TITLES[k]
+                if k == "error":
+                    title += f" (blue 0 to red {100 * self.error_vmax:.1f} cm)"
+                pos = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, top]) + self._offset(k)
+                self._nodes[f"label/{k}"] = server.scene.add_label(f"{prefix}/{k}/label", title, position=pos)
+        if frame_view:
+            frame_camera(server, self._view_points())
         self._draw()
         if gui:
             self._add_gui()
 
     # -- drawing ------------------------------------------------------------------------------
-    def _flows(self) -> np.ndarray:
+    def _offset(self, layer: Layer) -> np.ndarray:
+        if self.layout != "side_by_side":
+            return np.zeros(3, np.float32)
+        return self._shift * self.available.index(layer)
+
+    def _view_points(self) -> np.ndarray:
         c = self.content
-        return c.pred_flows if self.mode in ("pred", "error") and c.pred_flows is not None else c.flows
+        pts = [c.flows[0]] + ([c.robot[0]] if c.robot is not None else [])
+        base = np.concatenate(pts, 0)
+        shown = [k for k in self.available if self.layers[k]] or ["gt"]
+        return np.concatenate([base + self._offset(k) for k in shown], 0)
+
+    def _set_layers_quiet(self, layers) -> None:
+        layers = list(layers)
+        bad = [k for k in layers if k not in LAYERS]
+        if bad:
+            raise ValueError(f"layer {bad[0]!r} unknown; choose from {list(LAYERS)}")
+        missing = [k for k in layers if k not in self.available]
+        if missing:
+            raise ValueError(f"layer {missing[0]!r} needs a prediction; this content has {list(self.available)}")
+        for k in self.available:
+            self.layers[k] = k in layers
+
+    @property
+    def mode(self) -> Layer:
+        """The first layer shown (``"gt"`` when none is)."""
+        return next((k for k in LAYERS if self.layers.get(k)), "gt")
+
+    def layer_points(self, layer: Layer, t: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(points (N, 3) float32, colors (N, 3) uint8)`` of ``layer`` at step ``t`` (default:
+        the current frame), as drawn (side-by-side offset included)."""
+        c, t = self.content, self.frame if t is None else int(t)
+        if layer != "gt" and c.pred_flows is None:
+            raise ValueError(f"layer {layer!r} needs a prediction; this content has {list(self.available)}")
+        flows = c.flows if layer == "gt" else c.pred_flows
+        colors = c.colors
+        if layer == "error":
+            colors = error_colors(np.linalg.norm(c.pred_flows[t] - c.flows[t], axis=-1), vmax=self.error_vmax)
+        return (flows[t] + self._offset(layer)).astype(np.float32), np.asarray(colors, np.uint8)
 
     def _draw(self) -> None:
         c, t = self.content, self.frame
-        flows = self._flows()
-        colors = c.colors
-        if self.mode == "error" and c.pred_flows is not None:
-            colors = error_colors(np.linalg.norm(c.pred_flows[t] - c.flows[t], axis=-1))
-        self._put("points", self.server.scene.add_point_cloud, f"{self.prefix}/scene", flows[t], colors,
-                  point_size=self.point_size, point_shape="rounded")  # fmt: skip
         mask = c.moving() if self.moving_only else None
-        seg, col = flow_segments(flows, upto=t, stride=self.flow_stride, mask=mask)
-        if seg.shape[0]:
-            self._put("flows", self.server.scene.add_line_segments, f"{self.prefix}/flows", seg, col, thickness=0.0015)
-        elif "flows" in self._nodes:
-            self._nodes.pop("flows").remove()
-        if c.robot is not None:
-            self._put("robot", self.server.scene.add_point_cloud, f"{self.prefix}/robot", c.robot[min(t, c.robot.shape[0] - 1)],
-                      MAGENTA, point_size=self.point_size * 1.2, point_shape="rounded")  # fmt: skip
+        for k in self.available:
+            on = self.layers[k]
+            pts, col = self.layer_points(k, t)
+            self._put(f"{k}/points", self.server.scene.add_point_cloud, f"{self.prefix}/{k}/scene", pts, col,
+                      point_size=self.point_size, point_shape="rounded", visible=on)  # fmt: skip
+            if k != "error":
+                flows = c.flows if k == "gt" else c.pred_flows
+                seg, scol = flow_segments(flows, upto=t, stride=self.flow_stride, mask=mask)
+                if seg.shape[0] and on:
+                    self._put(f"{k}/flows", self.server.scene.add_line_segments, f"{self.prefix}/{k}/flows",
+                              seg + self._offset(k), scol, thickness=0.0015)  # fmt: skip
+                elif f"{k}/flows" in self._nodes:
+                    self._nodes.pop(f"{k}/flows").remove()
+            if c.robot is not None and (k == "gt" or self.layout == "side_by_side"):
+                r = c.robot[min(t, c.robot.shape[0] - 1)] + self._offset(k)
+                self._put(f"{k}/robot", self.server.scene.add_point_cloud, f"{self.prefix}/{k}/robot", r, MAGENTA,
+                          point_size=self.point_size * 1.2, point_shape="rounded",
+                          visible=on or self.layout == "overlay")  # fmt: skip
 
-    def _put(self, slot: str, fn, name: str, *args, **kw) -> None:
+    def _put(self, slot: str, fn, name: str, *args, visible: bool = True, **kw) -> None:
         old = self._nodes.get(slot)
-        if old is not None and slot in ("points", "robot") and hasattr(old, "points"):
+        if old is not None and hasattr(old, "point_size"):  # a point cloud: update in place
             old.points = np.asarray(args[0], np.float32)
-            if slot == "points":
+            if not slot.endswith("robot"):
                 old.colors = np.asarray(args[1])
             old.point_size = kw.get("point_size", old.point_size)
+            old.visible = visible
             return
         if old is not None:
             old.remove()
-        self._nodes[slot] = fn(name, *args, **kw)
+        self._nodes[slot] = fn(name, *args, visible=visible, **kw)
 
     def set_frame(self, t: int) -> None:
         """Show step ``t`` (0..T-1)."""
         self.frame = int(np.clip(t, 0, self.content.num_steps - 1))
         self._draw()
 
-    def set_mode(self, mode: Mode) -> None:
-        """``"gt"`` (ground truth), ``"pred"`` (prediction) or ``"error"`` (prediction coloured
-        by its distance to the ground truth)."""
-        if mode not in ("gt", "pred", "error"):
-            raise ValueError(f"mode {mode!r} unknown; choose from ['gt', 'pred', 'error']")
-        self.mode = mode
+    def set_layers(self, layers) -> None:
+        """Show exactly ``layers`` (a subset of ``["gt", "pred", "error"]``) and redraw."""
+        self._set_layers_quiet(layers)
+        for k, box in self._gui.get("layers", {}).items():
+            if bool(box.value) != self.layers[k]:
+                box.value = self.layers[k]
         self._draw()
+
+    def set_mode(self, mode: Layer) -> None:
+        """Show one layer only: ``"gt"`` (ground truth), ``"pred"`` (prediction) or ``"error"``
+        (prediction coloured by its distance to the ground truth)."""
+        if mode not in LAYERS:
+            raise ValueError(f"mode {mode!r} unknown; choose from {list(LAYERS)}")
+        self.set_layers([mode])
 
     def set_display(self, *, point_size: float | None = None, flow_stride: int | None = None, moving_only: bool | None = None) -> None:
         """Change point size / flow density / moving-only flows and redraw."""
@@ -138,17 +299,23 @@ class ClipScene:
         T = self.content.num_steps
         s = gui.add_slider("frame", min=0, max=T - 1, step=1, initial_value=0)
         play = gui.add_checkbox("play", False)
-        modes = ["gt", "pred", "error"] if self.content.pred_flows is not None else ["gt"]
-        mode = gui.add_dropdown("show", modes, initial_value="gt")
+        boxes = {}
+        for k in self.available:
+            boxes[k] = gui.add_checkbox(f"show {LAYER_TITLES[k]}", self.layers[k])
+
+        def _toggle(_):
+            self.set_layers([k for k, b in boxes.items() if b.value])
+
+        for b in boxes.values():
+            b.on_update(_toggle)
         size = gui.add_slider("point size", min=0.001, max=0.02, step=0.001, initial_value=self.point_size)
         dens = gui.add_slider("flow every n-th point", min=1, max=32, step=1, initial_value=self.flow_stride)
         mov = gui.add_checkbox("flows of moving points only", self.moving_only)
         s.on_update(lambda _: self.set_frame(s.value))
-        mode.on_update(lambda _: self.set_mode(mode.value))
         size.on_update(lambda _: self.set_display(point_size=size.value))
         dens.on_update(lambda _: self.set_display(flow_stride=dens.value))
         mov.on_update(lambda _: self.set_display(moving_only=mov.value))
-        self._gui = {"frame": s, "play": play, "mode": mode, "size": size, "density": dens, "moving": mov}
+        self._gui = {"frame": s, "play": play, "layers": boxes, "size": size, "density": dens, "moving": mov}
 
         def _tick():
             import time
@@ -169,28 +336,32 @@ class ClipScene:
         self._nodes.clear()
         gui, self._gui = self._gui, {}
         for g in gui.values():
-            g.remove()
+            for h in g.values() if isinstance(g, dict) else [g]:
+                h.remove()
 
 
 def serve_clip(content: SceneContent, *, host: str = "127.0.0.1", port: int | None = None, **kw):
     """Start a live viser server (background thread; bound to 127.0.0.1 by default) showing
-    ``content``. Returns ``(server, ClipScene)``; ``server.stop()`` ends it. Open
-    ``http://{host}:{port}`` or embed it as an IFrame."""
-    import viser
-
-    server = viser.ViserServer(host=host, port=port or free_port(host), verbose=False)
+    ``content`` as switchable layers (`ClipScene`, overlay layout). Returns ``(server,
+    ClipScene)``; `stop_quietly` (or ``server.stop()``) ends it. Open ``http://{host}:{port}`` or
+    embed it with `show_live`."""
+    server = quiet_viser_server(host, port)
     return server, ClipScene(server, content, **kw)
 
 
-def clip_html(content: SceneContent, *, timeline: bool = True, step_seconds: float = 0.3, dark_mode: bool = False, **kw) -> str:
+def clip_html(content: SceneContent, *, timeline: bool = True, step_seconds: float = 0.3, dark_mode: bool = False,
+              layout: Layout | None = None, **kw) -> str:
     """A self-contained HTML page (works offline) of the clip; with ``timeline`` the frames play
-    on the embedded viewer's timeline."""
-    import viser
+    on the embedded viewer's timeline.
 
-    host = "127.0.0.1"
-    server = viser.ViserServer(host=host, port=free_port(host), verbose=False)
+    A static page has no controls, so a content with a prediction is drawn side by side by
+    default (ground truth, prediction, error, left to right, labelled); ``layout="overlay"`` with
+    ``layers=[...]`` draws chosen layers in place instead. The camera opens framed on the scene.
+    """
+    layout = layout or ("side_by_side" if content.pred_flows is not None else "overlay")
+    server = quiet_viser_server()
     try:
-        scene = ClipScene(server, content, gui=False, **kw)
+        scene = ClipScene(server, content, gui=False, layout=layout, **kw)
         ser = server.get_scene_serializer()
         if timeline:
             for t in range(1, content.num_steps):
@@ -199,27 +370,82 @@ def clip_html(content: SceneContent, *, timeline: bool = True, step_seconds: flo
                 # a message queued after the serializer was created is recorded by it
         html = ser.as_html(dark_mode)
     finally:
-        server.stop()
+        stop_quietly(server)
     return html
 
 
-def _embed(page: str, height: int):
-    """Display an offline HTML page as an IFrame in a notebook; the page itself outside IPython."""
+def embedded_scene(page: str) -> dict[str, dict]:
+    """What a static viser page (`clip_html`, `robot_flows_html`) holds: the scene nodes its
+    embedded viewer is sent, for tests and checks of what a page really shows.
+
+    Returns:
+        ``{name: {"type": the node's message type (e.g. "PointCloudMessage"), "points": the
+        number of points or segment ends when it was created (0 for other nodes), "visible":
+        its last visibility}}``.
+
+    Raises:
+        FormatError: the page holds no viser scene data.
+    """
+    import base64
+    import re
+
+    import msgspec
+    import zstandard
+
+    from pwkit.errors import FormatError
+
+    m = re.search(r'__VISER_EMBED_DATA__="([A-Za-z0-9+/=]+)"', page)
+    if m is None:
+        raise FormatError("page: no window.__VISER_EMBED_DATA__ (not a viser static embed)")
+    raw = base64.b64decode(m.group(1))
+    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
+    n = int.from_bytes(inner[:8], "little")
+    payload = msgspec.msgpack.decode(inner[8 : 8 + n])
+    lengths = list(payload.get("binaryBufferLengths", []))
+    nodes: dict[str, dict] = {}
+    for entry in payload.get("messages", []):
+        msg = entry[-1] if isinstance(entry, list | tuple) else entry
+        if not (isinstance(msg, dict) and isinstance(msg.get("name"), str)):
+            continue
+        node = nodes.setdefault(msg["name"], {"type": None, "points": 0, "visible": True})
+        if "props" in msg:
+            node["type"] = msg.get("type")
+            pts = msg["props"].get("points")
+            if isinstance(pts, dict) and "__binary_index" in pts:
+                item = int(np.dtype(pts.get("dtype", "<f4")).itemsize)
+                node["points"] = lengths[int(pts["__binary_index"])] // (3 * item)
+        if "visible" in msg:
+            node["visible"] = bool(msg["visible"])
+    return nodes
+
+
+def _embed(page: str, height: int) -> None:
+    """Display an offline HTML page in a notebook: one display, nothing returned (so the cell's
+    last expression does not show it twice)."""
     import html as _html
 
-    try:
-        from IPython.display import HTML, display
-    except ImportError:  # pragma: no cover
-        return page
-    obj = HTML(f'<iframe srcdoc="{_html.escape(page)}" style="width:100%;height:{int(height)}px;border:0"></iframe>')
-    display(obj)
-    return obj
+    from IPython.display import HTML, display
+
+    # a <div> wrapper: IPython warns about a bare <iframe> in HTML
+    display(HTML(f'<div class="pwkit-embed"><iframe srcdoc="{_html.escape(page)}" '
+                 f'style="width:100%;height:{int(height)}px;border:0"></iframe></div>'))  # fmt: skip
 
 
-def show_clip(content: SceneContent, *, height: int = 500, **kw):
-    """Display a static, offline embed of the clip in a notebook (an IFrame of `clip_html`).
-    Returns the IPython display object (or the HTML string outside IPython)."""
-    return _embed(clip_html(content, **kw), height)
+def show_clip(content: SceneContent, *, height: int = 500, **kw) -> None:
+    """Display a static, offline embed of the clip in a notebook (an IFrame of `clip_html`,
+    same keywords): ground truth, prediction and error side by side when there is a prediction.
+    Displays once and returns None."""
+    _embed(clip_html(content, **kw), height)
+
+
+def show_live(server, *, height: int = 500) -> None:
+    """Display a live viser server (`serve_clip`) in a notebook: an IFrame to its port on
+    127.0.0.1. It stays alive until you stop it (`stop_quietly`) in a cell of its own."""
+    from IPython.display import HTML, display
+
+    url = f"http://{server.get_host()}:{server.get_port()}"
+    display(HTML(f'<div class="pwkit-live"><iframe src="{url}" style="width:100%;height:{int(height)}px;border:0">'
+                 "</iframe></div>"))  # fmt: skip
 
 
 def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, max_lines: int = 150,
@@ -240,17 +466,15 @@ def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, m
         port: the temporary viser server's port on 127.0.0.1 (default: a free one).
         dark_mode: the viewer's theme.
     """
-    import viser
-
     P = np.asarray(points, np.float32)
     if P.ndim != 3 or P.shape[-1] != 3:
         from pwkit.errors import ShapeError
 
         raise ShapeError(f"points: expected (T, N, 3), got {P.shape}")
     T, N = P.shape[:2]
-    host = "127.0.0.1"
-    server = viser.ViserServer(host=host, port=port or free_port(host), verbose=False)
+    server = quiet_viser_server("127.0.0.1", port)
     try:
+        server.scene.set_up_direction("+z")
         server.initial_camera.position = tuple(camera_position)
         server.initial_camera.look_at = tuple(look_at)
         server.scene.add_frame("/base", axes_length=0.15, axes_radius=0.004)
@@ -272,11 +496,11 @@ def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, m
             ser.insert_sleep(step_seconds)
         html = ser.as_html(dark_mode)
     finally:
-        server.stop()
+        stop_quietly(server)
     return html
 
 
-def show_robot_flows(points: np.ndarray, *, height: int = 450, **kw):
+def show_robot_flows(points: np.ndarray, *, height: int = 450, **kw) -> None:
     """Display :func:`robot_flows_html` as a static, offline embed in a notebook (an IFrame);
-    the same arguments. Returns the IPython display object (or the HTML string outside IPython)."""
-    return _embed(robot_flows_html(points, **kw), height)
+    the same arguments. Displays once and returns None."""
+    _embed(robot_flows_html(points, **kw), height)
