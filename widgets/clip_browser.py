@@ -339,18 +339,16 @@ class RolloutViewer(_Handle):
 
 def _scene_html(content, mode: str, frame: int) -> str:
     """A static embed of one frame in a given mode."""
-    import viser
+    from pwkit.viz import ClipScene, quiet_viser_server, stop_quietly
 
-    from pwkit.viz import ClipScene, free_port
-
-    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    server = quiet_viser_server()  # no banner or "Server stopped" in the notebook
     try:
         scene = ClipScene(server, content, gui=False)
         scene.set_mode(mode)  # type: ignore[arg-type]
         scene.set_frame(frame)
         return server.get_scene_serializer().as_html()
     finally:
-        server.stop()
+        stop_quietly(server)
 
 
 __all__ = ["ClipBrowser", "RolloutViewer", "depth_to_rgb"]

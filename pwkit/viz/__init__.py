@@ -32,6 +32,7 @@ _LAZY = {
     "clip_html": "._viser",
     "free_port": "._viser",
     "frame_camera": "._viser",
+    "focus_points": "._viser",
     "embedded_scene": "._viser",
     "quiet_viser_server": "._viser",
     "stop_quietly": "._viser",

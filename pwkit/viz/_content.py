@@ -124,8 +124,12 @@ def content_from_sample(
     """
 
     names = cameras or [c for c in K.camera_names(sample) if f"{c}_{K.SCENE_FLOWS}" in sample]
-    flows = np.concatenate([np.asarray(sample[f"{c}_{K.SCENE_FLOWS}"], np.float32) for c in names], 1)
-    colors = np.concatenate([np.asarray(sample[f"{c}_{K.SCENE_COLORS}"])[0] for c in names], 0).astype(np.uint8)
+    flows = np.concatenate(
+        [np.asarray(sample[f"{c}_{K.SCENE_FLOWS}"], np.float32) for c in names], 1
+    )
+    colors = np.concatenate(
+        [np.asarray(sample[f"{c}_{K.SCENE_COLORS}"])[0] for c in names], 0
+    ).astype(np.uint8)
     robot = None
     if robot_surface is not None:
         robot = np.asarray(robot_surface[0], np.float32)
@@ -145,7 +149,9 @@ def content_from_sample(
         rgb = sample.get(f"{c}_{K.INITIAL_RGB}")
         cams.append(CameraContent(c, np.asarray(sample[f"{c}_{K.INTRINSIC}"], np.float64), np.linalg.inv(E),
                                   rgb if isinstance(rgb, np.ndarray) else None, depth))  # fmt: skip
-    return SceneContent(key=str(sample.get(K.KEY, "")), flows=flows, colors=colors, robot=robot, cameras=cams)
+    return SceneContent(
+        key=str(sample.get(K.KEY, "")), flows=flows, colors=colors, robot=robot, cameras=cams
+    )
 
 
 def _np(x):
@@ -169,6 +175,7 @@ def content_from_prepared(
     Returns:
         `SceneContent` in the pipeline's centred frame; padding removed.
     """
+
     def get(k):
         v = _np(sample[k])
         return v[index] if index is not None else v
@@ -197,4 +204,11 @@ def content_from_prepared(
                                   get(K.model_camera_key(i, K.INITIAL_RGB)), get(K.model_camera_key(i, K.INITIAL_DEPTH))))  # fmt: skip
         i += 1
     key = sample[K.KEY][index] if index is not None else sample[K.KEY]
-    return SceneContent(key=str(key), flows=gt[:, :n], colors=colors, pred_flows=pf, robot=robot.astype(np.float32), cameras=cams)
+    return SceneContent(
+        key=str(key),
+        flows=gt[:, :n],
+        colors=colors,
+        pred_flows=pf,
+        robot=robot.astype(np.float32),
+        cameras=cams,
+    )

@@ -29,7 +29,11 @@ def _log(rec, content: SceneContent, *, flow_stride: int, moving_only: bool) -> 
         if cam.rgb is not None:
             rec.log(f"{ent}/rgb", rr.Image(cam.rgb), static=True)
         if cam.depth is not None:
-            rec.log(f"{ent}/depth", rr.DepthImage(np.asarray(cam.depth, np.float32), meter=1.0), static=True)
+            rec.log(
+                f"{ent}/depth",
+                rr.DepthImage(np.asarray(cam.depth, np.float32), meter=1.0),
+                static=True,
+            )
     mask = content.moving() if moving_only else None
     for t in range(content.num_steps):
         rec.set_time("step", sequence=t)
@@ -37,9 +41,16 @@ def _log(rec, content: SceneContent, *, flow_stride: int, moving_only: bool) -> 
         seg, col = flow_segments(content.flows, upto=t, stride=flow_stride, mask=mask)
         rec.log("world/flows", rr.LineStrips3D(seg, colors=col[:, 0], radii=0.0007))
         if content.pred_flows is not None:
-            rec.log("world/pred", rr.Points3D(content.pred_flows[t], colors=content.colors, radii=0.002))
+            rec.log(
+                "world/pred", rr.Points3D(content.pred_flows[t], colors=content.colors, radii=0.002)
+            )
         if content.robot is not None:
-            rec.log("world/robot", rr.Points3D(content.robot[min(t, content.robot.shape[0] - 1)], colors=MAGENTA, radii=0.0025))
+            rec.log(
+                "world/robot",
+                rr.Points3D(
+                    content.robot[min(t, content.robot.shape[0] - 1)], colors=MAGENTA, radii=0.0025
+                ),
+            )
 
 
 def log_clip_rerun(

@@ -9,8 +9,9 @@ from __future__ import annotations
 import math
 
 
-def describe_value(value, *, scale: float = 1.0, unit: str = "", fmt: str = ".2f",
-                   undefined: str = "undefined") -> str:
+def describe_value(
+    value, *, scale: float = 1.0, unit: str = "", fmt: str = ".2f", undefined: str = "undefined"
+) -> str:
     """``value * scale`` formatted with ``fmt`` and ``unit``, or ``undefined`` (the reason it has
     no value) when it is None or NaN.
 

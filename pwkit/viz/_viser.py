@@ -17,6 +17,7 @@ import numpy as np
 
 from ._content import MAGENTA, SceneContent, error_colors, flow_segments, turbo
 
+
 def _wxyz_from_matrix(R: np.ndarray) -> np.ndarray:
     from pwkit.geometry import matrix_to_quat
 
@@ -41,8 +42,18 @@ LAYER_TITLES = {"gt": "ground truth", "pred": "prediction", "error": "error"}
 def _quiet():
     """Swallow what viser prints (its URL banner, "Server stopped"): a notebook cell should show
     the view, not a dead address of a temporary server."""
-    with contextlib.redirect_stdout(io.StringIO()):
-        yield
+    import rich
+    from rich.console import Console
+
+    # viser prints through rich's global console, which in Jupyter renders as a display output
+    # (not through sys.stdout): swap that console for a silent one as well
+    saved = rich._console
+    rich._console = Console(file=io.StringIO(), force_jupyter=False)
+    try:
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        rich._console = saved
 
 
 def quiet_viser_server(host: str = "127.0.0.1", port: int | None = None):
@@ -60,23 +71,28 @@ def stop_quietly(server) -> None:
         server.stop()
 
 
-def _view_bounds(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Robust (2nd-98th percentile) box of (M, 3) points: ``(lo, hi)``."""
+def _view_bounds(points: np.ndarray, q: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    """The box of (M, 3) points between their ``q``-th and ``100 - q``-th percentiles."""
     P = np.asarray(points, np.float64).reshape(-1, 3)
     P = P[np.isfinite(P).all(1)]
     if len(P) == 0:
         return np.zeros(3), np.ones(3)
-    return np.percentile(P, 2, axis=0), np.percentile(P, 98, axis=0)
+    return np.percentile(P, q, axis=0), np.percentile(P, 100 - q, axis=0)
 
 
-def frame_camera(server, points: np.ndarray, *, direction=(1.0, 0.0, 0.75), aspect: float = 2.0,
-                 margin: float = 1.15) -> tuple[np.ndarray, np.ndarray]:
+def frame_camera(
+    server,
+    points: np.ndarray,
+    *,
+    direction=(1.0, 0.0, 0.75),
+    aspect: float = 2.0,
+    margin: float = 1.15,
+) -> tuple[np.ndarray, np.ndarray]:
     """Point the server's initial camera at ``points`` so that they fill the view.
 
     Args:
         server: a ``viser.ViserServer``.
-        points: (M, 3) float, m: what should be in view (outliers beyond the 2nd/98th
-            percentile are ignored).
+        points: (M, 3) float, m: what should be in view (e.g. `focus_points`).
         direction: from the scene's centre toward the camera (normalised here); the default
             looks at the robot from the far side of the table, from above.
         aspect: the expected width / height of the view.
@@ -85,7 +101,7 @@ def frame_camera(server, points: np.ndarray, *, direction=(1.0, 0.0, 0.75), aspe
     Returns:
         ``(position, look_at)`` of the camera, m.
     """
-    lo, hi = _view_bounds(points)
+    lo, hi = _view_bounds(points, q=0.0)
     centre, size = (lo + hi) / 2, np.maximum(hi - lo, 0.05)
     d = np.asarray(direction, np.float64)
     d = d / np.linalg.norm(d)
@@ -104,6 +120,32 @@ def frame_camera(server, points: np.ndarray, *, direction=(1.0, 0.0, 0.75), aspe
     server.initial_camera.look_at = tuple(centre)
     server.initial_camera.up = (0.0, 0.0, 1.0)
     return position, centre
+
+
+def focus_points(content: SceneContent, *, min_size=(0.5, 0.5, 0.25)) -> np.ndarray:
+    """(M, 3) points a view of ``content`` should be framed on: where things happen.
+
+    The moving points (> 1 cm) over the whole clip and the robot points when anything moves;
+    otherwise the middle 80 % of the scene points (a floor or a far wall seen by a camera would
+    make the whole cloud metres wide). Two corners are added so that the box spans at least
+    ``min_size`` m around its centre.
+    """
+    c = content
+    mv = c.moving()
+    parts = [c.flows[:, mv].reshape(-1, 3)] if mv.any() else []
+    if parts and c.robot is not None:
+        parts.append(c.robot.reshape(-1, 3))
+    if not parts:
+        P = c.flows[0]
+        lo, hi = np.percentile(P, 10, axis=0), np.percentile(P, 90, axis=0)
+        parts = [P[((P >= lo) & (P <= hi)).all(1)]]
+    P = np.concatenate(parts, 0).astype(np.float64)
+    P = P[np.isfinite(P).all(1)]
+    if len(P) == 0:
+        P = np.zeros((1, 3))
+    lo, hi = P.min(0), P.max(0)
+    mid, half = (lo + hi) / 2, np.maximum((hi - lo) / 2, np.asarray(min_size) / 2)
+    return np.concatenate([P, [mid - half, mid + half]], 0).astype(np.float32)
 
 
 class ClipScene:
@@ -158,8 +200,8 @@ class ClipScene:
         self.frame = 0
         self._nodes: dict[str, object] = {}
         self._gui: dict[str, object] = {}
-        lo, hi = _view_bounds(content.flows[0])
-        self._shift = np.array([0.0, 1.15 * max(float(hi[1] - lo[1]), 0.1), 0.0], np.float32)
+        lo, hi = _view_bounds(focus_points(content), q=0.0)
+        self._shift = np.array([0.0, 1.3 * float(hi[1] - lo[1]), 0.0], np.float32)
         if content.pred_flows is not None:
             err = np.linalg.norm(content.pred_flows - content.flows, axis=-1)
             self.error_vmax = float(np.percentile(err, 99)) if err.size else 1.0
@@ -167,7 +209,7 @@ class ClipScene:
             self.error_vmax = None
         for cam in content.cameras:
             T = cam.T_world_cam
-            H, W = (cam.rgb.shape[:2] if cam.rgb is not None else (180, 320))
+            H, W = cam.rgb.shape[:2] if cam.rgb is not None else (180, 320)
             fov = 2 * np.arctan2(H / 2, cam.K[1, 1])
             self._nodes[f"cam/{cam.name}"] = server.scene.add_camera_frustum(
                 f"{prefix}/cameras/{cam.name}", fov=float(fov), aspect=W / H, scale=0.08,
@@ -181,7 +223,9 @@ class ClipScene:
                 if k == "error":
                     title += f" (blue 0 to red {100 * self.error_vmax:.1f} cm)"
                 pos = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, top]) + self._offset(k)
-                self._nodes[f"label/{k}"] = server.scene.add_label(f"{prefix}/{k}/label", title, position=pos)
+                self._nodes[f"label/{k}"] = server.scene.add_label(
+                    f"{prefix}/{k}/label", title, position=pos
+                )
         if frame_view:
             frame_camera(server, self._view_points())
         self._draw()
@@ -195,9 +239,7 @@ class ClipScene:
         return self._shift * self.available.index(layer)
 
     def _view_points(self) -> np.ndarray:
-        c = self.content
-        pts = [c.flows[0]] + ([c.robot[0]] if c.robot is not None else [])
-        base = np.concatenate(pts, 0)
+        base = focus_points(self.content)
         shown = [k for k in self.available if self.layers[k]] or ["gt"]
         return np.concatenate([base + self._offset(k) for k in shown], 0)
 
@@ -208,7 +250,9 @@ class ClipScene:
             raise ValueError(f"layer {bad[0]!r} unknown; choose from {list(LAYERS)}")
         missing = [k for k in layers if k not in self.available]
         if missing:
-            raise ValueError(f"layer {missing[0]!r} needs a prediction; this content has {list(self.available)}")
+            raise ValueError(
+                f"layer {missing[0]!r} needs a prediction; this content has {list(self.available)}"
+            )
         for k in self.available:
             self.layers[k] = k in layers
 
@@ -222,11 +266,15 @@ class ClipScene:
         the current frame), as drawn (side-by-side offset included)."""
         c, t = self.content, self.frame if t is None else int(t)
         if layer != "gt" and c.pred_flows is None:
-            raise ValueError(f"layer {layer!r} needs a prediction; this content has {list(self.available)}")
+            raise ValueError(
+                f"layer {layer!r} needs a prediction; this content has {list(self.available)}"
+            )
         flows = c.flows if layer == "gt" else c.pred_flows
         colors = c.colors
         if layer == "error":
-            colors = error_colors(np.linalg.norm(c.pred_flows[t] - c.flows[t], axis=-1), vmax=self.error_vmax)
+            colors = error_colors(
+                np.linalg.norm(c.pred_flows[t] - c.flows[t], axis=-1), vmax=self.error_vmax
+            )
         return (flows[t] + self._offset(layer)).astype(np.float32), np.asarray(colors, np.uint8)
 
     def _draw(self) -> None:
@@ -284,7 +332,13 @@ class ClipScene:
             raise ValueError(f"mode {mode!r} unknown; choose from {list(LAYERS)}")
         self.set_layers([mode])
 
-    def set_display(self, *, point_size: float | None = None, flow_stride: int | None = None, moving_only: bool | None = None) -> None:
+    def set_display(
+        self,
+        *,
+        point_size: float | None = None,
+        flow_stride: int | None = None,
+        moving_only: bool | None = None,
+    ) -> None:
         """Change point size / flow density / moving-only flows and redraw."""
         if point_size is not None:
             self.point_size = float(point_size)
@@ -308,14 +362,25 @@ class ClipScene:
 
         for b in boxes.values():
             b.on_update(_toggle)
-        size = gui.add_slider("point size", min=0.001, max=0.02, step=0.001, initial_value=self.point_size)
-        dens = gui.add_slider("flow every n-th point", min=1, max=32, step=1, initial_value=self.flow_stride)
+        size = gui.add_slider(
+            "point size", min=0.001, max=0.02, step=0.001, initial_value=self.point_size
+        )
+        dens = gui.add_slider(
+            "flow every n-th point", min=1, max=32, step=1, initial_value=self.flow_stride
+        )
         mov = gui.add_checkbox("flows of moving points only", self.moving_only)
         s.on_update(lambda _: self.set_frame(s.value))
         size.on_update(lambda _: self.set_display(point_size=size.value))
         dens.on_update(lambda _: self.set_display(flow_stride=dens.value))
         mov.on_update(lambda _: self.set_display(moving_only=mov.value))
-        self._gui = {"frame": s, "play": play, "layers": boxes, "size": size, "density": dens, "moving": mov}
+        self._gui = {
+            "frame": s,
+            "play": play,
+            "layers": boxes,
+            "size": size,
+            "density": dens,
+            "moving": mov,
+        }
 
         def _tick():
             import time
@@ -349,8 +414,15 @@ def serve_clip(content: SceneContent, *, host: str = "127.0.0.1", port: int | No
     return server, ClipScene(server, content, **kw)
 
 
-def clip_html(content: SceneContent, *, timeline: bool = True, step_seconds: float = 0.3, dark_mode: bool = False,
-              layout: Layout | None = None, **kw) -> str:
+def clip_html(
+    content: SceneContent,
+    *,
+    timeline: bool = True,
+    step_seconds: float = 0.3,
+    dark_mode: bool = False,
+    layout: Layout | None = None,
+    **kw,
+) -> str:
     """A self-contained HTML page (works offline) of the clip; with ``timeline`` the frames play
     on the embedded viewer's timeline.
 
@@ -398,7 +470,9 @@ def embedded_scene(page: str) -> dict[str, dict]:
     if m is None:
         raise FormatError("page: no window.__VISER_EMBED_DATA__ (not a viser static embed)")
     raw = base64.b64decode(m.group(1))
-    inner = zstandard.ZstdDecompressor().decompress(raw[8:], max_output_size=int.from_bytes(raw[:8], "little"))
+    inner = zstandard.ZstdDecompressor().decompress(
+        raw[8:], max_output_size=int.from_bytes(raw[:8], "little")
+    )
     n = int.from_bytes(inner[:8], "little")
     payload = msgspec.msgpack.decode(inner[8 : 8 + n])
     lengths = list(payload.get("binaryBufferLengths", []))
@@ -448,9 +522,17 @@ def show_live(server, *, height: int = 500) -> None:
                  "</iframe></div>"))  # fmt: skip
 
 
-def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, max_lines: int = 150,
-                     step_seconds: float = 0.1, camera_position=(1.1, -0.9, 0.8), look_at=(0.4, 0.0, 0.35),
-                     port: int | None = None, dark_mode: bool = False) -> str:
+def robot_flows_html(
+    points: np.ndarray,
+    *,
+    context: np.ndarray | None = None,
+    max_lines: int = 150,
+    step_seconds: float = 0.1,
+    camera_position=(1.1, -0.9, 0.8),
+    look_at=(0.4, 0.0, 0.35),
+    port: int | None = None,
+    dark_mode: bool = False,
+) -> str:
     """A self-contained HTML page (works offline) of robot point flows played on a timeline.
 
     Draws the base frame, a flow line per step for about ``max_lines`` of the points (coloured by
@@ -480,13 +562,19 @@ def robot_flows_html(points: np.ndarray, *, context: np.ndarray | None = None, m
         server.scene.add_frame("/base", axes_length=0.15, axes_radius=0.004)
         every = max(1, N // max(1, int(max_lines)))
         seg = np.stack([P[:-1, ::every], P[1:, ::every]], axis=2).reshape(-1, 2, 3)
-        tcol = np.repeat(turbo(np.linspace(0, 1, max(T - 1, 1)))[: T - 1, None], P[:, ::every].shape[1], 1).reshape(-1, 3)
+        tcol = np.repeat(
+            turbo(np.linspace(0, 1, max(T - 1, 1)))[: T - 1, None], P[:, ::every].shape[1], 1
+        ).reshape(-1, 3)
         if len(seg):
-            server.scene.add_line_segments("/flows", seg, np.repeat(tcol[:, None], 2, 1), thickness=0.002)
+            server.scene.add_line_segments(
+                "/flows", seg, np.repeat(tcol[:, None], 2, 1), thickness=0.002
+            )
         ctx = None
         if context is not None:
             C = np.asarray(context, np.float32)
-            ctx = server.scene.add_point_cloud("/context", C[0], colors=(150, 150, 150), point_size=0.004)
+            ctx = server.scene.add_point_cloud(
+                "/context", C[0], colors=(150, 150, 150), point_size=0.004
+            )
         cloud = server.scene.add_point_cloud("/points", P[0], colors=MAGENTA, point_size=0.004)
         ser = server.get_scene_serializer()
         for t in range(T):
