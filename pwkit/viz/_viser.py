@@ -2,8 +2,11 @@
 
 Conventions: pwkit poses are xyzw; viser wants wxyz (converted here only). Scene points are drawn
 in their colours at the current frame, flows as turbo time-coloured segments up to that frame,
-robot points in magenta, cameras as frustums with their RGB images. Nothing blocks: the live
-server runs in viser's background thread, and the static embed is self-contained HTML.
+robot points in magenta, cameras as frustums with their RGB images. A prediction adds two layers
+(nodes ``<prefix>/gt|pred|error/...``): switched in the live panel, side by side in static pages.
+Views open framed on where things move (`focus_points`, `frame_camera`). Nothing blocks: the live
+server runs in viser's background thread, and the static embed is self-contained HTML. Nothing
+is printed: viser's banner and "Server stopped" are swallowed (`quiet_viser_server`).
 """
 
 from __future__ import annotations
@@ -105,15 +108,17 @@ def frame_camera(
     centre, size = (lo + hi) / 2, np.maximum(hi - lo, 0.05)
     d = np.asarray(direction, np.float64)
     d = d / np.linalg.norm(d)
-    fov = 75.0 * np.pi / 180
-    half_v = np.tan(fov / 2)
-    half_h = half_v * aspect
-    # the box's extent across the view (horizontal: perpendicular to d in the ground plane)
-    right = np.cross(d, [0.0, 0.0, 1.0])
+    fov = 75.0 * np.pi / 180  # viser's default vertical field of view
+    tan_v = np.tan(fov / 2)
+    tan_h = tan_v * aspect
+    # the box's corners in the camera's axes (forward -d, right, up)
+    right = np.cross(-d, [0.0, 0.0, 1.0])
     right = right / max(np.linalg.norm(right), 1e-9)
-    width = float(np.abs(right) @ size)
-    height = float(size[2] + np.abs(d[:2]) @ size[:2] * 0.5)
-    dist = margin * max(width / 2 / half_h, height / 2 / half_v) + float(np.abs(d) @ size) / 2
+    up = np.cross(right, -d)
+    corners = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1])).reshape(3, -1).T * size / 2
+    half_w, half_h = np.abs(corners @ right).max(), np.abs(corners @ up).max()
+    front = (corners @ d).max()
+    dist = margin * max(half_w / tan_h, half_h / tan_v) + 0.5 * front
     position = centre + d * dist
     server.scene.set_up_direction("+z")
     server.initial_camera.position = tuple(position)
@@ -202,8 +207,14 @@ class ClipScene:
         self._gui: dict[str, object] = {}
         lo, hi = _view_bounds(focus_points(content), q=0.0)
         self._shift = np.array([0.0, 1.3 * float(hi[1] - lo[1]), 0.0], np.float32)
+        # side by side, each panel holds the points near the motion (the focus box, 10 % wider)
+        # so that a wide table or floor does not run into the next panel; the labels say so
+        self.shown = np.ones(content.flows.shape[1], bool)
+        if layout == "side_by_side" and len(self.available) > 1:
+            pad = 0.05 * (hi - lo)
+            self.shown = ((content.flows[0] >= lo - pad) & (content.flows[0] <= hi + pad)).all(1)
         if content.pred_flows is not None:
-            err = np.linalg.norm(content.pred_flows - content.flows, axis=-1)
+            err = np.linalg.norm(content.pred_flows - content.flows, axis=-1)[:, self.shown]
             self.error_vmax = float(np.percentile(err, 99)) if err.size else 1.0
         else:
             self.error_vmax = None
@@ -220,11 +231,17 @@ class ClipScene:
             top = float(hi[2]) + 0.05
             for k in self.available:
                 title = LAYER_TITLES[k]
+                if k == "gt" and not self.shown.all():
+                    title += f" (the {int(self.shown.sum())} of {self.shown.size} points near the motion)"
                 if k == "error":
-                    title += f" (blue 0 to red {100 * self.error_vmax:.1f} cm)"
+                    title += f" (blue 0, red {100 * self.error_vmax:.1f} cm)"
                 pos = np.array([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, top]) + self._offset(k)
                 self._nodes[f"label/{k}"] = server.scene.add_label(
-                    f"{prefix}/{k}/label", title, position=pos
+                    f"{prefix}/{k}/label",
+                    title,
+                    position=pos,
+                    anchor="bottom-center",
+                    font_screen_scale=0.8,
                 )
         if frame_view:
             frame_camera(server, self._view_points())
@@ -262,8 +279,9 @@ class ClipScene:
         return next((k for k in LAYERS if self.layers.get(k)), "gt")
 
     def layer_points(self, layer: Layer, t: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """``(points (N, 3) float32, colors (N, 3) uint8)`` of ``layer`` at step ``t`` (default:
-        the current frame), as drawn (side-by-side offset included)."""
+        """``(points (M, 3) float32, colors (M, 3) uint8)`` of ``layer`` at step ``t`` (default:
+        the current frame), as drawn: the ``shown`` points (all of them in overlay; side by side
+        those near the motion), side-by-side offset included."""
         c, t = self.content, self.frame if t is None else int(t)
         if layer != "gt" and c.pred_flows is None:
             raise ValueError(
@@ -275,11 +293,13 @@ class ClipScene:
             colors = error_colors(
                 np.linalg.norm(c.pred_flows[t] - c.flows[t], axis=-1), vmax=self.error_vmax
             )
-        return (flows[t] + self._offset(layer)).astype(np.float32), np.asarray(colors, np.uint8)
+        keep = self.shown
+        pts = (flows[t][keep] + self._offset(layer)).astype(np.float32)
+        return pts, np.asarray(np.broadcast_to(colors, flows[t].shape)[keep], np.uint8)
 
     def _draw(self) -> None:
         c, t = self.content, self.frame
-        mask = c.moving() if self.moving_only else None
+        mask = (c.moving() if self.moving_only else np.ones(self.shown.size, bool)) & self.shown
         for k in self.available:
             on = self.layers[k]
             pts, col = self.layer_points(k, t)
@@ -528,8 +548,8 @@ def robot_flows_html(
     context: np.ndarray | None = None,
     max_lines: int = 150,
     step_seconds: float = 0.1,
-    camera_position=(1.1, -0.9, 0.8),
-    look_at=(0.4, 0.0, 0.35),
+    camera_position=None,
+    look_at=None,
     port: int | None = None,
     dark_mode: bool = False,
 ) -> str:
@@ -544,7 +564,8 @@ def robot_flows_html(
         context: optional (T, M, 3) points moving with them, drawn grey.
         max_lines: at most about this many flow lines (every k-th point).
         step_seconds: timeline time per step.
-        camera_position / look_at: the initial view, m.
+        camera_position / look_at: the initial view, m (default: framed on the points and
+            the context over the whole trajectory, seen from the robot's right front).
         port: the temporary viser server's port on 127.0.0.1 (default: a free one).
         dark_mode: the viewer's theme.
     """
@@ -557,8 +578,16 @@ def robot_flows_html(
     server = quiet_viser_server("127.0.0.1", port)
     try:
         server.scene.set_up_direction("+z")
-        server.initial_camera.position = tuple(camera_position)
-        server.initial_camera.look_at = tuple(look_at)
+        if camera_position is None or look_at is None:
+            every_pt = [P.reshape(-1, 3)] + (
+                [np.asarray(context, np.float32).reshape(-1, 3)] if context is not None else []
+            )
+            frame_camera(
+                server, np.concatenate(every_pt, 0), direction=(0.9, -1.0, 0.5), margin=1.05
+            )
+        else:
+            server.initial_camera.position = tuple(camera_position)
+            server.initial_camera.look_at = tuple(look_at)
         server.scene.add_frame("/base", axes_length=0.15, axes_radius=0.004)
         every = max(1, N // max(1, int(max_lines)))
         seg = np.stack([P[:-1, ::every], P[1:, ::every]], axis=2).reshape(-1, 2, 3)
