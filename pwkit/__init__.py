@@ -9,9 +9,17 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+import os as _os  # noqa: E402
+
+# pwkit uses Open3D for geometry only: without this, `import open3d` in a Jupyter kernel prints
+# "Jupyter environment detected. Enabling Open3D WebVisualizer." and starts a WebRTC backend.
+_os.environ.setdefault("OPEN3D_DISABLE_WEB_VISUALIZER", "true")
+
 # Heavy entry points load on first use, so `import pwkit` stays light.
 from pwkit._lazy import lazy_getattr  # noqa: E402
 
-__getattr__ = lazy_getattr(__name__, {"WorldModel": ".model.api", "load_model": "._load", "MODEL_NAMES": "._load"})
+__getattr__ = lazy_getattr(
+    __name__, {"WorldModel": ".model.api", "load_model": "._load", "MODEL_NAMES": "._load"}
+)
 
 __all__ = ["MODEL_NAMES", "WorldModel", "__version__", "load_model"]

@@ -41,6 +41,7 @@ NOISE = [
     (re.compile(r"https?://(127\.0\.0\.1|localhost|0\.0\.0\.0):\d+"), "a temporary server's URL"),
     (re.compile(r"Consider using IPython\.display\.IFrame"), "IPython's IFrame warning"),
     (re.compile(r"Loading inline widget"), "rerun's loading banner"),
+    (re.compile(r"Jupyter environment detected|\[Open3D INFO\]"), "Open3D's banner"),
 ]
 _RESULTS: dict[str, dict] = {}
 
@@ -197,7 +198,9 @@ def _prompts(page) -> list[str]:
 def _run_notebook(lab: _Lab, page, name: str) -> tuple[dict, str]:
     """Open ``name``, Run All, wait until every code cell has run, save; returns the saved
     notebook and the kernel id."""
-    page.goto(f"{lab.base}/lab/tree/{name}?token={lab.token}")
+    # a workspace of its own (reset): no tab of an earlier notebook is restored beside it
+    ws = re.sub(r"\W", "", Path(name).stem)
+    page.goto(f"{lab.base}/lab/workspaces/{ws}/tree/{name}?reset&token={lab.token}")
     page.locator(f"{PANEL} .jp-Notebook .jp-Cell").first.wait_for()
     sess = _wait(lambda: lab.session(name), 60, f"a kernel session for {name}")
     kid = sess["kernel"]["id"]
@@ -363,7 +366,6 @@ def test_notebook_runs_in_the_browser_and_shows_its_views(tour, name):
     _RESULTS[name] = result
     print(json.dumps({name: result}))
     lab.api(f"/api/kernels/{kid}", method="DELETE")  # free the CPU for the next notebook
-    _menu(page, "File", "Close All Tabs")
 
 
 @pytest.mark.xfail(strict=False, reason="05's default plan leaves the object in place on main today "
