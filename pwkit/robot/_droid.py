@@ -51,7 +51,7 @@ def tool_pose(q, embodiment=None):
 
     emb = embodiment or franka_robotiq_2f85()
     is_numpy = not isinstance(q, torch.Tensor)
-    qt = torch.as_tensor(np.asarray(q, dtype=np.float64)) if is_numpy else q
+    qt = torch.from_numpy(np.array(q, dtype=np.float64)) if is_numpy else q  # a copy: q may be read-only
     if qt.shape[-1] == len(ARM_JOINTS):
         qt = torch.cat([qt, qt.new_zeros(*qt.shape[:-1], 1)], -1)
     T = emb.fk(qt, ["panda_link8"])["panda_link8"] @ torch.tensor(DROID_T_LINK8_TCP, dtype=qt.dtype, device=qt.device)

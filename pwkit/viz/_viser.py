@@ -162,8 +162,9 @@ class ClipScene:
     the ground truth, turbo, 0 to the 99th percentile over the clip). The last two exist only when
     the content has a prediction. With ``layout="overlay"`` the layers are drawn in place and
     switched on and off (GUI checkboxes, `set_layers`); with ``"side_by_side"`` every layer is
-    shown, each shifted along +y by the scene's width and labelled (what static embeds use, since
-    they have no controls).
+    shown, each shifted along +y by the width of where things move, labelled, with the points near
+    the motion only and without the camera frustums (what static embeds use, since they have no
+    controls).
 
     Args:
         server: a ``viser.ViserServer``.
@@ -218,7 +219,8 @@ class ClipScene:
             self.error_vmax = float(np.percentile(err, 99)) if err.size else 1.0
         else:
             self.error_vmax = None
-        for cam in content.cameras:
+        side_by_side = layout == "side_by_side" and len(self.available) > 1
+        for cam in [] if side_by_side else content.cameras:  # side by side: panels only
             T = cam.T_world_cam
             H, W = cam.rgb.shape[:2] if cam.rgb is not None else (180, 320)
             fov = 2 * np.arctan2(H / 2, cam.K[1, 1])
