@@ -18,6 +18,8 @@ _os.environ.setdefault("OPEN3D_DISABLE_WEB_VISUALIZER", "true")
 # Heavy entry points load on first use, so `import pwkit` stays light.
 from pwkit._lazy import lazy_getattr  # noqa: E402
 
-__getattr__ = lazy_getattr(__name__, {"WorldModel": ".model.api", "load_model": "._load", "MODEL_NAMES": "._load"})
+__getattr__ = lazy_getattr(
+    __name__, {"WorldModel": ".model.api", "load_model": "._load", "MODEL_NAMES": "._load"}
+)
 
 __all__ = ["MODEL_NAMES", "WorldModel", "__version__", "load_model"]
