@@ -9,7 +9,6 @@ folder; the path is printed).
 
 from __future__ import annotations
 
-import ast
 import html
 import json
 import os
@@ -311,7 +310,7 @@ def test_notebook_runs_in_the_browser_and_shows_its_views(tour, name):
         == 0
     )
     noise = _noise(nb)
-    if not name.startswith("05"):  # 05's own check is the xfail test below (another issue's work)
+    if not name.startswith("05"):  # 05's own checks are the tests below
         assert not noise, f"{name}: {noise[0]}"
     scenes = _embeds(nb)
     widgets = page.locator(f"{PANEL} .jp-OutputArea-output .jupyter-widgets").count()
@@ -362,20 +361,17 @@ def test_notebook_runs_in_the_browser_and_shows_its_views(tour, name):
             if "application/vnd.jupyter.widget-view+json" in o.get("data", {})
         ]
         assert views, "05 displayed no widget (the GoalPicker's Execute bar)"
-        # today 05's last cell closes the picker, so no live widget is left on the page: that
-        # check is part of the xfail test below
         result["05_live_widgets"] = widgets
         printed = "".join(_text(o) for _, o in _outputs(nb))
-        m = re.search(r"moved ([\d.]+) cm; ([\d.]+) cm from the goal", printed)
-        params = next(
-            c for c in nb["cells"] if "parameters" in c.get("metadata", {}).get("tags", [])
-        )
-        src = "".join(params["source"])
-        offset = ast.literal_eval(re.search(r"GOAL_OFFSET\s*=\s*(\([^)]*\))", src).group(1))
+        # the goal cell prints how far the goal is ("... cm away"), the result cell where the
+        # box ended ("box: moved X cm; Y cm from the goal; success: ...")
+        start = re.search(r"([\d.]+) cm away", printed)
+        m = re.search(r"moved ([\d.]+) cm; ([\d.]+) cm from the goal; success: (True|False)", printed)
         result["05_noise"] = _noise(nb)
         result["05"] = {
-            "printed": m.groups() if m else None,
-            "start_cm": 100 * float(sum(v * v for v in offset[:2]) ** 0.5),
+            "printed": m.groups()[:2] if m else None,
+            "success": m.group(3) == "True" if m else None,
+            "start_cm": float(start.group(1)) if start else None,
         }
     result["screenshots"] = [str(p) for p in _screenshots(page, name, shots)]
     _RESULTS[name] = result
@@ -383,8 +379,6 @@ def test_notebook_runs_in_the_browser_and_shows_its_views(tour, name):
     lab.api(f"/api/kernels/{kid}", method="DELETE")  # free the CPU for the next notebook
 
 
-@pytest.mark.xfail(strict=False, reason="05's default plan leaves the object in place on main today "
-                   "(the click-plan-execute issue changes its dynamics and start pose)")  # fmt: skip
 def test_notebook_05_default_run_moves_the_object_nearer_its_goal(tour):
     """Reads 05's printed result (``obj0: moved X cm; Y cm from the goal``)."""
     name = next(n for n in NOTEBOOKS if n.startswith("05"))
@@ -394,10 +388,12 @@ def test_notebook_05_default_run_moves_the_object_nearer_its_goal(tour):
         )
     r = _RESULTS[name]["05"]
     assert r["printed"] is not None, "05 printed no 'moved ... cm; ... cm from the goal' line"
+    assert r["start_cm"] is not None, "05 printed no '... cm away' goal line"
     moved_cm, left_cm = map(float, r["printed"])
     assert left_cm < r["start_cm"] - 1.0, (
         f"the object ended {left_cm} cm from its goal, {r['start_cm']:.1f} cm at the start"
     )
+    assert r["success"], f"05's default run did not report success ({left_cm} cm from the goal)"
 
 
 def test_rerun_notebook_viewer_receives_the_clip(tour):
@@ -436,11 +432,6 @@ def test_rerun_notebook_viewer_receives_the_clip(tour):
     lab.api(f"/api/kernels/{kid}", method="DELETE")
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="05's live view (widgets/goal_picker.py, another issue's work) prints viser's banner, "
-    "an IFrame warning and 'Server stopped', and its last cell closes the picker, on main today",
-)
 def test_notebook_05_output_is_quiet_and_its_views_stay_alive(tour):
     name = next(n for n in NOTEBOOKS if n.startswith("05"))
     if name not in _RESULTS:
