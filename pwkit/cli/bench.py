@@ -41,6 +41,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="cpu", help="torch device of the world model")
     p.add_argument("--weights", default=None,
                    help="cost-weight overrides, e.g. 'proximity=0.2,path=0.05' (pwkit.plan.CostWeights fields)")
+    p.add_argument("--warm-start", action="store_true",
+                   help="start each replan from the previous plan (default: plan afresh)")
     p.add_argument("--workers", type=int, default=1,
                    help="episodes run in parallel processes, each with its own model and simulator "
                         "(use one per CPU core with --threads 1)")
@@ -94,12 +96,13 @@ def _worker_init(model: str, device: str, threads: int | None) -> None:
     _WORKER["dyn"] = _dynamics(model, device=device)
 
 
-def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None) -> dict:
+def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, threads: int | None,
+             warm_start: bool = False) -> dict:
     from pwkit.tasks import make_task, run_episode
 
     try:
         r = run_episode(make_task(name, seed), model=_WORKER["dyn"], config=cfg, max_plans=max_plans,
-                        execute_steps=execute_steps, nthread=threads)
+                        execute_steps=execute_steps, nthread=threads, warm_start=warm_start)
     except Exception as e:  # one broken episode is recorded as a failure and the rest still run
         return {"task": name, "seed": seed, "success": False, "final_distance": None, "initial_distance": None,
                 "plans": 0, "steps": 0, "plan_seconds_mean": None, "plan_seconds": [], "distances": [],
@@ -110,7 +113,7 @@ def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, thre
 def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
                    iterations: int | None = None, max_plans: int = 6, execute_steps: int = 10,
                    threads: int | None = None, device: str = "cpu", workers: int = 1,
-                   weights: dict[str, float] | None = None, log=print) -> dict:  # fmt: skip
+                   weights: dict[str, float] | None = None, warm_start: bool = False, log=print) -> dict:  # fmt: skip
     """Run every (task, seed) episode and summarise; see the module docstring.
 
     ``workers > 1`` runs episodes in that many spawned processes (results keep the task/seed order).
@@ -138,7 +141,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
     if workers == 1:
         _worker_init(model, device, threads)
         for name, seed in jobs:
-            episodes.append(_run_one(name, seed, cfg, max_plans, execute_steps, threads))
+            episodes.append(_run_one(name, seed, cfg, max_plans, execute_steps, threads, warm_start))
             log(json.dumps(episodes[-1]))
     else:
         import multiprocessing as mp
@@ -146,7 +149,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
                                  initargs=(model, device, threads)) as pool:
-            futures = [pool.submit(_run_one, name, seed, cfg, max_plans, execute_steps, threads)
+            futures = [pool.submit(_run_one, name, seed, cfg, max_plans, execute_steps, threads, warm_start)
                        for name, seed in jobs]
             for f in futures:
                 episodes.append(f.result())
@@ -167,7 +170,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
         "model": model,
         "config": {"num_samples": cfg.num_samples, "num_iterations": cfg.num_iterations, "horizon": cfg.horizon,
                    "max_plans": max_plans, "execute_steps": execute_steps, "threads": threads,
-                   "workers": workers, "weights": dataclasses.asdict(cfg.weights)},
+                   "workers": workers, "warm_start": warm_start, "weights": dataclasses.asdict(cfg.weights)},
         "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else 0.0,
         "tasks": per_task,
         "episodes": episodes,
@@ -188,7 +191,8 @@ def run(args: argparse.Namespace) -> int:
     seeds = parse_seeds(args.seeds)
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
-                         device=args.device, workers=args.workers, weights=parse_weights(args.weights))  # fmt: skip
+                         device=args.device, workers=args.workers, weights=parse_weights(args.weights),
+                         warm_start=args.warm_start)  # fmt: skip
     atomic_write_json(args.json_out, out, indent=2, newline=False)
     print(json.dumps({"success_rate": out["success_rate"],
                       **{k: v["success_rate"] for k, v in out["tasks"].items()}}))  # fmt: skip

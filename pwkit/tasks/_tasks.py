@@ -281,8 +281,8 @@ class EpisodeResult:
 
 def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", config=None,
                 max_plans: int = 6, execute_steps: int = 10, step_frames: int = 2, env=None, ik=None,
-                nthread: int | None = None, on_plan=None) -> EpisodeResult:  # fmt: skip
-    """Closed loop: observe, plan (warm-started), execute ``execute_steps``, until success.
+                nthread: int | None = None, on_plan=None, warm_start: bool = False) -> EpisodeResult:  # fmt: skip
+    """Closed loop: observe, plan, execute ``execute_steps``, until success.
 
     Args:
         task: from :func:`make_task`.
@@ -293,6 +293,11 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
         step_frames: environment control periods per planning step.
         env: a :class:`pwkit.sim.TabletopEnv` to reuse (reset to the task).
         on_plan: ``on_plan(k, env, points, plan_result)`` after each plan (for viewing).
+        warm_start: start each replan from the previous plan shifted by the executed steps.
+            Off by default: a 30-step plan often pushes and then pulls the gripper back (the
+            cost does not care once the object is predicted at rest), and the shifted plan
+            starts with that retreat; with the shipped model, push seeds 6 and 7 stalled at
+            4.7 and 3.5 cm warm-started and succeeded planned afresh.
     """
     import dataclasses
 
@@ -330,7 +335,7 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             planner = MPPIPlanner(dyn, config, ik=ik)
             q = env.joint_positions()
             warm = None
-            if prev is not None:
+            if prev is not None and warm_start:
                 warm = planner.shift(prev, execute_steps, ik.fk(q), float(q[-1]))
             t0 = time.perf_counter()
             res = planner.plan(pts, q, goal, warm_start=warm, rng=task.seed * 1000 + k)
