@@ -353,9 +353,9 @@ class GoalPicker:
             result = self.planner(self.points, groups)
         self.timings["plan_end"] = time.perf_counter()
         with self._lock:
-            self.last_plan = result
+            self._draw_rollout(result)  # drawn before last_plan says the plan is there
             self._plan_groups = groups
-            self._draw_rollout(result)
+            self.last_plan = result
         took = self.timings["plan_end"] - self.timings["plan_start"]
         self.stopped_plan = self._cancel.is_set()
         self._status(f"planned in {took:.1f} s" + (" (stopped early: the best plan so far)" if self.stopped_plan else "")
