@@ -73,6 +73,7 @@ class WorldModel:
         self.contract = dict(contract or {})
         self._embodiment = embodiment
         self._samples = None
+        self._camera_features = None  # (scene, centre, features) of the last rollout
         self.num_robot_points = int(num_robot_points)
         self.seed = int(seed)
         self.grid_size = float(model.config.get("grid_size", 0.015))
@@ -226,13 +227,18 @@ class WorldModel:
             cams.append(dict(cam, extrinsic=e))
         cur = (scene.points - centre).expand(b, ns, 3).clone()  # per-candidate current points
         colors, normals = scene.colors, scene.normals
-        dino = None
-        if cams:
+        if not cams:
+            raise ShapeError("the scene featurizer needs the observation's cameras")
+        # the DINO part of the scene token depends on the scene and the centre only: a planner
+        # predicts the same scene from the same start many times
+        cached = getattr(self, "_camera_features", None)
+        if cached is not None and cached[0] is scene and torch.equal(cached[1], centre):
+            dino = cached[2]
+        else:
             batch0 = self._batch(cur[:1], colors, normals, rp[:1, :NUM_STEPS] - centre, rn[:1, :NUM_STEPS],
                                  go[:1, :NUM_STEPS], cams)
             dino = model.scene_feature_encoder.camera_features(batch0).to(dev)
-        else:
-            raise ShapeError("the scene featurizer needs the observation's cameras")
+            self._camera_features = (scene, centre.clone(), dino)
         flows = torch.empty(b, t_total, ns, 3)
         conf = torch.empty(b, t_total, ns)
         logv = torch.empty(b, t_total, ns)
