@@ -88,7 +88,24 @@ def _dynamics(spec: str, *, device: str = "cpu"):
 _WORKER: dict = {}
 
 
-def _worker_init(model: str, device: str, threads: int | None) -> None:
+def _exit_with_parent(parent: int) -> None:
+    """A spawned worker outlives a killed ``pwkit bench`` (it keeps running queued episodes):
+    poll the parent and exit when it is gone."""
+    import os
+    import threading
+    import time
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(2.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="pwkit-parent-watch").start()
+
+
+def _worker_init(model: str, device: str, threads: int | None, parent: int | None = None) -> None:
+    if parent is not None:
+        _exit_with_parent(parent)
     if threads:
         import torch
 
@@ -145,10 +162,11 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
             log(json.dumps(episodes[-1]))
     else:
         import multiprocessing as mp
+        import os
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_worker_init,
-                                 initargs=(model, device, threads)) as pool:
+                                 initargs=(model, device, threads, os.getpid())) as pool:
             futures = [pool.submit(_run_one, name, seed, cfg, max_plans, execute_steps, threads, warm_start)
                        for name, seed in jobs]
             for f in futures:

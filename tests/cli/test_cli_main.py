@@ -51,3 +51,25 @@ def test_import_pwkit_stays_light():
     code = "import sys, pwkit; print(any(m in sys.modules for m in ('torch', 'mujoco', 'open3d')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_bench_workers_exit_when_their_parent_is_gone():
+    """``pwkit bench plan --workers N`` workers watch their parent: a worker whose parent is not
+    the one it was started from exits at once, one whose parent lives keeps running."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    code = ("import os, sys, time; from pwkit.cli.bench import _exit_with_parent; "
+            "_exit_with_parent(int(sys.argv[1]) if sys.argv[1] != 'self' else os.getppid()); time.sleep(20)")  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([os.getcwd(), os.environ.get("PYTHONPATH", "")]))
+    orphan = subprocess.Popen([sys.executable, "-c", code, "1"], env=env)  # parent is not pid 1
+    kept = subprocess.Popen([sys.executable, "-c", code, "self"], env=env)
+    try:
+        assert orphan.wait(timeout=30) == 1
+        time.sleep(1.0)
+        assert kept.poll() is None
+    finally:
+        kept.kill()
+        orphan.kill()
