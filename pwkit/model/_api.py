@@ -160,9 +160,12 @@ class WorldModel:
             gripper_open: optional (B, T) (or (B, T, G) right / left) bool, instead of
                 ``finger_joint < 0.1``.
             workers: candidate groups run at once, each on one thread (default: on the CPU,
-                ``torch.get_num_threads()``; on a GPU 1). Candidates are independent, so this
-                splits the batch across cores instead of splitting every small op, which is
-                faster on few cores (see :data:`CPU_GROUP_MIN`).
+                ``torch.get_num_threads()`` up to :data:`CPU_DEFAULT_WORKERS`; on a GPU 1).
+                Candidates are independent, so this splits the batch across cores instead of
+                splitting every small op, which is faster on few cores. Predictions depend on
+                how candidates are grouped (PTv3 quantises each call's points from the call's
+                coordinate minimum, as the release does), so the capped default gives the same
+                plans on every machine with two or more threads.
             generator: draws the PTv3 serialization-order shuffle (default: torch's global
                 RNG). Every group of one chunk uses the same shuffle, so a candidate's
                 prediction does not depend on how the batch is split.
@@ -207,7 +210,7 @@ class WorldModel:
         if max_batch < 1:
             raise ConfigError(f"max_batch: expected >= 1, got {max_batch!r}")
         if workers is None:
-            workers = 1 if self.device.type == "cuda" else torch.get_num_threads()
+            workers = 1 if self.device.type == "cuda" else min(torch.get_num_threads(), CPU_DEFAULT_WORKERS)
         if workers < 1:
             raise ConfigError(f"workers: expected >= 1, got {workers!r}")
         return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch,
@@ -317,6 +320,11 @@ class WorldModel:
             batch = {k: (v.to(self.device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
         return batch
 
+
+#: Default worker threads of a CPU prediction (see ``WorldModel.predict``). Measured, one
+#: reduced plan (32 candidates) on 2 cores: one thread 25.4 s, two groups of 16 on two threads
+#: 14.9 s (benchmarks/bench_plan_speed.py).
+CPU_DEFAULT_WORKERS = 2
 
 #: Fewest candidates per group when a batch is split across worker threads: smaller groups
 #: spend more in per-call overhead than a second core gives back.

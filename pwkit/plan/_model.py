@@ -34,7 +34,7 @@ class WorldModelDynamics(Dynamics):
         keep_near: (K, 3) world points (the clicked object points) whose neighbourhood the
             model's point set keeps when the scene is capped to the model's point budget.
         workers: candidate groups predicted at once, one thread each (default: the model's
-            default, ``torch.get_num_threads()`` on the CPU).
+            default, two on a CPU with two or more torch threads, see ``WorldModel.predict``).
         seed: seed of the model's serialization-order shuffles (PTv3 draws one per call), so
             that a plan is reproducible; None draws them from torch's global RNG.
     """
