@@ -251,21 +251,24 @@ class WorldModel:
         size = _group_size(b, max_batch, workers)
         groups = [(s, min(b, s + size)) for s in range(0, b, size)]
 
-        def run(c0: int, s: int, e: int, seed: int) -> None:
+        def centred(c0: int, s: int, e: int):
+            """Group [s, e) of chunk c0 re-centred on its current scene + robot t=0 points."""
             sl = slice(c0, c0 + NUM_STEPS)
-            # re-centre each candidate on its current scene + robot t=0 points
             world_pts = cur[s:e] + offset[s:e, None]
             r_world = rp[s:e, sl]
             cen = centre.expand(e - s, 3) if c0 == 0 else torch.cat([world_pts, r_world[:, 0]], 1).mean(1)
-            p0 = world_pts - cen[:, None]
-            rpc = r_world - cen[:, None, None]
+            return world_pts - cen[:, None], r_world - cen[:, None, None], cen
+
+        def run(c0: int, s: int, e: int, seed: int, parts, frame) -> None:
+            sl = slice(c0, c0 + NUM_STEPS)
+            p0, rpc, cen = parts
             batch = self._batch(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], None)
             batch = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
             gen = torch.Generator(device="cpu").manual_seed(seed)
             # grad mode is per thread: predict's no_grad does not reach the pool's threads
             with torch.no_grad(), self._autocast():
                 token = model.encode_scene(batch, camera_features=dino)
-                out = model(batch, encoded_scene_feat0=token, generator=gen)
+                out = model(batch, encoded_scene_feat0=token, generator=gen, grid_frame=frame)
             sf = out[K.SCENE_FLOWS].float().cpu() + cen[:, None, None]
             flows[s:e, sl] = sf
             conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
@@ -275,14 +278,18 @@ class WorldModel:
             cur[s:e] = sf[:, -1] - offset[s:e, None]
 
         pool = _group_pool(min(workers, len(groups)))
+        grid_size = model.dynamics_predictor._grid_size
         for c0 in range(0, t_total - 1, NUM_STEPS - 1):
             # one order shuffle per chunk, shared by its groups (each group runs on its own thread)
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+            parts = [centred(c0, s, e) for s, e in groups]
+            frame = _grid_frame(parts, grid_size) if len(groups) > 1 else None
             if pool is None:
-                for s, e in groups:
-                    run(c0, s, e, seed)
+                for (s, e), part in zip(groups, parts, strict=True):
+                    run(c0, s, e, seed, part, frame)
             else:
-                for f in [pool.submit(run, c0, s, e, seed) for s, e in groups]:
+                futures = [pool.submit(run, c0, s, e, seed, part, frame) for (s, e), part in zip(groups, parts, strict=True)]
+                for f in futures:
                     f.result()
         return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
                           {"centre": centre, "domain": self.domain})
@@ -336,6 +343,16 @@ def _group_size(b: int, max_batch: int, workers: int) -> int:
     if workers <= 1:
         return min(b, max_batch)
     return max(1, min(max_batch, max(CPU_GROUP_MIN, -(-b // workers))))
+
+
+def _grid_frame(parts, grid_size: torch.Tensor) -> tuple[torch.Tensor, int]:
+    """The voxel grid of the whole batch (its coordinate minimum and largest grid coordinate)
+    for groups of centred ``(scene, robot, centre)`` points: PTv3 quantises a call's points from
+    the call's minimum, so groups given this frame predict exactly what one call of all would."""
+    lo = torch.stack([torch.minimum(p.reshape(-1, 3).min(0)[0], r.reshape(-1, 3).min(0)[0]) for p, r, _ in parts]).min(0)[0]
+    hi = max(int(torch.div(torch.cat([p.reshape(-1, 3), r.reshape(-1, 3)]) - lo, grid_size, rounding_mode="trunc")
+                 .int().max()) for p, r, _ in parts)  # fmt: skip
+    return lo, hi
 
 
 _POOLS: dict[int, Any] = {}

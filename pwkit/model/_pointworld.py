@@ -82,7 +82,9 @@ class DynamicsPredictor(nn.Module):
 
     def forward(self, scene_coord0: torch.Tensor, scene_feat0: torch.Tensor, scene_exists0: torch.Tensor,
                 robot_coord: torch.Tensor, robot_feat: torch.Tensor, robot_exists: torch.Tensor,
-                *, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+                *, generator: torch.Generator | None = None, grid_frame=None) -> dict[str, torch.Tensor]:
+        """``grid_frame``: optional ``(origin (3,), largest grid coordinate)`` of a larger batch
+        this one is a part of, so that its samples are voxelized and serialized as in that batch."""
         b, ns, _ = scene_coord0.shape
         t, nr = robot_coord.shape[1:3]
         dev = scene_coord0.device
@@ -93,10 +95,10 @@ class DynamicsPredictor(nn.Module):
         is_robot[:, ns:] = True
         batch = torch.arange(b, device=dev).repeat_interleave(ns + t * nr)
         ex = exists.flatten()
-        point = self.predictor_model(
-            {"coord": coord[exists], "feat": feat[exists], "batch": batch[ex], "grid_size": self._grid_size},
-            generator=generator,
-        )
+        data = {"coord": coord[exists], "feat": feat[exists], "batch": batch[ex], "grid_size": self._grid_size}
+        if grid_frame is not None:
+            data["grid_origin"], data["grid_max"] = grid_frame
+        point = self.predictor_model(data, generator=generator)
         robot_mask = is_robot.flatten()[ex]
         if not bool(robot_mask.any()):
             raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
@@ -310,7 +312,7 @@ class PointWorldModel(nn.Module):
         return self.scene_feature_encoder(batch, raw, return_intermediates=return_intermediates)
 
     def forward(self, batch: Mapping[str, Any], training: bool = False, encoded_scene_feat0: torch.Tensor | None = None,
-                *, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+                *, generator: torch.Generator | None = None, grid_frame=None) -> dict[str, torch.Tensor]:
         for key in (K.SCENE_FLOWS, K.SCENE_EXISTS, K.ROBOT_FLOWS, K.ROBOT_FEATURES, K.ROBOT_EXISTS):
             if key not in batch:
                 raise ShapeError(f"model input is missing {key!r}")
@@ -332,7 +334,8 @@ class PointWorldModel(nn.Module):
             robot_feat = (self.robot_proj(rf.float()) + self.time_embed(self.time_steps.view(1, t)).unsqueeze(2)
                           + self.robot_type_emb.view(1, 1, 1, -1))
         out = self.dynamics_predictor(scene_coord0, encoded_scene_feat0, scene_exists0, robot_coord,
-                                      robot_feat, batch[K.ROBOT_EXISTS], generator=generator)
+                                      robot_feat, batch[K.ROBOT_EXISTS], generator=generator,
+                                      grid_frame=grid_frame)
         pred = out["pred"]
         rel = self.unnormalize(pred, dom)
         out["scene_relative_norm"] = pred

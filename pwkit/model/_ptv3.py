@@ -65,14 +65,17 @@ class _Stage:
     """Weight-independent structure of one resolution level, shared by encoder and decoder."""
 
     def __init__(self, grid_coord: torch.Tensor, batch: torch.Tensor, num_samples: int,
-                 order: Sequence[str], perm: torch.Tensor | None):
+                 order: Sequence[str], perm: torch.Tensor | None, grid_max: int | None = None):
         self.grid_coord = grid_coord
         self.batch = batch
         self.counts = torch.bincount(batch, minlength=num_samples)
         self.offset = torch.cumsum(self.counts, 0)
         self.num_samples = num_samples
         n = grid_coord.shape[0]
-        depth = int(grid_coord.max() + 1).bit_length() if n else 1
+        # the serialization depth follows the largest grid coordinate of the whole batch; a part
+        # of a batch (grid_max given) keeps the whole batch's depth, hence its orders
+        self.grid_max = int(grid_coord.max()) if grid_max is None and n else (grid_max or 0)
+        depth = int(self.grid_max + 1).bit_length() if n else 1
         if depth > MAX_DEPTH:
             raise ShapeError(
                 f"point cloud spans {int(grid_coord.max()) + 1} voxels on an axis; at most "
@@ -636,9 +639,14 @@ class PointTransformerV3(nn.Module):
             gs = data["grid_size"]
             gs = gs if isinstance(gs, torch.Tensor) else torch.tensor([float(gs)], dtype=coord.dtype)
             gs = gs.to(coord.device, coord.dtype)
-            grid = torch.div(coord - coord.min(0)[0], gs, rounding_mode="trunc").int()
+            # "grid_origin": the coordinate minimum of the whole batch this call is a part of
+            origin = data.get("grid_origin")
+            origin = coord.min(0)[0] if origin is None else origin.to(coord.device, coord.dtype)
+            grid = torch.div(coord - origin, gs, rounding_mode="trunc").int()
         feat = self.embedding(feat, data.get("mask"))
-        stage = _Stage(grid, batch, num_samples, self.order, self._perm(generator))
+        grid_max = data.get("grid_max")  # the whole batch's largest grid coordinate
+        stage = _Stage(grid, batch, num_samples, self.order, self._perm(generator),
+                       None if grid_max is None else int(grid_max))
         stages = [stage]
         skips = []
         coords = [coord]
@@ -647,7 +655,8 @@ class PointTransformerV3(nn.Module):
             if i > 0:
                 skips.append(feat)
                 feat, c, g, b, inv = mods["down"].pool(feat, coords[-1], stage)
-                stage = _Stage(g, b, num_samples, self.order, self._perm(generator))
+                coarse_max = None if grid_max is None else stage.grid_max // mods["down"].stride
+                stage = _Stage(g, b, num_samples, self.order, self._perm(generator), coarse_max)
                 stage.pooling_inverse = inv
                 stages.append(stage)
                 coords.append(c)

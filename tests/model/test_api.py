@@ -191,7 +191,8 @@ def _golden_cameras(golden) -> list[dict]:
 
 def test_predict_worker_groups_match_sequential_groups(golden):
     """Candidate groups run on worker threads give exactly the sequential result with the same
-    group size and shuffle seed (grad mode is per thread: the workers must not build graphs)."""
+    group size and shuffle seed (grad mode is per thread: the workers must not build graphs),
+    and what one call of the whole batch gives."""
     import pwkit
     from pwkit.errors import ConfigError
 
@@ -210,5 +211,8 @@ def test_predict_worker_groups_match_sequential_groups(golden):
     par = run(2, 8)  # two groups of 4 on two threads
     torch.testing.assert_close(par, seq, rtol=0, atol=0)
     torch.testing.assert_close(run(1, 4), seq, rtol=0, atol=0)  # the seed fixes the shuffles
+    # and the groups are voxelized and serialized in the whole batch's grid: one call of all
+    # eight gives the same predictions (up to float rounding of differently sized GEMMs)
+    torch.testing.assert_close(run(1, 8), seq, rtol=0, atol=1e-4)
     with pytest.raises(ConfigError, match="workers"):
         model.predict(scene, q, workers=0)
