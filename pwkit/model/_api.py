@@ -162,10 +162,9 @@ class WorldModel:
             workers: candidate groups run at once, each on one thread (default: on the CPU,
                 ``torch.get_num_threads()`` up to :data:`CPU_DEFAULT_WORKERS`; on a GPU 1).
                 Candidates are independent, so this splits the batch across cores instead of
-                splitting every small op, which is faster on few cores. Predictions depend on
-                how candidates are grouped (PTv3 quantises each call's points from the call's
-                coordinate minimum, as the release does), so the capped default gives the same
-                plans on every machine with two or more threads.
+                splitting every small op, which is faster on few cores. The groups share the
+                whole batch's voxel grid and serialization depth, so the predictions are those of
+                one call of all candidates, whatever the split.
             generator: draws the PTv3 serialization-order shuffle (default: torch's global
                 RNG). Every group of one chunk uses the same shuffle, so a candidate's
                 prediction does not depend on how the batch is split.
@@ -329,8 +328,8 @@ class WorldModel:
 
 
 #: Default worker threads of a CPU prediction (see ``WorldModel.predict``). Measured, one
-#: reduced plan (32 candidates) on 2 cores: one thread 25.4 s, two groups of 16 on two threads
-#: 14.9 s (benchmarks/bench_plan_speed.py).
+#: reduced plan (32 candidates) on 2 idle cores: one thread 25.4-27.1 s, two groups of 16 on two
+#: threads 14.9-15.7 s (benchmarks/bench_plan_speed.py).
 CPU_DEFAULT_WORKERS = 2
 
 #: Fewest candidates per group when a batch is split across worker threads: smaller groups
