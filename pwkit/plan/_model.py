@@ -19,6 +19,7 @@ from pwkit.plan._dynamics import Dynamics
 #: Candidates per model call on the CPU. Measured (tiny sample model, 1024 scene points, 256
 #: candidates x 30 steps, 2 threads): all 256 in one call 39.6 s, groups of 64 27.2 s, of 32
 #: 25.5 s: large packed batches fall out of cache. On a GPU every candidate goes in one call.
+#: Speed only: the groups of one call share its voxel grid, so they predict what one call would.
 CPU_MAX_BATCH = 32
 
 
