@@ -77,15 +77,7 @@ def test_batch_of_candidates_and_chunked_rollout(golden, world_model):
 @pytest.mark.slow
 def test_rgbd_cameras_and_joint_trajectory(golden, world_model):
     """The camera path: back-project, voxelize, FK for a (B, T, J) batch of Franka trajectories."""
-    pw, _ = golden
-    b = pw["batch"]
-    shift = b["__shift_amount__"][0]
-    cams = []
-    for i in range(2):
-        e = b[f"cam{i}_extrinsic"][0].clone()
-        e[:3, 3] = e[:3, 3] + e[:3, :3] @ shift  # batch frame -> world
-        cams.append({"rgb": b[f"cam{i}_initial_rgb"][0], "depth": b[f"cam{i}_initial_depth"][0],
-                     "intrinsic": b[f"cam{i}_intrinsic"][0], "extrinsic": e})
+    cams = _golden_cameras(golden)
     home = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
     q = home.expand(2, 11, 8).clone()
     q[1, :, 0] += torch.linspace(0, 0.2, 11)
