@@ -194,20 +194,27 @@ def observe_points(env, *, cameras=("ext1_left", "ext2_left"), voxel: float = 0.
     return p[first].astype(np.float32), b[first].astype(np.int64), cams
 
 
-def label_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
-    """Body id (N,) of each point from the cameras' segmentation (-1 where no camera sees it)."""
+def _seen_by(points: np.ndarray, cam: dict, tol: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Which points (N, 3) camera ``cam`` sees (its depth within ``tol`` m of theirs), and the
+    pixel rows / columns of each."""
     from pwkit.geometry import project_points
 
+    uv, z = project_points(points, np.asarray(cam["intrinsic"], np.float64), np.asarray(cam["extrinsic"], np.float64))
+    H, W = cam["depth"].shape
+    u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
+    ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    d = np.zeros(len(points))
+    d[ok] = cam["depth"][v[ok], u[ok]]
+    return ok & (np.abs(d - z) < tol), v, u
+
+
+def label_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
+    """Body id (N,) of each point from the cameras' segmentation (-1 where no camera sees it)."""
     pts = np.asarray(points, dtype=np.float64)
     out = np.full(len(pts), -1, dtype=np.int64)
     for c in cams:
-        uv, z = project_points(pts, np.asarray(c["intrinsic"], np.float64), np.asarray(c["extrinsic"], np.float64))
-        H, W = c["depth"].shape
-        u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
-        ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H) & (out < 0)
-        d = np.zeros(len(pts))
-        d[ok] = c["depth"][v[ok], u[ok]]
-        ok &= np.abs(d - z) < tol
+        ok, v, u = _seen_by(pts, c, tol)
+        ok &= out < 0
         out[ok] = c["segmentation"][v[ok], u[ok]]
     return out
 
@@ -215,19 +222,12 @@ def label_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
 def color_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
     """Colour (N, 3) uint8 of each point from the first camera's RGB that sees it (depth
     within ``tol``, m); grey where none does."""
-    from pwkit.geometry import project_points
-
     pts = np.asarray(points, dtype=np.float64)
     out = np.full((len(pts), 3), 128, dtype=np.uint8)
     done = np.zeros(len(pts), bool)
     for c in cams:
-        uv, z = project_points(pts, np.asarray(c["intrinsic"], np.float64), np.asarray(c["extrinsic"], np.float64))
-        H, W = c["depth"].shape
-        u, v = np.rint(uv[:, 0]).astype(int), np.rint(uv[:, 1]).astype(int)
-        ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H) & ~done
-        d = np.zeros(len(pts))
-        d[ok] = c["depth"][v[ok], u[ok]]
-        ok &= np.abs(d - z) < tol
+        ok, v, u = _seen_by(pts, c, tol)
+        ok &= ~done
         out[ok] = np.asarray(c["rgb"])[v[ok], u[ok], :3]
         done |= ok
     return out

@@ -37,6 +37,18 @@ def _wait(cond, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def _open_picker(page, picker):
+    """Open the picker's page and wait until it is connected and has sent its camera."""
+    page.goto(picker.url)
+    page.wait_for_selector("canvas")
+    page.get_by_text("Connected").wait_for()
+    client = _wait(lambda: next(iter(picker.server.get_clients().values()), None), 30, "the page's websocket client")
+    cam = client.camera
+    _wait(lambda: cam.update_timestamp > 0, 30, "the page's camera state")
+    time.sleep(1.0)  # first frames on a software WebGL renderer
+    return cam
+
+
 @pytest.fixture()
 def browser_page():
     pw_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (no browser download needed)")
@@ -83,13 +95,7 @@ def test_click_object_set_goal_plan_execute_in_browser(browser_page, scene):
 
     robot, picker, bodies = scene
     page = browser_page
-    page.goto(picker.url)
-    page.wait_for_selector("canvas")
-    page.get_by_text("Connected").wait_for()
-    client = _wait(lambda: next(iter(picker.server.get_clients().values()), None), 30, "the page's websocket client")
-    cam = client.camera
-    _wait(lambda: cam.update_timestamp > 0, 30, "the page's camera state")
-    time.sleep(1.0)  # first frames on a software WebGL renderer
+    cam = _open_picker(page, picker)
 
     target = robot.object_body("obj0")
     obj = np.flatnonzero(bodies == target)
@@ -186,13 +192,7 @@ def test_click_plan_through_the_world_model_execute_moves_the_object_to_its_goal
 
     task, env, robot, picker, bodies = push_scene
     page = browser_page
-    page.goto(picker.url)
-    page.wait_for_selector("canvas")
-    page.get_by_text("Connected").wait_for()
-    client = _wait(lambda: next(iter(picker.server.get_clients().values()), None), 30, "the page's websocket client")
-    cam = client.camera
-    _wait(lambda: cam.update_timestamp > 0, 30, "the page's camera state")
-    time.sleep(1.0)
+    cam = _open_picker(page, picker)
 
     obj = np.flatnonzero(bodies == env.info.object_bodies[task.target])
     obj_above = obj[picker.points[obj, 2] >= 0.004]
