@@ -2,12 +2,15 @@
 
 Usage::
 
-    pwkit bench plan --model oracle --tasks push,push_cylinder,close_drawer --seeds 0-9 --json out.json
+    pwkit bench plan --model oracle --tasks all --seeds 0-9 --json out.json
+    pwkit bench plan --model oracle --tasks articulation,push --seeds 0-9 --json out.json
     pwkit bench plan --model data/samples/checkpoints/tiny-droid-sim/model-last.pt --tasks push --seeds 0-19 --json m.json
 
+``--tasks`` takes task names, family names (pushing, articulation, deformable, tool) or ``all``.
 ``--model`` is ``oracle`` (the simulator itself as dynamics), ``random-tiny`` (a randomly
-initialised tiny PointWorld, for wiring checks) or a checkpoint path. The JSON holds one entry
-per episode, per-task success rate / final distance / planning time, and the overall success rate.
+initialised tiny PointWorld, for wiring checks) or a checkpoint path. It prints a table (one row
+per task and per family: success, median final distance, seconds per plan) and writes JSON with
+one entry per episode, the per-task and per-family summaries, and the overall success rate.
 """
 
 from __future__ import annotations
@@ -30,7 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p = sub.add_parser("plan", help="MPPI planning closed loop in pwkit.sim", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     p.add_argument("--model", required=True, help="'oracle', 'random-tiny' or a checkpoint path")
-    p.add_argument("--tasks", default="push", help="comma-separated tasks (push, push_cylinder, close_drawer)")
+    p.add_argument("--tasks", default="push",
+                   help="comma-separated task names, family names (pushing, articulation, deformable, tool) or 'all'")
     p.add_argument("--seeds", default="0-9", help="seed range A-B (inclusive) or a comma list")
     p.add_argument("--json", dest="json_out", required=True, help="output JSON file")
     p.add_argument("--samples", type=int, default=None, help="MPPI samples per iteration (default 256)")
@@ -127,6 +131,51 @@ def _run_one(name: str, seed: int, cfg, max_plans: int, execute_steps: int, thre
     return r.to_json()
 
 
+def _summary(eps: list[dict]) -> dict:
+    """Success rate, errors, final distances and seconds per plan of some episodes."""
+    import numpy as np
+
+    dists = [e["final_distance"] for e in eps if e["final_distance"] is not None]
+    secs = [s for e in eps for s in e["plan_seconds"]]
+    return {
+        "episodes": len(eps),
+        "success_rate": float(np.mean([e["success"] for e in eps])) if eps else 0.0,
+        "errors": sum("error" in e for e in eps),
+        "final_distance_mean": float(np.mean(dists)) if dists else None,
+        "final_distance_median": float(np.median(dists)) if dists else None,
+        "plan_seconds_mean": float(np.mean(secs)) if secs else None,
+    }
+
+
+#: Tasks whose distance to success is an angle (rad); the others' are in metres.
+_ANGLE_TASKS = ("open_door",)
+
+
+def format_table(out: dict) -> str:
+    """The per-task and per-family table of a :func:`run_plan_bench` result (text). A family's
+    median final distance is shown only where its tasks share a unit."""
+
+    def row(name: str, v: dict, unit: str | None) -> str:
+        med, sec = v["final_distance_median"], v["plan_seconds_mean"]
+        if med is None or unit is None:
+            dist = "-"
+        else:
+            dist = f"{med:.3f} rad" if unit == "rad" else f"{med * 100:.2f} cm"
+        done = round(v["success_rate"] * v["episodes"])
+        return (f"{name:<16} {done:>3d}/{v['episodes']:<3d} {v['success_rate']:>5.0%} {dist:>13}"
+                f" {'-' if sec is None else f'{sec:.1f}':>7}")
+
+    def unit(task: str) -> str:
+        return "rad" if task in _ANGLE_TASKS else "cm"
+
+    lines = [f"{'task':<16} {'success':>7} {'rate':>5} {'median final':>13} {'s/plan':>7}"]
+    lines += [row(name, v, unit(name)) for name, v in out["tasks"].items()]
+    for fam, v in out.get("families", {}).items():
+        units = {unit(t) for t in v["tasks"]}
+        lines.append(row(f"[{fam}]", v, units.pop() if len(units) == 1 else None))
+    return "\n".join(lines)
+
+
 def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: int | None = None,
                    iterations: int | None = None, max_plans: int = 6, execute_steps: int = 10,
                    threads: int | None = None, device: str = "cpu", workers: int = 1,
@@ -140,7 +189,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
     import numpy as np
 
     from pwkit.plan import MPPIConfig
-    from pwkit.tasks import TASKS
+    from pwkit.tasks import TASKS, family_of
 
     for t in tasks:
         if t not in TASKS:
@@ -172,18 +221,12 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
             for f in futures:
                 episodes.append(f.result())
                 log(json.dumps(episodes[-1]))
-    per_task = {}
+    per_task = {name: _summary([e for e in episodes if e["task"] == name]) for name in tasks}
+    families: dict[str, list[str]] = {}
     for name in tasks:
-        eps = [e for e in episodes if e["task"] == name]
-        per_task[name] = {
-            "episodes": len(eps),
-            "success_rate": float(np.mean([e["success"] for e in eps])),
-            "errors": sum("error" in e for e in eps),
-            "final_distance_mean": float(np.mean(dists)) if (dists := [e["final_distance"] for e in eps
-                                                                       if e["final_distance"] is not None]) else None,
-            "final_distance_median": float(np.median(dists)) if dists else None,
-            "plan_seconds_mean": float(np.mean(secs)) if (secs := [s for e in eps for s in e["plan_seconds"]]) else None,
-        }
+        families.setdefault(family_of(name), []).append(name)
+    per_family = {f: {**_summary([e for e in episodes if e["task"] in names]), "tasks": names}
+                  for f, names in families.items()}  # fmt: skip
     return {
         "model": model,
         "config": {"num_samples": cfg.num_samples, "num_iterations": cfg.num_iterations, "horizon": cfg.horizon,
@@ -191,6 +234,7 @@ def run_plan_bench(model: str, tasks: list[str], seeds: list[int], *, samples: i
                    "workers": workers, "warm_start": warm_start, "weights": dataclasses.asdict(cfg.weights)},
         "success_rate": float(np.mean([e["success"] for e in episodes])) if episodes else 0.0,
         "tasks": per_task,
+        "families": per_family,
         "episodes": episodes,
         "seconds": time.perf_counter() - t_all,
     }
@@ -203,15 +247,20 @@ def run(args: argparse.Namespace) -> int:
                        ("--max-plans", args.max_plans), ("--execute-steps", args.execute_steps),
                        ("--threads", args.threads), ("--workers", args.workers)):  # fmt: skip
         check_number(value, opt, minimum=1)
-    tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
-    if not tasks:
-        raise ConfigError(f"--tasks: expected at least one task name, got {args.tasks!r}")
+    from pwkit.errors import UnknownNameError
+    from pwkit.tasks import expand_tasks
+
+    try:
+        tasks = expand_tasks(args.tasks)
+    except (ConfigError, UnknownNameError) as e:
+        raise ConfigError(f"--tasks: {e}") from None
     seeds = parse_seeds(args.seeds)
     out = run_plan_bench(args.model, tasks, seeds, samples=args.samples, iterations=args.iterations,
                          max_plans=args.max_plans, execute_steps=args.execute_steps, threads=args.threads,
                          device=args.device, workers=args.workers, weights=parse_weights(args.weights),
                          warm_start=args.warm_start)  # fmt: skip
     atomic_write_json(args.json_out, out, indent=2, newline=False)
+    print(format_table(out))
     print(json.dumps({"success_rate": out["success_rate"],
                       **{k: v["success_rate"] for k, v in out["tasks"].items()}}))  # fmt: skip
     return 0

@@ -246,6 +246,15 @@ class TabletopEnv:
         q = self.info.drawer_joint_qpos
         return None if q is None else float(self.data.qpos[q])
 
+    def joint_value(self, name: str) -> float:
+        """The joint of articulated object ``name``: a drawer's opening (m) or a door's angle (rad)."""
+        q = self.info.object_joint_qpos.get(name)
+        if q is None:
+            raise UnknownNameError(
+                f"object {name!r} has no joint; articulated objects: {sorted(self.info.object_joint_qpos)}"
+            )
+        return float(self.data.qpos[q])
+
     def success(self, name: str, goal_xyz, *, tol: float = 0.03) -> bool:
         """Whether object ``name`` is within ``tol`` metres of ``goal_xyz`` (3,)."""
         goal = np.asarray(goal_xyz, dtype=np.float64)

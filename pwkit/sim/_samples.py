@@ -113,7 +113,7 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
 def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str | None:
     """A skill drawn from ``weights`` among those the scene allows; None if it allows none."""
     names = [k for k, x in weights.items() if x > 0 and (k != "open_drawer" or env.info.drawer_joint_qpos is not None)]
-    loose = [o for o in env.scene.objects if o.kind != "drawer"]
+    loose = [o for o in env.scene.objects if o.kind in ("box", "cylinder")]
     if not loose:
         names = [k for k in names if k in ("open_drawer", "reach")]
     if not names:  # e.g. only open_drawer asked for, and this scene has no drawer

@@ -26,7 +26,7 @@ from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
 from pwkit.sim._backend import import_mujoco
 from pwkit.sim._math import R_CV_MJ, matrix_to_quat_wxyz
 
-ObjectKind = Literal["box", "cylinder", "drawer"]
+ObjectKind = Literal["box", "cylinder", "drawer", "door"]
 
 #: The Menagerie driver joint plays the role of the URDF ``finger_joint`` (0 open, 0.8 closed).
 FINGER_JOINT = "right_driver_joint"
@@ -75,7 +75,10 @@ class ObjectSpec:
     """One object on the table.
 
     ``size``: box half extents (3,); cylinder ``(radius, half_height)``; drawer cabinet half
-    extents (depth, width, height), its front facing ``-x`` of its own frame.
+    extents (depth, width, height), its front facing ``-x`` of its own frame; door panel half
+    extents (width, thickness, height): ``xy`` is the hinge (a vertical axis, with a post), the
+    closed panel runs from it along ``+y`` of the door's frame and opens (positive angle, 0 to
+    1.6 rad) by swinging toward its ``-x``, so it is pushed open from its ``+x`` side.
     """
 
     name: str
@@ -88,7 +91,7 @@ class ObjectSpec:
     friction: float = 1.0
 
     def __post_init__(self) -> None:
-        want = {"box": 3, "cylinder": 2, "drawer": 3}
+        want = {"box": 3, "cylinder": 2, "drawer": 3, "door": 3}
         if self.kind not in want:
             raise ConfigError(f"ObjectSpec.kind: unknown {self.kind!r}; choose from {sorted(want)}")
         if len(self.size) != want[self.kind] or min(self.size) <= 0:
@@ -324,6 +327,8 @@ class ModelInfo:
     object_bodies: dict[str, int]
     object_qpos: dict[str, int]
     drawer_joint_qpos: int | None
+    #: qpos address of each articulated object's joint (drawer slide m, door hinge rad), by name
+    object_joint_qpos: dict[str, int] = field(default_factory=dict)
     cameras: dict[str, int] = field(default_factory=dict)
     #: mocap ids and links of the released robot's visual meshes (what cameras see)
     visual_mocap: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
@@ -410,6 +415,51 @@ def _add_drawer(spec, world, o: ObjectSpec, mat: str) -> None:
     ex = spec.add_exclude()  # the cabinet is welded to the world, so parent filtering is off
     ex.bodyname1 = cab.name
     ex.bodyname2 = dr.name
+
+
+DOOR_MAX_ANGLE = 1.6
+"""The door hinge's upper limit, rad (it cannot swing back through its closed position, 0)."""
+
+
+def _add_door(spec, world, o: ObjectSpec, mat: str) -> None:
+    """A panel on a vertical hinge beside a post (both standing on the table); see ObjectSpec."""
+    mujoco = import_mujoco()
+
+    hw, ht, hh = o.size
+    frame = world.add_body()
+    frame.name = f"{o.name}_frame"
+    frame.pos = [o.xy[0], o.xy[1], 0.0]
+    frame.quat = list(matrix_to_quat_wxyz(rotation_z(o.yaw)))
+    post = frame.add_geom()
+    post.name = f"{o.name}_post"
+    post.type = mujoco.mjtGeom.mjGEOM_CYLINDER
+    post.size = [0.012, hh + 0.005, 0.0]
+    post.pos = [0.0, -0.014, hh + 0.005]
+    post.rgba = [0.25, 0.25, 0.28, 1.0]
+    panel = frame.add_body()
+    panel.name = o.name
+    j = panel.add_joint()
+    j.name = f"{o.name}_hinge"
+    j.type = mujoco.mjtJoint.mjJNT_HINGE
+    j.axis = [0, 0, 1]
+    j.range = [0.0, DOOR_MAX_ANGLE]
+    j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
+    # Damped so the panel stops where the pusher leaves it (time constant I / b of ~0.05 s).
+    j.damping = [0.05, 0.0, 0.0]
+    j.frictionloss = 0.03
+    j.armature = 0.002
+    g = panel.add_geom()
+    g.name = f"{o.name}_panel"
+    g.type = mujoco.mjtGeom.mjGEOM_BOX
+    g.size = [ht, hw, hh]
+    g.pos = [0.0, hw, hh + 0.003]  # 3 mm above the table: the hinge carries it
+    g.mass = o.mass
+    g.material = mat
+    g.friction = [o.friction, 0.005, 0.0001]
+    g.condim = 4
+    ex = spec.add_exclude()  # the frame is welded to the world, so parent filtering is off
+    ex.bodyname1 = frame.name
+    ex.bodyname2 = panel.name
 
 
 def build_spec(
@@ -529,6 +579,9 @@ def build_spec(
         if o.kind == "drawer":
             _add_drawer(spec, world, o, mat)
             continue
+        if o.kind == "door":
+            _add_door(spec, world, o, mat)
+            continue
         b = world.add_body()
         b.name = o.name
         b.pos = [o.xy[0], o.xy[1], o.height / 2 + 0.001]
@@ -618,13 +671,16 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
 
     mocap, links = visual_bodies(model)
     robot = [b for b in range(model.nbody) if _has_ancestor(model, b, link0) or model.body_mocapid[b] in set(mocap.tolist())]
-    obj_b, obj_q = {}, {}
+    obj_b, obj_q, joint_q = {}, {}, {}
     drawer_q = None
     for o in scene.objects:
         obj_b[o.name] = bid(o.name)
         if o.kind == "drawer":
-            drawer_q = int(model.jnt_qposadr[jid(f"{o.name}_slide")])
+            drawer_q = joint_q[o.name] = int(model.jnt_qposadr[jid(f"{o.name}_slide")])
             obj_b[f"{o.name}_cabinet"] = bid(f"{o.name}_cabinet")
+        elif o.kind == "door":
+            joint_q[o.name] = int(model.jnt_qposadr[jid(f"{o.name}_hinge")])
+            obj_b[f"{o.name}_frame"] = bid(f"{o.name}_frame")
         else:
             obj_q[o.name] = int(model.jnt_qposadr[jid(f"{o.name}_free")])
     cams = {model.camera(i).name: i for i in range(model.ncam)}
@@ -642,6 +698,7 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
         object_bodies=obj_b,
         object_qpos=obj_q,
         drawer_joint_qpos=drawer_q,
+        object_joint_qpos=joint_q,
         cameras=cams,
         visual_mocap=mocap,
         visual_links=tuple(links),

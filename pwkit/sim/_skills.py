@@ -80,7 +80,7 @@ def _footprint(o) -> float:
 
 
 def _loose(env) -> list:
-    return [o for o in env.scene.objects if o.kind != "drawer"]
+    return [o for o in env.scene.objects if o.kind in ("box", "cylinder")]
 
 
 def _near_miss(o, c: np.ndarray, R_now: np.ndarray, rng: np.random.Generator) -> SkillPlan:

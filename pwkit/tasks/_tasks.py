@@ -1,37 +1,29 @@
-"""Closed-loop planning tasks in pwkit.sim: seeded scenes, goals, success tests, the episode loop.
+"""Closed-loop planning tasks in pwkit.sim: success tests, the scene as cameras see it, the loop.
 
 Execution goes through :class:`pwkit.control.SimFranka` (the checks of a real run: limits,
 velocities, the plan's start against the measured state); a plan it refuses ends the episode,
 with the reason in :attr:`EpisodeResult.refused`.
 
-Tasks (``TASKS``): ``push`` (a box to a goal 10 cm away), ``push_cylinder`` (a cylinder to a
-goal 10 cm away past an obstacle box beside its path) and ``close_drawer`` (a drawer opened
-6-8 cm, to be pushed shut). Each episode: observe RGB-D of the two external cameras, fuse the
+The tasks themselves (families, seeded scenes, goals, start poses) are in
+:mod:`pwkit.tasks._families`. Each episode: observe RGB-D of the two external cameras, fuse the
 scene point set, take the target object's points from the simulator's segmentation (standing in
 for a user's click), plan, execute the first ``execute_steps`` steps, and repeat up to
-``max_plans`` times or until success. Success: the object's centre within ``tol`` (3 cm) of its
-goal, or for the drawer an opening of at most 1.5 cm. The gripper starts closed, pointing down, at
-push height 8.5 cm behind the object (opposite the goal), or 5 cm in front of the drawer handle.
+``max_plans`` times or until success (:func:`task_success`).
 
 Conventions: world = robot base, metres; the table top is z = 0.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
-from pwkit.errors import ConfigError, UnknownNameError
+from pwkit.errors import ConfigError
 from pwkit.plan import PointGoal
 
-TaskName = Literal["push", "push_cylinder", "close_drawer"]
-TASKS: tuple[str, ...] = ("push", "push_cylinder", "close_drawer")
-_WORKSPACE = (0.40, 0.66, -0.20, 0.20)
-DRAWER_CLOSED_BELOW = 0.015
 #: Push tasks plan x, y and yaw at the start height (a table-top push). With z free, the shipped
 #: world model (which predicts object motion the gripper does not cause) let MPPI lift the
 #: gripper over the box and stall (push seed 1: 3.8 cm from the goal for 6 plans).
@@ -40,7 +32,13 @@ PLANAR_PUSH = (True, True, False, False, False, True, False)
 
 @dataclass(frozen=True)
 class TaskSpec:
-    """One seeded task: the scene, the object to move, its goal and the robot's start pose."""
+    """One seeded task: the scene, the object to move, its goal and the robot's start pose.
+
+    Two kinds of goal: an object position (``joint_goal`` None: the object's centre within ``tol``
+    of ``goal_xyz``), or a joint of an articulated object (a drawer's opening in m, a door's angle
+    in rad) driven from ``joint_start`` to ``joint_goal``: reached when it is at most
+    ``joint_tol`` short of it (past the goal counts: a door opened further is open).
+    """
 
     name: str
     seed: int
@@ -48,85 +46,23 @@ class TaskSpec:
     target: str
     goal_xyz: np.ndarray
     start_tcp: np.ndarray
-    drawer_open: float = 0.0
     tol: float = 0.03
     action_mask: tuple[bool, ...] = (True, True, True, False, False, True, False)
     """Planned action dimensions (x, y, z, rx, ry, rz, gripper): position and yaw, gripper closed
     (push tasks: planar, see :data:`PLANAR_PUSH`)."""
+    family: str = "pushing"
+    joint_start: float = 0.0
+    joint_goal: float | None = None
+    joint_tol: float = 0.0
 
-
-def _topdown(u: np.ndarray) -> np.ndarray:
-    """Tool-frame rotation pointing down with its x axis along the push direction u, so the
-    fingers (which close along the tool frame's y) sit side by side across the push: a wide,
-    thin pusher."""
-    z = np.array([0.0, 0.0, -1.0])
-    x = np.array([u[0], u[1], 0.0]) / np.hypot(u[0], u[1])
-    y = np.cross(z, x)
-    return np.stack([x, y, z], 1)
+    @property
+    def drawer_open(self) -> float:
+        """The drawer's opening at the start, m (0 for other tasks); kept for older callers."""
+        return self.joint_start if self.target == "drawer" else 0.0
 
 
 def _generator(rng) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-
-
-def _in_workspace(p) -> bool:
-    x0, x1, y0, y1 = _WORKSPACE
-    return x0 <= p[0] <= x1 and y0 <= p[1] <= y1
-
-
-def make_task(name: str, seed: int) -> TaskSpec:
-    """Draw task ``name`` (one of :data:`TASKS`) from ``seed`` (deterministic)."""
-    from pwkit.sim import ObjectSpec, SceneConfig, sample_scene
-
-    if name not in TASKS:
-        raise UnknownNameError(f"unknown task {name!r}; choose from {list(TASKS)}")
-    rng = np.random.default_rng([seed, TASKS.index(name)])
-    base = sample_scene(int(seed), config=SceneConfig(min_objects=0, max_objects=0, drawer_prob=0.0))
-    objs = []
-    if name in ("push", "push_cylinder"):
-        for _ in range(100):
-            xy = np.array([rng.uniform(0.45, 0.60), rng.uniform(-0.12, 0.12)])
-            a = rng.uniform(-math.pi, math.pi)
-            u = np.array([math.cos(a), math.sin(a)])
-            goal = xy + 0.10 * u
-            start = xy - 0.085 * u
-            if _in_workspace(goal) and _in_workspace(start) and start[0] > 0.36:
-                break
-        if name == "push":
-            size = (rng.uniform(0.025, 0.03), rng.uniform(0.025, 0.03), rng.uniform(0.025, 0.035))
-            objs.append(ObjectSpec("target", "box", size, tuple(xy), float(rng.uniform(-math.pi, math.pi)),
-                                   (0.85, 0.25, 0.2, 1.0), mass=0.1))  # fmt: skip
-            # a distractor well away from the path
-            v = np.array([-u[1], u[0]]) * rng.choice([-1.0, 1.0])
-            objs.append(ObjectSpec("distractor", "box", (0.025, 0.025, 0.03), tuple(xy + 0.16 * v),
-                                   0.3, (0.2, 0.4, 0.85, 1.0), mass=0.1))  # fmt: skip
-        else:
-            objs.append(ObjectSpec("target", "cylinder", (0.03, 0.035), tuple(xy), 0.0,
-                                   (0.2, 0.75, 0.3, 1.0), mass=0.1))  # fmt: skip
-            v = np.array([-u[1], u[0]]) * rng.choice([-1.0, 1.0])
-            mid = xy + 0.05 * u + 0.085 * v
-            objs.append(ObjectSpec("obstacle", "box", (0.02, 0.03, 0.04), tuple(mid),
-                                   float(math.atan2(u[1], u[0])), (0.5, 0.5, 0.55, 1.0), mass=0.3))  # fmt: skip
-        h = objs[0].height
-        goal_xyz = np.array([goal[0], goal[1], h / 2])
-        T = np.eye(4)
-        T[:3, :3] = _topdown(np.r_[u, 0.0])
-        T[:3, 3] = [start[0], start[1], 0.03]
-        return TaskSpec(name, int(seed), base.replace(objects=tuple(objs)), "target", goal_xyz, T,
-                        action_mask=PLANAR_PUSH)
-    # close_drawer
-    size = (rng.uniform(0.08, 0.1), rng.uniform(0.1, 0.13), rng.uniform(0.045, 0.06))
-    xy = np.array([rng.uniform(0.68, 0.72), rng.uniform(-0.08, 0.08)])
-    yaw = math.atan2(-xy[1], -xy[0]) + math.pi + rng.uniform(-0.15, 0.15)
-    objs.append(ObjectSpec("drawer", "drawer", size, tuple(xy), yaw, (0.6, 0.55, 0.3, 1.0), mass=0.3))
-    opening = float(rng.uniform(0.06, 0.08))
-    front = np.array([math.cos(yaw), math.sin(yaw)])  # local +x (back) in world; pull is -x
-    handle = xy - front * (size[0] + opening + 0.05)
-    T = np.eye(4)
-    T[:3, :3] = _topdown(np.r_[front, 0.0])
-    T[:3, 3] = [*(handle - front * 0.05), size[2]]
-    goal_xyz = np.array([xy[0], xy[1], size[2]])  # the drawer body's origin when closed
-    return TaskSpec(name, int(seed), base.replace(objects=tuple(objs)), "drawer", goal_xyz, T, drawer_open=opening)
 
 
 def setup_env(env, task: TaskSpec, ik, *, rng=0) -> None:
@@ -136,8 +72,8 @@ def setup_env(env, task: TaskSpec, ik, *, rng=0) -> None:
     from pwkit.robot import PANDA_HOME
 
     env.reset(scene=task.scene)
-    if task.drawer_open > 0:
-        env.data.qpos[env.info.drawer_joint_qpos] = task.drawer_open
+    if task.joint_start:
+        env.data.qpos[env.info.object_joint_qpos[task.target]] = task.joint_start
         mujoco.mj_forward(env.model, env.data)
     res = ik.solve(task.start_tcp, np.array([*PANDA_HOME, 0.8]), iters=200, restarts=3, rng=rng)
     if not bool(res.reachable):
@@ -153,15 +89,20 @@ def object_position(env, task: TaskSpec) -> np.ndarray:
 
 
 def task_distance(env, task: TaskSpec) -> float:
-    """Distance to success: object centre to goal (m), or the drawer's remaining opening (m)."""
-    if task.name == "close_drawer":
-        return max(0.0, float(env.drawer_opening()))
+    """Distance to success: object centre to goal (m), or how far the articulated object's joint
+    is short of its goal (m or rad; 0 once at or past it)."""
+    if task.joint_goal is not None:
+        value = env.joint_value(task.target)
+        if task.joint_goal >= task.joint_start:
+            return max(0.0, task.joint_goal - value)
+        return max(0.0, value - task.joint_goal)
     return float(np.linalg.norm(object_position(env, task) - task.goal_xyz))
 
 
 def task_success(env, task: TaskSpec) -> bool:
-    if task.name == "close_drawer":
-        return float(env.drawer_opening()) <= DRAWER_CLOSED_BELOW
+    """Whether the task is done (see :class:`TaskSpec`)."""
+    if task.joint_goal is not None:
+        return task_distance(env, task) <= task.joint_tol
     return env.success(task.target, task.goal_xyz, tol=task.tol)
 
 
@@ -234,22 +175,26 @@ def color_points(points, cams: list[dict], *, tol: float = 0.01) -> np.ndarray:
 
 
 def goal_for(task: TaskSpec, env, points: np.ndarray, body_ids: np.ndarray) -> PointGoal:
-    """The target object's points (from segmentation) moved so the object reaches its goal."""
+    """The target object's points (from segmentation) moved to where they are at the goal: the
+    object translated to its goal, a drawer slid, a door turned about its hinge."""
     body = env.info.object_bodies[task.target]
     idx = np.flatnonzero(body_ids == body)
     if idx.size == 0:
         raise ConfigError(f"task {task.name!r} seed {task.seed}: no visible point of {task.target!r}")
-    if task.name == "close_drawer":
-        offset = -task_distance(env, task) * _pull_dir(env, task)  # push it back in by the opening
-    else:
+    if task.joint_goal is None:
         offset = task.goal_xyz - object_position(env, task)
         offset[2] = 0.0
-    return PointGoal.translate(points, idx, offset)
+        return PointGoal.translate(points, idx, offset)
+    remaining = task.joint_goal - env.joint_value(task.target)
+    T = env.body_pose(body)
+    if task.scene.object(task.target).kind == "drawer":
+        return PointGoal.translate(points, idx, remaining * -T[:3, 0])  # the slide opens along -x
+    from pwkit.geometry import rotation_z
 
-
-def _pull_dir(env, task: TaskSpec) -> np.ndarray:
-    T = env.body_pose(env.info.object_bodies[task.target])
-    return -T[:3, 0]
+    # a door: its points turned about the hinge (the panel body's origin, vertical axis)
+    R = rotation_z(remaining)[:3, :3]
+    p = np.asarray(points, dtype=np.float64)[idx]
+    return PointGoal(idx, (p - T[:3, 3]) @ R.T + T[:3, 3])
 
 
 @dataclass
@@ -362,5 +307,5 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             env.close()
 
 
-__all__ = ["PLANAR_PUSH", "TASKS", "EpisodeResult", "TaskSpec", "color_points", "goal_for", "label_points", "make_task", "object_position",
+__all__ = ["PLANAR_PUSH", "EpisodeResult", "TaskSpec", "color_points", "goal_for", "label_points", "object_position",
            "observe_points", "run_episode", "setup_env", "task_distance", "task_success"]
