@@ -96,16 +96,24 @@ def points_in_image_mask(
 class Sam2Segmenter:
     """SAM2's image predictor, from a local checkpoint (never downloaded).
 
+    The model is built by sam2's own ``build_sam2`` from ``config`` and its weights are loaded
+    from ``checkpoint`` (SAM2's format: a dict whose ``"model"`` key is the state dict), strictly:
+    weights of another model size are an error, not a silent partial load. Beside a CPU torch,
+    where PyPI's torchvision does not import, SAM2's three image transforms come from torch
+    alone (``pwkit.control._sam2``; ``transforms`` says which are in use).
+
     Args:
         checkpoint: path of the SAM2 weights (``.pt``); default: the environment variable
             :data:`SAM2_CHECKPOINT_ENV`.
-        config: the matching SAM2 model config (a name inside the ``sam2`` package); default
-            :data:`SAM2_CONFIG_ENV` or :data:`DEFAULT_SAM2_CONFIG`.
+        config: the matching SAM2 model config: a name inside the ``sam2`` package or a local
+            hydra ``.yaml`` file; default :data:`SAM2_CONFIG_ENV` or :data:`DEFAULT_SAM2_CONFIG`.
         device: torch device.
 
     Raises:
-        ConfigError: no checkpoint given, or the file does not exist.
-        OptionalDependencyError: the ``sam2`` package is not installed.
+        ConfigError: no checkpoint given, the file does not exist, the config is unknown, or
+            the weights do not match the config.
+        FormatError: the file is not a SAM2 checkpoint (no ``"model"`` state dict).
+        OptionalDependencyError: the ``sam2`` package (or its hydra / iopath) is not installed.
     """
 
     def __init__(self, checkpoint: str | os.PathLike | None = None, *, config: str | None = None,
@@ -121,24 +129,52 @@ class Sam2Segmenter:
         from pwkit.control._optional import require_package
 
         require_package("sam2", what="Sam2Segmenter")
-        from sam2.build_sam import build_sam2
-        from sam2.sam2_image_predictor import SAM2ImagePredictor
+        from pwkit.control._sam2 import image_predictor_class, load_sam2_model, transforms_in_use
 
         self.checkpoint = path
-        self.config = config or os.environ.get(SAM2_CONFIG_ENV) or DEFAULT_SAM2_CONFIG
-        self.predictor = SAM2ImagePredictor(build_sam2(self.config, path, device=device))
-        self._image_key: int | None = None
+        self.config = os.fspath(config or os.environ.get(SAM2_CONFIG_ENV) or DEFAULT_SAM2_CONFIG)
+        predictor_cls = image_predictor_class()
+        self.predictor = predictor_cls(load_sam2_model(self.config, path, device=device))
+        #: ``"torchvision"`` or ``"pwkit"`` (torch-only stand-ins): SAM2's image transforms in use.
+        self.transforms = transforms_in_use()[0]
+        self._image_key: tuple | None = None
+
+    @staticmethod
+    def _key(img: np.ndarray) -> tuple:
+        """The image's identity for the embedding cache: shape and a digest of its bytes (a
+        camera that refills the same array gets a new embedding)."""
+        import hashlib
+
+        return img.shape, hashlib.blake2b(np.ascontiguousarray(img).data, digest_size=16).digest()
 
     def mask(self, rgb: np.ndarray, uv) -> np.ndarray:
-        """(H, W) bool: the best-scoring of SAM2's masks for a positive point prompt at pixel
-        ``uv`` = (column, row) of ``rgb`` (H, W, 3) uint8."""
+        """The best-scoring of SAM2's three masks for one positive click.
+
+        Args:
+            rgb: (H, W, 3) uint8 colour image.
+            uv: the clicked pixel (column, row), px; inside the image.
+
+        Returns:
+            (H, W) bool mask of ``rgb``'s size.
+
+        Raises:
+            ShapeError: ``rgb`` is not (H, W, 3) uint8.
+            ConfigError: ``uv`` is not two finite numbers inside the image.
+        """
         img = np.asarray(rgb)
-        if img.ndim != 3 or img.shape[2] != 3:
-            raise ShapeError(f"rgb: expected shape (H, W, 3), got {img.shape}")
-        if self._image_key != id(img):  # the image embedding is the expensive part: once per image
+        if img.ndim != 3 or img.shape[2] != 3 or img.dtype != np.uint8:
+            raise ShapeError(f"rgb: expected (H, W, 3) uint8, got {img.shape} {img.dtype}")
+        H, W = img.shape[:2]
+        p = np.asarray(uv, np.float64).reshape(-1)
+        if p.shape != (2,) or not np.isfinite(p).all() or not (0 <= p[0] < W and 0 <= p[1] < H):
+            raise ConfigError(
+                f"uv: expected a pixel (column, row) inside the {W}x{H} image, got {uv!r}"
+            )
+        key = self._key(img)
+        if self._image_key != key:  # the image embedding is the expensive part: once per image
             self.predictor.set_image(img)
-            self._image_key = id(img)
-        masks, scores, _ = self.predictor.predict(point_coords=np.asarray([uv], np.float32),
+            self._image_key = key
+        masks, scores, _ = self.predictor.predict(point_coords=p[None].astype(np.float32),
                                                   point_labels=np.array([1]), multimask_output=True)  # fmt: skip
         return np.asarray(masks[int(np.argmax(scores))], bool)
 

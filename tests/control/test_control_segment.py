@@ -99,19 +99,15 @@ def test_sam2_adapter_errors_name_what_is_missing(monkeypatch, tmp_path):
 
 
 def test_sam2_adapter_without_the_package_says_how_to_install(monkeypatch, tmp_path):
-    import builtins
+    import sys
 
     from pwkit.errors import OptionalDependencyError
 
     weights = tmp_path / "sam2.1_hiera_tiny.pt"
     weights.write_bytes(b"not used")
-    real_import = builtins.__import__
-
-    def no_sam2(name, *a, **kw):
-        if name == "sam2" or name.startswith("sam2."):
-            raise ImportError("No module named 'sam2'")
-        return real_import(name, *a, **kw)
-
-    monkeypatch.setattr(builtins, "__import__", no_sam2)
+    # a None entry makes every import of sam2 fail, importlib.import_module's too (patching
+    # builtins.__import__ missed that one and passed only while sam2 was not installed)
+    for name in [m for m in sys.modules if m == "sam2" or m.startswith("sam2.")] + ["sam2"]:
+        monkeypatch.setitem(sys.modules, name, None)
     with pytest.raises(OptionalDependencyError, match=r"pwkit\[sam2\]"):
         Sam2Segmenter(weights)
