@@ -10,7 +10,9 @@ from pwkit.errors import OptionalDependencyError
 _HINTS = {
     "franky": "pip install franky-control==2.0.0  (or pip install 'pwkit[robot]')",
     "franka": "pip install franka-rs==0.4.0  (or pip install 'pwkit[robot]')",
-    "sam2": "pip install 'pwkit[sam2]'  (SAM2 1.1.0; its weights are a local file: PWKIT_SAM2_CHECKPOINT)",
+    "sam2": "make setup, or SAM2_BUILD_CUDA=0 pip install --no-deps --no-build-isolation sam2==1.1.0 "
+    "with hydra-core and iopath (beside a CUDA torch: pip install 'pwkit[sam2]'); its weights "
+    "are a local file: PWKIT_SAM2_CHECKPOINT",
     "franky_sim": "pip install franky-sim==1.0.4  (or pip install 'pwkit[robot]')",
 }
 
