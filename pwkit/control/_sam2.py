@@ -181,7 +181,7 @@ def _hydra_config_dir(directory: str) -> Iterator[None]:
 def _build_random(config: str, device: str) -> Any:
     """SAM2Base from ``config`` (a package config name or a local ``.yaml`` file), random
     weights, through sam2's own ``build_sam2``."""
-    from hydra.errors import HydraException
+    from hydra.errors import HydraException, MissingConfigException
     from omegaconf.errors import OmegaConfBaseException
     from sam2.build_sam import build_sam2
 
@@ -191,12 +191,12 @@ def _build_random(config: str, device: str) -> Any:
             with _hydra_config_dir(os.path.dirname(os.path.abspath(config))):
                 return build_sam2(Path(config).stem, None, device=device)
         return build_sam2(config, None, device=device)
-    except (HydraException, OmegaConfBaseException) as e:
-        if local:
-            raise ConfigError(f"Sam2Segmenter: the SAM2 config file {config!r} does not build a model: "
-                              f"{type(e).__name__}: {e}") from e  # fmt: skip
+    except MissingConfigException as e:
         raise ConfigError(f"Sam2Segmenter: SAM2 config {config!r} is neither a local .yaml file nor a config "
                           f"of the sam2 package ({package_configs()!r})") from e  # fmt: skip
+    except (HydraException, OmegaConfBaseException) as e:
+        raise ConfigError(f"Sam2Segmenter: the SAM2 config {config!r} does not build a model: "
+                          f"{type(e).__name__}: {e}") from e  # fmt: skip
 
 
 def load_sam2_model(config: str, checkpoint: str | os.PathLike, *, device: str = "cpu") -> Any:

@@ -116,7 +116,7 @@ class Sam2Segmenter:
         OptionalDependencyError: the ``sam2`` package (or its hydra / iopath) is not installed.
     """
 
-    def __init__(self, checkpoint: str | os.PathLike | None = None, *, config: str | None = None,
+    def __init__(self, checkpoint: str | os.PathLike | None = None, *, config: str | os.PathLike | None = None,
                  device: str = "cpu") -> None:  # fmt: skip
         path = checkpoint if checkpoint is not None else os.environ.get(SAM2_CHECKPOINT_ENV)
         if not path:

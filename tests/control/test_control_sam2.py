@@ -229,7 +229,7 @@ def test_sam2_loading_errors_name_the_file_and_what_was_wrong(
     ):
         Sam2Segmenter(ckpt, config="configs/sam2.1/sam2.1_hiera_x.yaml")
     bad_cfg = tmp_path / "broken.yaml"
-    bad_cfg.write_text(config.read_text().replace("embed_dim: 8", "embed_dim: 9"))
+    bad_cfg.write_text(config.read_text().replace("hieradet.Hiera", "hieradet.NoSuchTrunk"))
     with pytest.raises(ConfigError, match=r"broken\.yaml.*does not build a model"):
         Sam2Segmenter(ckpt, config=str(bad_cfg))
     frame, _ = sim_frame
