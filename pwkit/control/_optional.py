@@ -10,8 +10,8 @@ from pwkit.errors import OptionalDependencyError
 _HINTS = {
     "franky": "pip install franky-control==2.0.0  (or pip install 'pwkit[robot]')",
     "franka": "pip install franka-rs==0.4.0  (or pip install 'pwkit[robot]')",
-    "sam2": "make setup, or SAM2_BUILD_CUDA=0 pip install --no-deps --no-build-isolation sam2==1.1.0 "
-    "with hydra-core and iopath (beside a CUDA torch: pip install 'pwkit[sam2]'); its weights "
+    "sam2": "pip install 'pwkit[sam2]', then Meta's SAM2: SAM2_BUILD_CUDA=0 pip install --no-deps "
+    "--no-build-isolation git+https://github.com/facebookresearch/sam2 (environment.md); its weights "
     "are a local file: PWKIT_SAM2_CHECKPOINT",
     "franky_sim": "pip install franky-sim==1.0.4  (or pip install 'pwkit[robot]')",
 }

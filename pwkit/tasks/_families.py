@@ -121,6 +121,7 @@ def _topdown(u: np.ndarray) -> np.ndarray:
 
 
 def _start_pose(xy, u, z: float) -> np.ndarray:
+    """Tool pose at ``xy``, height ``z``, pointing down, pushing along ``u`` (see _topdown)."""
     T = np.eye(4)
     T[:3, :3] = _topdown(np.r_[u, 0.0])
     T[:3, 3] = [xy[0], xy[1], z]
@@ -236,15 +237,17 @@ def _open_door(seed, rng, base) -> TaskSpec:
     from pwkit.geometry import rotation_z
     from pwkit.sim import ObjectSpec
 
-    hw, hh = rng.uniform(0.06, 0.075), rng.uniform(0.05, 0.065)
+    hw, hh = rng.uniform(0.06, 0.075), rng.uniform(0.028, 0.032)
     centre = np.array([rng.uniform(0.56, 0.62), rng.uniform(-0.06, 0.06)])
     yaw = math.pi + rng.uniform(-0.3, 0.3)  # the door's +x faces the robot: it opens away from it
     R = rotation_z(yaw)[:2, :2]
     hinge = centre - R @ np.array([0.0, hw])
     o = ObjectSpec("door", "door", (hw, 0.006, hh), tuple(hinge), float(yaw), (0.75, 0.6, 0.35, 1.0), mass=0.2)
-    # push 4 cm off the panel's face, at 70 % of its width from the hinge
+    # Push 4 cm off the panel's face, at 70 % of its width from the hinge. The panel (6 cm tall)
+    # ends below the fingers' open linkage: a taller one met it with its top edge, which wedged
+    # the fingers open and pushed the gripper down (seed 8: fingers 0.73 -> 0 rad, 2.4 cm lower).
     start = hinge + R @ np.array([0.006 + 0.04, 1.4 * hw])
-    T = _start_pose(start, R @ np.array([-1.0, 0.0]), min(hh, 0.05))
+    T = _start_pose(start, R @ np.array([-1.0, 0.0]), 0.035)
     return TaskSpec("open_door", seed, base.replace(objects=(o,)), "door", np.r_[hinge, 0.0], T,
                     joint_goal=float(rng.uniform(0.45, 0.65)), joint_tol=0.1, action_mask=PLANAR_PUSH,
                     family="articulation")  # fmt: skip

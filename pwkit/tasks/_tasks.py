@@ -248,7 +248,7 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
 
     from pwkit.control import SimFranka, UnsafePlanError, plan_speed_limits
     from pwkit.plan import MPPIConfig, MPPIPlanner, SimDynamics, WorldModelDynamics
-    from pwkit.robot import IKSolver
+    from pwkit.robot import FINGER_CLOSED, FINGER_OPEN, IKSolver
     from pwkit.sim import TabletopEnv
 
     ik = ik or IKSolver()
@@ -262,6 +262,7 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
     try:
         setup_env(env, task, ik)
         driver.connect()
+        hold = float(env.joint_positions()[7])
         d0 = task_distance(env, task)
         out = EpisodeResult(task.name, task.seed, False, d0, d0, 0)
         prev = None
@@ -279,6 +280,8 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             goal = goal_for(task, env, pts, ids)
             planner = MPPIPlanner(dyn, config, ik=ik)
             q = env.joint_positions()
+            if not config.action_mask[6]:
+                q[7] = hold  # an unplanned gripper stays as it started (contact can pry it open)
             warm = None
             if prev is not None and warm_start:
                 warm = planner.shift(prev, execute_steps, ik.fk(q), float(q[-1]))
@@ -289,7 +292,10 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             if on_plan is not None:
                 on_plan(k, env, pts, res)
             try:
-                driver.execute_joint_plan(res.joints[1 : 1 + execute_steps].numpy().astype(np.float64))
+                chunk = res.joints[1 : 1 + execute_steps].numpy().astype(np.float64)
+                # a planned finger starts at the measured one, which contact can push past its range
+                chunk[:, 7] = np.clip(chunk[:, 7], FINGER_OPEN, FINGER_CLOSED)
+                driver.execute_joint_plan(chunk)
             except UnsafePlanError as e:
                 out.refused = str(e)
                 break

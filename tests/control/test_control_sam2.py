@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-pytest.importorskip("sam2", reason="the sam2 package is not installed (make setup installs it)")
+pytest.importorskip("sam2", reason="sam2 is not installed (Meta's, by hand: environment.md step 6)")
 
 from pwkit.control import ClickSegmenter, Sam2Segmenter, points_in_image_mask  # noqa: E402
 from pwkit.errors import ConfigError, FormatError, ShapeError  # noqa: E402
