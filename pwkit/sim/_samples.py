@@ -33,9 +33,16 @@ from pwkit._io import atomic_write_json
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError
 from pwkit.geometry import axis_angle_to_matrix, invert_transform, make_transform
+from pwkit.sim._scene import SceneConfig
 
-#: Default skill mix for training clips (drawer skills are used only where a drawer exists).
-SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
+#: Default skill mix for training clips: each scene draws among the skills it allows (a drawer
+#: skill needs a drawer, ``push_door`` a door, ``tool_sweep`` the stick and puck), so the
+#: family skills weigh more to make up for the scenes without their objects.
+SKILL_WEIGHTS = {"push": 0.2, "grasp_lift": 0.16, "drag": 0.1, "sweep": 0.1, "open_drawer": 0.12,
+                 "close_drawer": 0.12, "push_door": 0.3, "tool_sweep": 0.3, "reach": 0.06}  # fmt: skip
+#: Scenes of the training clips: the task families' objects (doors, the stick and puck, slabs)
+#: beside the default boxes, cylinders and drawers.
+SAMPLE_SCENES = SceneConfig(door_prob=0.25, tool_prob=0.25, slab_prob=0.3)
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,8 @@ class SampleConfig:
     skill_weights: tuple[tuple[str, float], ...] | None = None
     """``(skill, weight)`` pairs: the skill mix of the training clips, exactly these skills
     (None: :data:`SKILL_WEIGHTS`)."""
+    scene: SceneConfig = SAMPLE_SCENES
+    """How the training clips' scenes are drawn."""
 
     def __post_init__(self) -> None:
         from pwkit.sim._skills import SKILLS
@@ -112,10 +121,9 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
 
 def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str | None:
     """A skill drawn from ``weights`` among those the scene allows; None if it allows none."""
-    names = [k for k, x in weights.items() if x > 0 and (k != "open_drawer" or env.info.drawer_joint_qpos is not None)]
-    loose = [o for o in env.scene.objects if o.kind in ("box", "cylinder")]
-    if not loose:
-        names = [k for k in names if k in ("open_drawer", "reach")]
+    from pwkit.sim._skills import scene_allows
+
+    names = [k for k, x in weights.items() if x > 0 and scene_allows(env, k)]
     if not names:  # e.g. only open_drawer asked for, and this scene has no drawer
         return None
     w = np.array([weights[k] for k in names])
@@ -123,8 +131,9 @@ def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL
 
 
 def _plan(env, skill: str, rng: np.random.Generator):
-    from pwkit.sim._skills import make_skill_plan
+    from pwkit.sim._skills import make_skill_plan, prepare_skill
 
+    prepare_skill(env, skill, rng)
     plan = make_skill_plan(env, skill, rng)
     if plan.ik_error > 0.01:
         return None
@@ -138,7 +147,7 @@ def _plan(env, skill: str, rng: np.random.Generator):
 def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConfig(), log=None):
     """Yield ``(split, raw_sample)`` for ``n_clips`` clips over freshly sampled scenes."""
     from pwkit.sim._clips import build_clips, clip_frames, motion_starts
-    from pwkit.sim._env import TabletopEnv
+    from pwkit.sim._env import SimConfig, TabletopEnv
     from pwkit.sim._record import record_episode
 
     rng = np.random.default_rng([seed, 1])
@@ -156,7 +165,7 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
             scene_seed = int(rng.integers(2**31))
             srng = np.random.default_rng(scene_seed)
             if env is None:
-                env = TabletopEnv(seed=scene_seed)
+                env = TabletopEnv(seed=scene_seed, config=SimConfig(scene=config.scene))
             else:
                 env.reset(scene_seed)
             skill = _pick_skill(env, srng, weights)

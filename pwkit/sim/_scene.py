@@ -170,6 +170,13 @@ class SceneConfig:
     """Uniform jitter of the external camera positions, m."""
     workspace: tuple[float, float, float, float] = (0.38, 0.68, -0.22, 0.22)
     """Object placement area on the table (x_min, x_max, y_min, y_max), m."""
+    door_prob: float = 0.0
+    """Probability that the scene holds a door (a 6 cm panel on a hinge, facing the robot)."""
+    tool_prob: float = 0.0
+    """Probability that the scene holds a stick (``stick``) with a small puck (``puck``) in front
+    of it: the tool-use pair."""
+    slab_prob: float = 0.0
+    """Probability that a loose box is drawn as a flat, book-like slab (2.4-3 cm thick)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.min_objects <= self.max_objects:
@@ -177,8 +184,9 @@ class SceneConfig:
                 f"SceneConfig: expected 0 <= min_objects <= max_objects, got "
                 f"{self.min_objects!r}, {self.max_objects!r}"
             )
-        if not 0.0 <= self.drawer_prob <= 1.0:
-            raise ConfigError(f"SceneConfig.drawer_prob: expected in [0, 1], got {self.drawer_prob!r}")
+        for name in ("drawer_prob", "door_prob", "tool_prob", "slab_prob"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ConfigError(f"SceneConfig.{name}: expected in [0, 1], got {getattr(self, name)!r}")
 
 
 def as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
@@ -273,10 +281,39 @@ def sample_scene(
             ObjectSpec("drawer", "drawer", tuple(size), (x, y), yaw, _color(rng), mass=0.3)
         )
         placed.append((x - 0.04, y, math.hypot(size[0], size[1]) + 0.02))
+    # Draws happen only for a positive probability, so scenes of older configs stay the same.
+    if config.door_prob > 0 and rng.uniform() < config.door_prob and not objects:  # not beside a drawer
+        hw, hh = rng.uniform(0.06, 0.075), rng.uniform(0.028, 0.032)
+        c = np.array([rng.uniform(0.56, 0.64), rng.uniform(-0.12, 0.12)])
+        yaw = math.pi + rng.uniform(-0.3, 0.3)  # opens away from the robot
+        hinge = c - rotation_z(yaw)[:2, :2] @ np.array([0.0, hw])
+        objects.append(ObjectSpec("door", "door", (hw, 0.006, hh), (float(hinge[0]), float(hinge[1])),
+                                  float(yaw), _color(rng), mass=0.2))  # fmt: skip
+        placed.append((float(c[0]) - 0.03, float(c[1]), hw + 0.06))
+    if config.tool_prob > 0 and rng.uniform() < config.tool_prob:
+        for _ in range(50):
+            x, y = rng.uniform(x0 + 0.08, x1 - 0.04), rng.uniform(y0 + 0.06, y1 - 0.06)
+            if free(x, y, 0.13):
+                break
+        else:
+            x = None
+        if x is not None:
+            a = rng.uniform(-math.pi, math.pi)
+            u = np.array([math.cos(a), math.sin(a)])
+            r, half_len = rng.uniform(0.02, 0.025), rng.uniform(0.08, 0.1)
+            stick = np.array([x, y]) - (0.012 + r + rng.uniform(0.01, 0.03)) * u
+            objects.append(ObjectSpec("puck", "cylinder", (float(r), 0.02), (float(x), float(y)), 0.0,
+                                      _color(rng), mass=0.05))  # fmt: skip
+            objects.append(ObjectSpec("stick", "box", (0.012, float(half_len), 0.012),
+                                      (float(stick[0]), float(stick[1])), float(a), _color(rng), mass=0.1))  # fmt: skip
+            placed.append((float(x), float(y), 0.13))
     n = int(rng.integers(config.min_objects, config.max_objects + 1))
     for i in range(n):
         kind = "box" if rng.uniform() < 0.6 else "cylinder"
-        if kind == "box":
+        if kind == "box" and config.slab_prob > 0 and rng.uniform() < config.slab_prob:
+            size = (rng.uniform(0.05, 0.07), rng.uniform(0.04, 0.05), rng.uniform(0.012, 0.015))
+            r = math.hypot(size[0], size[1])
+        elif kind == "box":
             size = (rng.uniform(0.018, 0.032), rng.uniform(0.018, 0.04), rng.uniform(0.02, 0.045))
             r = math.hypot(size[0], size[1])
         else:
@@ -442,7 +479,7 @@ def _add_door(spec, world, o: ObjectSpec, mat: str) -> None:
     j.name = f"{o.name}_hinge"
     j.type = mujoco.mjtJoint.mjJNT_HINGE
     j.axis = [0, 0, 1]
-    j.range = [0.0, DOOR_MAX_ANGLE]
+    j.range = [0.0, math.degrees(DOOR_MAX_ANGLE)]  # the spec compiles angles in degrees (its default)
     j.limited = mujoco.mjtLimited.mjLIMITED_TRUE
     # Damped so the panel stops where the pusher leaves it (time constant I / b of ~0.05 s).
     j.damping = [0.05, 0.0, 0.0]

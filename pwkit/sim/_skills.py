@@ -1,8 +1,10 @@
 """Scripted manipulation skills: Cartesian keyframes for the pinch point, then IK joint targets.
 
 Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep``, ``reach`` (free
-motion, no contact) and ``near_miss`` (a push-height pass beside an object, or a retreat from
-it, without touching it). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
+motion, no contact), ``near_miss`` (a push-height pass beside an object, or a retreat from
+it, without touching it), and the task families' interactions: ``push_door`` (a door pushed
+open along its arc), ``close_drawer`` (an open drawer pushed shut: :func:`prepare_skill` opens
+it first) and ``tool_sweep`` (the stick pushed into the puck in front of it). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
 site, whose z axis is the approach direction and y axis the finger closing direction) which
 :func:`keyframes_to_joint_targets` turns into ``(T, 8)`` joint targets at the control rate by
 minimum-jerk interpolation and damped-least-squares IK (warm-started frame to frame).
@@ -19,10 +21,16 @@ import numpy as np
 from pwkit.errors import ConfigError
 from pwkit.geometry import axis_angle_to_matrix, make_transform, rotation_error
 from pwkit.robot import FINGER_CLOSED
+from pwkit.sim._backend import import_mujoco
 from pwkit.sim._scene import as_rng
 
-SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
-SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss")
+SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss", "push_door",
+                    "close_drawer", "tool_sweep"]  # fmt: skip
+SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss",
+                           "push_door", "close_drawer", "tool_sweep")  # fmt: skip
+#: What each skill needs in the scene (object kinds or names); skills not listed need a loose object.
+SKILL_NEEDS = {"open_drawer": "drawer", "close_drawer": "drawer", "push_door": "door", "tool_sweep": "stick",
+               "reach": None}  # fmt: skip
 #: Distance range between a near miss's path (the pinch point) and the object's footprint
 #: circle, m. The closed fingers reach about 1.5 cm from the pinch point, so this leaves gaps of
 #: about 0.5-4.5 cm (more on a box's flat side).
@@ -169,6 +177,12 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
             Keyframe(make_transform(R, hook + u * (pull - 0.012) + up * _HOVER), CLOSED, 0.8),
         ]
         return SkillPlan(skill, o.name, kfs, goal_xyz=None)
+    if skill == "close_drawer":
+        return _close_drawer(env, rng, R_now)
+    if skill == "push_door":
+        return _push_door(env, rng, R_now)
+    if skill == "tool_sweep":
+        return _tool_sweep(env, rng, R_now)
     if not loose:
         raise ConfigError(f"skill {skill!r} needs a loose object; the scene has none")
     o = loose[int(rng.integers(len(loose)))] if target is None else env.scene.object(target)
@@ -237,6 +251,111 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
                 Keyframe(make_transform(R, h + u * dist + up * _HOVER), OPEN, 0.7)]
         goal = c + u * dist
     return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
+
+
+def scene_allows(env, skill: str) -> bool:
+    """Whether the scene holds what ``skill`` needs (see :data:`SKILL_NEEDS`)."""
+    need = SKILL_NEEDS.get(skill, "loose")
+    if need is None:
+        return True
+    if need == "loose":
+        return bool(_loose(env))
+    return any(o.kind == need or o.name == need for o in env.scene.objects)
+
+
+def prepare_skill(env, skill: str, rng=None) -> None:
+    """Put the scene in the state ``skill`` starts from (``close_drawer``: the drawer opened
+    5-9 cm); other skills start from the scene as it is."""
+    if skill != "close_drawer":
+        return
+    mujoco = import_mujoco()
+    rng = as_rng(rng)
+    o = _first(env, "drawer", "close_drawer")
+    env.data.qpos[env.info.object_joint_qpos[o.name]] = float(rng.uniform(0.05, 0.09))
+    mujoco.mj_forward(env.model, env.data)
+
+
+def _first(env, kind: str, skill: str):
+    for o in env.scene.objects:
+        if o.kind == kind or o.name == kind:
+            return o
+    raise ConfigError(f"skill {skill!r} needs a {kind} in the scene; none present")
+
+
+def _close_drawer(env, rng, R_now) -> SkillPlan:
+    """From 5 cm in front of the open drawer's handle, at its height, push it shut (and a little
+    past, which its stop absorbs)."""
+    o = _first(env, "drawer", "close_drawer")
+    T = env.body_pose(env.info.object_bodies[o.name])
+    front = T[:3, 0]  # into the cabinet
+    opening = env.joint_value(o.name)
+    handle = T[:3, :3] @ np.array([-o.size[0] - 0.056, 0.0, 0.0]) + T[:3, 3]
+    start = handle - front * 0.04 + np.cross([0, 0, 1.0], front) * rng.uniform(-0.02, 0.02)
+    start[2] = T[2, 3]
+    R = topdown_rotation(np.cross([0, 0, 1.0], front), reference=R_now)
+    up = np.array([0, 0, 1.0])
+    end = start + front * (0.04 + opening + rng.uniform(-0.02, 0.01))
+    kfs = [Keyframe(make_transform(R, start + up * _HOVER), CLOSED, 1.1),
+           Keyframe(make_transform(R, start), CLOSED, 0.8),
+           Keyframe(make_transform(R, end), CLOSED, 1.4),
+           Keyframe(make_transform(R, end - front * 0.02 + up * _HOVER), CLOSED, 0.8)]  # fmt: skip
+    return SkillPlan("close_drawer", o.name, kfs)
+
+
+def _push_door(env, rng, R_now) -> SkillPlan:
+    """Push the door open by 0.25-0.8 rad: the gripper follows the arc of a point at 55-80 % of
+    the panel's width, 1.5 cm off its face (the pads' half thickness), in four keyframes."""
+    from pwkit.geometry import rotation_z
+
+    o = _first(env, "door", "push_door")
+    T = env.body_pose(env.info.object_bodies[o.name])  # the panel: origin on the hinge
+    hw, ht = o.size[0], o.size[1]
+    r = 2 * hw * rng.uniform(0.55, 0.8)
+    angle = float(rng.uniform(0.25, 0.8))
+    z = 0.035
+    up = np.array([0, 0, 1.0])
+
+    def at(theta: float, off: float) -> np.ndarray:
+        p = T[:3, :3] @ rotation_z(theta)[:3, :3] @ np.array([ht + off, r, 0.0]) + T[:3, 3]
+        p[2] = z
+        return p
+
+    def rot(theta: float) -> np.ndarray:
+        push = T[:3, :3] @ rotation_z(theta)[:3, :3] @ np.array([-1.0, 0.0, 0.0])
+        return topdown_rotation(np.cross(up, push), reference=R_now)
+
+    kfs = [Keyframe(make_transform(rot(0.0), at(0.0, 0.045) + up * _HOVER), CLOSED, 1.1),
+           Keyframe(make_transform(rot(0.0), at(0.0, 0.045)), CLOSED, 0.8)]  # fmt: skip
+    for th in np.linspace(angle / 3, angle, 3):
+        kfs.append(Keyframe(make_transform(rot(th), at(th, 0.015)), CLOSED, 0.7))
+    kfs.append(Keyframe(make_transform(rot(angle), at(angle, 0.05) + up * _HOVER), CLOSED, 0.8))
+    return SkillPlan("push_door", o.name, kfs)
+
+
+def _tool_sweep(env, rng, R_now) -> SkillPlan:
+    """Push the stick at a point near its middle toward the puck in front of it, so the stick
+    sweeps the puck 4-10 cm."""
+    stick, puck = _first(env, "stick", "tool_sweep"), _first(env, "puck", "tool_sweep")
+    Ts = env.body_pose(env.info.object_bodies[stick.name])
+    cp = env.body_pose(env.info.object_bodies[puck.name])[:3, 3]
+    cs = Ts[:3, 3]
+    u = Ts[:3, 0].copy()  # the stick's short axis
+    u[2] = 0.0
+    u /= np.linalg.norm(u)
+    if u @ (cp - cs) < 0:
+        u = -u
+    up = np.array([0, 0, 1.0])
+    along = Ts[:3, 1] * rng.uniform(-0.3, 0.3) * stick.size[1]
+    start = cs + along - u * (stick.size[0] + 0.035)
+    start[2] = 0.028
+    dist = float(np.linalg.norm((cp - cs)[:2])) + rng.uniform(0.04, 0.1)
+    R = topdown_rotation(np.cross(up, u), reference=R_now)
+    end = start + u * dist
+    kfs = [Keyframe(make_transform(R, start + up * _HOVER), CLOSED, 1.1),
+           Keyframe(make_transform(R, start), CLOSED, 0.8),
+           Keyframe(make_transform(R, end), CLOSED, 1.6),
+           Keyframe(make_transform(R, end + up * _HOVER), CLOSED, 0.7)]  # fmt: skip
+    return SkillPlan("tool_sweep", puck.name, kfs, goal_xyz=cp + u * (dist - 0.035 - stick.size[0]))
 
 
 def _minjerk(s: np.ndarray) -> np.ndarray:

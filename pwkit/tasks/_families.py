@@ -243,9 +243,8 @@ def _open_door(seed, rng, base) -> TaskSpec:
     R = rotation_z(yaw)[:2, :2]
     hinge = centre - R @ np.array([0.0, hw])
     o = ObjectSpec("door", "door", (hw, 0.006, hh), tuple(hinge), float(yaw), (0.75, 0.6, 0.35, 1.0), mass=0.2)
-    # Push 4 cm off the panel's face, at 70 % of its width from the hinge. The panel (6 cm tall)
-    # ends below the fingers' open linkage: a taller one met it with its top edge, which wedged
-    # the fingers open and pushed the gripper down (seed 8: fingers 0.73 -> 0 rad, 2.4 cm lower).
+    # Push 4 cm off the panel's face, at 70 % of its width from the hinge. The panel is 6 cm
+    # tall, so it meets the closed pads only, not the fingers' open linkage above them.
     start = hinge + R @ np.array([0.006 + 0.04, 1.4 * hw])
     T = _start_pose(start, R @ np.array([-1.0, 0.0]), 0.035)
     return TaskSpec("open_door", seed, base.replace(objects=(o,)), "door", np.r_[hinge, 0.0], T,

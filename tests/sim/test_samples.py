@@ -121,11 +121,8 @@ def test_skill_weights_choose_the_mix():
     from pwkit.sim._samples import _pick_skill
 
     class _Env:  # what _pick_skill reads: a loose object, no drawer
-        class info:  # noqa: N801
-            drawer_joint_qpos = None
-
         class scene:  # noqa: N801
-            objects = [type("O", (), {"kind": "box"})()]
+            objects = [type("O", (), {"kind": "box", "name": "obj0"})()]
 
     w = _parse_weights("push=1, near_miss=3,open_drawer=5")
     assert w == (("push", 1.0), ("near_miss", 3.0), ("open_drawer", 5.0))
