@@ -234,8 +234,19 @@ class TabletopEnv:
         return [o.name for o in self.scene.objects]
 
     def object_pose(self, name: str) -> np.ndarray:
-        """(7,) pose ``[x, y, z, qx, qy, qz, qw]`` of an object (the drawer's moving part)."""
+        """(7,) pose ``[x, y, z, qx, qy, qz, qw]`` of an object (the drawer's moving part; for a
+        cloth its vertex centroid with the identity rotation)."""
+        if name in self.info.cloth_vertex_bodies:
+            return np.concatenate([self.cloth_vertices(name).mean(0), [0.0, 0.0, 0.0, 1.0]])
         return matrix_to_pose7(self.body_pose(self._object_body(name)))
+
+    def cloth_vertices(self, name: str) -> np.ndarray:
+        """(V, 3) world positions of cloth ``name``'s vertices (flex vertex order), m."""
+        if name not in self.info.cloth_vertex_bodies:
+            raise UnknownNameError(
+                f"unknown cloth {name!r}; choose from {sorted(self.info.cloth_vertex_bodies)}"
+            )
+        return self.data.xpos[self.info.cloth_vertex_bodies[name]].astype(np.float64)
 
     def object_poses(self) -> dict[str, np.ndarray]:
         """Poses (7,) of every object by name."""
@@ -385,10 +396,10 @@ class TabletopEnv:
         r.update_scene(self.data, camera=cam)
         if rgb:
             out.rgb = r.render().copy()
+        z_raw = None
         if depth:
-            r.enable_depth_rendering()
-            z = r.render().astype(np.float32)
-            r.disable_depth_rendering()
+            z_raw = self._render_depth(r)
+            z = z_raw.copy()
             z[(z <= 0) | (z > self.config.max_depth)] = 0.0
             out.depth = z
         if segmentation:
@@ -399,8 +410,24 @@ class TabletopEnv:
             is_geom = s[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
             body = np.full(geom.shape, -1, dtype=np.int32)
             body[is_geom] = self.model.geom_bodyid[geom[is_geom]]
+            is_flex = s[..., 1] == int(mujoco.mjtObj.mjOBJ_FLEX)
+            if is_flex.any():  # a cloth: each pixel takes the body of its nearest vertex
+                from pwkit.sim._cloth import flex_pixel_bodies
+
+                if z_raw is None:
+                    z_raw = self._render_depth(r)
+                fb = flex_pixel_bodies(np.where(is_flex, geom, -1), z_raw, out.K, out.T_cam_world,
+                                       self.model, self.data)  # fmt: skip
+                body[is_flex] = fb[is_flex]
             out.segmentation = body
         return out
+
+    @staticmethod
+    def _render_depth(r) -> np.ndarray:
+        r.enable_depth_rendering()
+        z = r.render().astype(np.float32)
+        r.disable_depth_rendering()
+        return z
 
     def observe(
         self,

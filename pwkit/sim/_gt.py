@@ -2,7 +2,10 @@
 
 Every pixel of a camera at frame ``t0`` with valid depth that shows a non-robot body becomes a
 track: its 3D point (back-projected from the rendered depth) is carried by that body's rigid
-motion, ``p_t = T_world_body(t) @ T_world_body(t0)^-1 @ p_t0``. Visibility at frame t is a depth
+motion, ``p_t = T_world_body(t) @ T_world_body(t0)^-1 @ p_t0``, except on a cloth: a cloth
+point is bound at t0 to its closest triangle of the cloth's vertex mesh (barycentric weights and
+an offset along the triangle's normal) and follows that triangle as the vertices move, its
+normal the triangle's. Visibility at frame t is a depth
 test against the depth rendered at t (within ``tol_abs + tol_rel * z`` over the 3x3 pixel
 neighbourhood); the depth-valid flag says the projected pixel lies in the image and has a valid
 rendered depth. Normals come from the depth image (central differences within one body) and
@@ -157,11 +160,14 @@ def compute_tracks(
     vis = np.zeros((F, N), dtype=bool)
     dval = np.zeros((F, N), dtype=bool)
     B0inv = invert_transform(rec.body_poses[t0][body])  # (N, 4, 4)
+    cloth = _cloth_tracks(rec, frames, body, p_w, n_w)
     H, W = depth0.shape
     for i, t in enumerate(frames):
         rel = rec.body_poses[t][body] @ B0inv
         pts[i] = np.einsum("nij,nj->ni", rel[:, :3, :3], p_w) + rel[:, :3, 3]
         nrm[i] = np.einsum("nij,nj->ni", rel[:, :3, :3], n_w)
+        for sel, cp, cn in cloth:
+            pts[i, sel], nrm[i, sel] = cp[i], cn[i]
         if i == 0:
             pts[0] = p_w
             nrm[0] = n_w
@@ -190,3 +196,23 @@ def compute_tracks(
         points=pts, normals=nrm, colors=colors, visibility=vis, depth_valid=dval,
         pixels=np.stack([u_idx, v_idx], axis=1), body=body, frames=frames,
     )
+
+
+def _cloth_tracks(rec, frames: np.ndarray, body: np.ndarray, p_w: np.ndarray, n_w: np.ndarray):
+    """Cloth points' tracks: ``[(indices (n,), points (F, n, 3), normals (F, n, 3))]`` per cloth
+    seen, each point following its closest triangle of the cloth's vertex mesh (bound at
+    ``frames[0]``)."""
+    from pwkit.sim._cloth import barycentric_on_mesh, mesh_points
+
+    out = []
+    for vb, tris in getattr(rec, "cloth_meshes", {}).values():
+        sel = np.flatnonzero(np.isin(body, vb))
+        if len(sel) == 0:
+            continue
+        V = rec.body_poses[frames][:, vb, :3, 3]  # (F, V, 3)
+        tri, w, h = barycentric_on_mesh(p_w[sel], V[0], tris)
+        pts, nrm = mesh_points(V, tris, tri, w, h)
+        side = np.where((nrm[0] * n_w[sel]).sum(-1) < 0, -1.0, 1.0)  # face the camera at t0
+        out.append((sel, pts, nrm * side[None, :, None]))
+    return out
+

@@ -44,7 +44,9 @@ class Recording:
     meta: dict = field(default_factory=dict)
     depth_frames: np.ndarray | None = None  # frames with rendered depth (None: all)
     qpos: np.ndarray | None = None  # (T, nq) full simulator position state per frame
-    movable_bodies: np.ndarray | None = None  # body ids that can move (objects, drawer)
+    movable_bodies: np.ndarray | None = None  # body ids that can move (objects, drawer, cloth vertices)
+    #: per cloth: (vertex body ids (V,), triangles (E, 3) vertex indices), for the cloth's GT flow
+    cloth_meshes: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
 
     @property
     def n_frames(self) -> int:
@@ -86,7 +88,7 @@ def record_episode(
     """
     mujoco = import_mujoco()
 
-    from pwkit.geometry import matrix_to_pose7
+    from pwkit.sim._cloth import cloth_triangles
 
     q_targets = np.asarray(q_targets, dtype=np.float64)
     n = len(q_targets) + 1
@@ -101,7 +103,7 @@ def record_episode(
         qs.append(env.joint_positions())
         l8.append(env.link8_pose())
         poses.append(env.body_poses())
-        obj.append([matrix_to_pose7(env.body_pose(env.info.object_bodies[nm])) for nm in names] or np.zeros((0, 7)))
+        obj.append([env.object_pose(nm) for nm in names] or np.zeros((0, 7)))  # a cloth's: its centroid
         states.append(d.qpos.copy())
 
     env.apply_joint_targets(q_targets, on_frame=on_frame)
@@ -121,9 +123,13 @@ def record_episode(
         object_names=names,
         object_poses=np.asarray(obj, dtype=np.float64).reshape(n, len(names), 7),
         qpos=np.asarray(states),
+        cloth_meshes={nm: (vb, cloth_triangles(m, nm)) for nm, vb in env.info.cloth_vertex_bodies.items()},
         movable_bodies=np.array(
-            [b for nm, b in env.info.object_bodies.items() if not nm.endswith("_cabinet")], dtype=np.int64
-        ),
+            [b for nm, b in env.info.object_bodies.items()
+             if not nm.endswith("_cabinet") and nm not in env.info.cloth_vertex_bodies]
+            + [int(b) for vb in env.info.cloth_vertex_bodies.values() for b in vb],
+            dtype=np.int64,
+        ),  # fmt: skip
     )
     # Phase 2: render the frames asked for from the stored states (rendering depends on
     # positions only), then put the simulation back where phase 1 left it.

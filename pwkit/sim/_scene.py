@@ -26,7 +26,7 @@ from pwkit.robot import ARM_JOINTS, DROID_T_LINK8_TCP
 from pwkit.sim._backend import import_mujoco
 from pwkit.sim._math import R_CV_MJ, matrix_to_quat_wxyz
 
-ObjectKind = Literal["box", "cylinder", "drawer"]
+ObjectKind = Literal["box", "cylinder", "drawer", "cloth"]
 
 #: The Menagerie driver joint plays the role of the URDF ``finger_joint`` (0 open, 0.8 closed).
 FINGER_JOINT = "right_driver_joint"
@@ -75,7 +75,9 @@ class ObjectSpec:
     """One object on the table.
 
     ``size``: box half extents (3,); cylinder ``(radius, half_height)``; drawer cabinet half
-    extents (depth, width, height), its front facing ``-x`` of its own frame.
+    extents (depth, width, height), its front facing ``-x`` of its own frame; cloth half extents
+    ``(half_x, half_y)`` of a flat flex grid (``mass`` is the whole cloth's, ``friction`` its
+    friction against the robot and objects; see :mod:`pwkit.sim._cloth`).
     """
 
     name: str
@@ -88,7 +90,7 @@ class ObjectSpec:
     friction: float = 1.0
 
     def __post_init__(self) -> None:
-        want = {"box": 3, "cylinder": 2, "drawer": 3}
+        want = {"box": 3, "cylinder": 2, "drawer": 3, "cloth": 2}
         if self.kind not in want:
             raise ConfigError(f"ObjectSpec.kind: unknown {self.kind!r}; choose from {sorted(want)}")
         if len(self.size) != want[self.kind] or min(self.size) <= 0:
@@ -100,6 +102,10 @@ class ObjectSpec:
     @property
     def height(self) -> float:
         """Height of the object's base above the table (its centre is at half this), m."""
+        if self.kind == "cloth":
+            from pwkit.sim._cloth import CLOTH_RADIUS
+
+            return 2 * CLOTH_RADIUS
         return 2 * self.size[-1] if self.kind != "cylinder" else 2 * self.size[1]
 
 
@@ -328,6 +334,8 @@ class ModelInfo:
     #: mocap ids and links of the released robot's visual meshes (what cameras see)
     visual_mocap: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     visual_links: tuple[str, ...] = ()
+    #: body ids (nv,) of each cloth's flex vertices, in flex vertex order (see pwkit.sim._cloth)
+    cloth_vertex_bodies: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def _add_speckle_material(spec, name: str, rgba, *, cube: bool, repeat=(1.0, 1.0)):
@@ -525,6 +533,11 @@ def build_spec(
 
     # Objects.
     for o in scene.objects:
+        if o.kind == "cloth":
+            from pwkit.sim._cloth import add_cloth
+
+            add_cloth(spec, o)
+            continue
         mat = _add_speckle_material(spec, o.name, o.rgba, cube=True)
         if o.kind == "drawer":
             _add_drawer(spec, world, o, mat)
@@ -618,11 +631,15 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
 
     mocap, links = visual_bodies(model)
     robot = [b for b in range(model.nbody) if _has_ancestor(model, b, link0) or model.body_mocapid[b] in set(mocap.tolist())]
-    obj_b, obj_q = {}, {}
+    obj_b, obj_q, cloth = {}, {}, {}
     drawer_q = None
     for o in scene.objects:
         obj_b[o.name] = bid(o.name)
-        if o.kind == "drawer":
+        if o.kind == "cloth":
+            from pwkit.sim._cloth import cloth_vertex_bodies
+
+            cloth[o.name] = cloth_vertex_bodies(model, o.name)
+        elif o.kind == "drawer":
             drawer_q = int(model.jnt_qposadr[jid(f"{o.name}_slide")])
             obj_b[f"{o.name}_cabinet"] = bid(f"{o.name}_cabinet")
         else:
@@ -645,6 +662,7 @@ def _model_info(model, scene: SceneSpec) -> ModelInfo:
         cameras=cams,
         visual_mocap=mocap,
         visual_links=tuple(links),
+        cloth_vertex_bodies=cloth,
     )
 
 
