@@ -209,7 +209,7 @@ def _cloth_tracks(rec, frames: np.ndarray, body: np.ndarray, p_w: np.ndarray, n_
         sel = np.flatnonzero(np.isin(body, vb))
         if len(sel) == 0:
             continue
-        V = rec.body_poses[frames][:, vb, :3, 3]  # (F, V, 3)
+        V = rec.body_poses[frames][:, vb][..., :3, 3]  # (F, V, 3)
         tri, w, h = barycentric_on_mesh(p_w[sel], V[0], tris)
         pts, nrm = mesh_points(V, tris, tri, w, h)
         side = np.where((nrm[0] * n_w[sel]).sum(-1) < 0, -1.0, 1.0)  # face the camera at t0
