@@ -28,8 +28,10 @@ from pwkit.sim._backend import import_mujoco
 if TYPE_CHECKING:  # pragma: no cover
     from pwkit.sim._scene import ObjectSpec
 
-#: Target vertex spacing, m (a 20 cm square cloth gets 8 x 8 vertices).
-CLOTH_SPACING = 0.029
+#: Target vertex spacing, m (a 20 cm square cloth gets 6 x 6 vertices). Physics cost grows with
+#: the vertex count (3 dofs each): dragged by the gripper at the oracle's 1/150 s step, 8 x 8
+#: cost ~1.5-2x what 6 x 6 does (benchmarks/bench_cloth.py).
+CLOTH_SPACING = 0.04
 #: Half thickness of the flex (collision and rendering radius), m.
 CLOTH_RADIUS = 0.003
 #: Friction between the cloth's vertex spheres and the table (they take precedence).

@@ -72,11 +72,11 @@ def test_cloth_builds(cloth_env, cloth_scene):
     env = cloth_env
     env.reset(scene=cloth_scene)
     nx, ny = cloth_grid_shape((0.1, 0.1))
-    assert (nx, ny) == (8, 8)
+    assert (nx, ny) == (6, 6)
     vb = env.info.cloth_vertex_bodies["cloth"]
-    assert vb.shape == (64,) and len(set(vb.tolist())) == 64
+    assert vb.shape == (36,) and len(set(vb.tolist())) == 36
     tris = cloth_triangles(env.model, "cloth")
-    assert tris.shape == (2 * 7 * 7, 3) and tris.min() == 0 and tris.max() == 63
+    assert tris.shape == (2 * 5 * 5, 3) and tris.min() == 0 and tris.max() == 35
     V = env.cloth_vertices("cloth")
     assert np.allclose(V[:, 2], CLOTH_RADIUS, atol=1e-3)  # resting on the table
     # a 20 cm square, centred at xy and turned by the yaw
@@ -99,12 +99,14 @@ def test_cloth_spec_errors():
     assert ObjectSpec("c", "cloth", (0.1, 0.05), (0.5, 0.0)).height < 0.01
 
 
-def test_cloth_is_stable_at_rest(cloth_env, cloth_scene):
+@pytest.mark.parametrize("timestep", [1 / 600, 1 / 150])  # the scene's step; the oracle's
+def test_cloth_is_stable_at_rest(cloth_env, cloth_scene, timestep):
     from pwkit.sim import import_mujoco
 
     mujoco = import_mujoco()
     env = cloth_env
     env.reset(scene=cloth_scene)
+    env.model.opt.timestep = timestep
     V0 = env.cloth_vertices("cloth")
     for _ in range(int(round(2.0 / env.model.opt.timestep))):
         mujoco.mj_step(env.model, env.data)
@@ -145,11 +147,12 @@ def test_flex_pixels_get_nearest_vertex_body(cloth_env, cloth_scene):
     vb = env.info.cloth_vertex_bodies["cloth"]
     on_cloth = np.isin(o.segmentation, vb)
     assert on_cloth.sum() > 500  # the cloth is seen and labelled by vertex bodies
-    assert len(np.unique(o.segmentation[on_cloth])) > 40
+    assert len(np.unique(o.segmentation[on_cloth])) > 25
     # the pixel at each inner vertex's projection carries that vertex's body (a border vertex's
     # pixel can fall on the table beside the cloth's edge)
-    ix, iy = np.divmod(np.arange(64), 8)
-    inner = (ix > 0) & (ix < 7) & (iy > 0) & (iy < 7)
+    nx, ny = 6, 6
+    ix, iy = np.divmod(np.arange(nx * ny), ny)
+    inner = (ix > 0) & (ix < nx - 1) & (iy > 0) & (iy < ny - 1)
     V = env.cloth_vertices("cloth")[inner] + [0, 0, 0.003]  # top surface
     uv, _ = project_points(V, o.K, o.T_cam_world)
     ui, vi = np.rint(uv).astype(int).T
