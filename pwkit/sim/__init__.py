@@ -50,6 +50,9 @@ _LAZY = {
     "SampleConfig": "._samples",
     "SKILL_WEIGHTS": "._samples",
     "check_samples": "._samples",
+    "CLOTH_PRESS_Z": "._cloth",
+    "CLOTH_RADIUS": "._cloth",
+    "scene_with_cloth": "._skills",
 }
 
 __getattr__ = lazy_getattr(__name__, _LAZY)

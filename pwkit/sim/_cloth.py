@@ -34,6 +34,10 @@ if TYPE_CHECKING:  # pragma: no cover
 CLOTH_SPACING = 0.04
 #: Half thickness of the flex (collision and rendering radius), m.
 CLOTH_RADIUS = 0.003
+#: Tool-frame height that presses the closed fingertips (1.27 cm below the tool frame) onto a
+#: cloth, m: 1.1-1.5 cm drags it (~93 % of the gripper's motion), 1.8 cm barely touches it, 0.9 cm
+#: digs the fingers into the table so that the cloth slips out from under them.
+CLOTH_PRESS_Z = 0.014
 #: Friction between the cloth's vertex spheres and the table (they take precedence).
 CLOTH_TABLE_FRICTION = 0.4
 #: Collision bits: flex (contype 2, conaffinity 1) meets everything but the table; the vertex
@@ -225,6 +229,7 @@ def mesh_points(vertices: np.ndarray, triangles: np.ndarray, tri: np.ndarray, w:
 
 
 __all__ = [
+    "CLOTH_PRESS_Z",
     "CLOTH_RADIUS",
     "CLOTH_SPACING",
     "CLOTH_TABLE_FRICTION",

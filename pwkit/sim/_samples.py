@@ -35,7 +35,10 @@ from pwkit.errors import ConfigError
 from pwkit.geometry import axis_angle_to_matrix, invert_transform, make_transform
 
 #: Default skill mix for training clips (drawer skills are used only where a drawer exists).
-SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1}
+SKILL_WEIGHTS = {"push": 0.24, "grasp_lift": 0.24, "drag": 0.14, "sweep": 0.14, "open_drawer": 0.14, "reach": 0.1,
+                 "cloth_drag": 0.12}  # fmt: skip
+#: Skills that bring their own object (the scene gets one before the skill is planned).
+_ADDS_OBJECT = ("cloth_drag",)
 
 
 @dataclass(frozen=True)
@@ -113,9 +116,9 @@ def _noisy(T: np.ndarray, rng: np.random.Generator, m: float, deg: float) -> np.
 def _pick_skill(env, rng: np.random.Generator, weights: dict[str, float] = SKILL_WEIGHTS) -> str | None:
     """A skill drawn from ``weights`` among those the scene allows; None if it allows none."""
     names = [k for k, x in weights.items() if x > 0 and (k != "open_drawer" or env.info.drawer_joint_qpos is not None)]
-    loose = [o for o in env.scene.objects if o.kind != "drawer"]
+    loose = [o for o in env.scene.objects if o.kind not in ("drawer", "cloth")]
     if not loose:
-        names = [k for k in names if k in ("open_drawer", "reach")]
+        names = [k for k in names if k in ("open_drawer", "reach", *_ADDS_OBJECT)]
     if not names:  # e.g. only open_drawer asked for, and this scene has no drawer
         return None
     w = np.array([weights[k] for k in names])
@@ -161,6 +164,10 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
                 env.reset(scene_seed)
             skill = _pick_skill(env, srng, weights)
             unusable = unusable + 1 if skill is None else 0
+            if skill == "cloth_drag":
+                from pwkit.sim._skills import scene_with_cloth
+
+                env.reset(scene=scene_with_cloth(env.scene, srng))
             plan = None if skill is None else _plan(env, skill, srng)
             scene_i += 1
             if plan is None:

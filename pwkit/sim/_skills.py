@@ -1,8 +1,9 @@
 """Scripted manipulation skills: Cartesian keyframes for the pinch point, then IK joint targets.
 
 Skills: ``push``, ``grasp_lift``, ``drag``, ``open_drawer``, ``sweep``, ``reach`` (free
-motion, no contact) and ``near_miss`` (a push-height pass beside an object, or a retreat from
-it, without touching it). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
+motion, no contact), ``near_miss`` (a push-height pass beside an object, or a retreat from
+it, without touching it) and ``cloth_drag`` (press the closed fingertips onto a cloth and drag
+it across the table; needs a cloth in the scene, see :func:`scene_with_cloth`). Each returns keyframes of the tool centre point (the Robotiq ``pinch``
 site, whose z axis is the approach direction and y axis the finger closing direction) which
 :func:`keyframes_to_joint_targets` turns into ``(T, 8)`` joint targets at the control rate by
 minimum-jerk interpolation and damped-least-squares IK (warm-started frame to frame).
@@ -21,8 +22,8 @@ from pwkit.geometry import axis_angle_to_matrix, make_transform, rotation_error
 from pwkit.robot import FINGER_CLOSED
 from pwkit.sim._scene import as_rng
 
-SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss"]
-SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss")
+SkillName = Literal["push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss", "cloth_drag"]
+SKILLS: tuple[str, ...] = ("push", "grasp_lift", "drag", "open_drawer", "sweep", "reach", "near_miss", "cloth_drag")
 #: Distance range between a near miss's path (the pinch point) and the object's footprint
 #: circle, m. The closed fingers reach about 1.5 cm from the pinch point, so this leaves gaps of
 #: about 0.5-4.5 cm (more on a box's flat side).
@@ -80,7 +81,7 @@ def _footprint(o) -> float:
 
 
 def _loose(env) -> list:
-    return [o for o in env.scene.objects if o.kind != "drawer"]
+    return [o for o in env.scene.objects if o.kind not in ("drawer", "cloth")]
 
 
 def _near_miss(o, c: np.ndarray, R_now: np.ndarray, rng: np.random.Generator) -> SkillPlan:
@@ -138,6 +139,8 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
     if skill not in SKILLS:
         raise ConfigError(f"unknown skill {skill!r}; choose from {list(SKILLS)}")
     R_now = env.tcp_pose()[:3, :3]
+    if skill == "cloth_drag":
+        return _cloth_drag(env, rng, R_now, target)
     loose = _loose(env)
     if skill == "reach":
         kfs = []
@@ -237,6 +240,58 @@ def plan_skill(env, skill: SkillName, rng=None, *, target: str | None = None) ->
                 Keyframe(make_transform(R, h + u * dist + up * _HOVER), OPEN, 0.7)]
         goal = c + u * dist
     return SkillPlan(skill, o.name, kfs, goal_xyz=goal)
+
+
+def _cloth_drag(env, rng: np.random.Generator, R_now: np.ndarray, target: str | None) -> SkillPlan:
+    """Press the closed fingertips onto a cloth (tool frame at ``CLOTH_PRESS_Z``) at a point
+    within 5 cm of its centre, drag it 6-12 cm toward the workspace, turning up to 0.4 rad, lift.
+    ``goal_xyz`` is the cloth centroid moved by the drag (the cloth follows ~93 % of it)."""
+    from pwkit.sim._cloth import CLOTH_PRESS_Z
+
+    cloths = sorted(env.info.cloth_vertex_bodies) if target is None else [target]
+    if not cloths:
+        raise ConfigError("skill 'cloth_drag' needs a cloth in the scene; none present")
+    name = cloths[int(rng.integers(len(cloths)))]
+    c = env.object_pose(name)[:3]
+    up = np.array([0, 0, 1.0])
+    to_c = np.array([0.52, 0.0, 0.0]) + np.r_[rng.uniform(-0.08, 0.08, 2), 0.0] - np.r_[c[:2], 0.0]
+    a = math.atan2(to_c[1], to_c[0]) + rng.uniform(-0.8, 0.8)
+    u = np.array([math.cos(a), math.sin(a), 0.0])
+    press = c + np.r_[rng.uniform(-0.05, 0.05, 2), 0.0] - u * 0.02
+    press[2] = CLOTH_PRESS_Z
+    dist = float(rng.uniform(0.06, 0.12))
+    R = topdown_rotation(np.cross(up, u), reference=R_now)
+    R_end = axis_angle_to_matrix(up, rng.uniform(-0.4, 0.4)) @ R
+    end = press + u * dist
+    kfs = [
+        Keyframe(make_transform(R, press + up * _HOVER), CLOSED, 1.1),
+        Keyframe(make_transform(R, press), CLOSED, 0.9),
+        Keyframe(make_transform(R_end, end), CLOSED, 1.5),
+        Keyframe(make_transform(R_end, end + up * _HOVER), CLOSED, 0.7),
+    ]
+    return SkillPlan("cloth_drag", name, kfs, goal_xyz=c + u * dist * 0.93)
+
+
+def scene_with_cloth(scene, rng=None, *, name: str = "cloth"):
+    """``scene`` with a cloth (16-20 cm a side) added at a free place in the workspace; loose
+    objects within 3 cm of it are dropped (a drawer is kept, the cloth placed clear of it)."""
+    from pwkit.sim._scene import ObjectSpec, _color
+
+    rng = as_rng(rng)
+    half = (float(rng.uniform(0.08, 0.1)), float(rng.uniform(0.08, 0.1)))
+    drawers = [o for o in scene.objects if o.kind == "drawer"]
+    for _ in range(50):
+        xy = np.array([rng.uniform(0.46, 0.6), rng.uniform(-0.12, 0.12)])
+        if all(np.linalg.norm(xy - np.asarray(d.xy)) > math.hypot(*half) + math.hypot(*d.size[:2]) + 0.08
+               for d in drawers):  # fmt: skip
+            break
+    else:
+        raise ConfigError("scene_with_cloth: no room for a cloth beside the drawer")
+    cloth = ObjectSpec(name, "cloth", half, (float(xy[0]), float(xy[1])), float(rng.uniform(-math.pi, math.pi)),
+                       _color(rng), mass=0.05, friction=1.0)  # fmt: skip
+    keep = [o for o in scene.objects if o.kind == "drawer"
+            or np.linalg.norm(np.asarray(o.xy) - xy) > math.hypot(*half) + _footprint(o) + 0.03]  # fmt: skip
+    return scene.replace(objects=(*keep, cloth))
 
 
 def _minjerk(s: np.ndarray) -> np.ndarray:

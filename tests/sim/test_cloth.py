@@ -7,10 +7,7 @@ import numpy as np
 import pytest
 
 from pwkit.errors import ConfigError
-
-#: TCP height that presses the closed fingertips onto the cloth (found in tests below: 1.1 to
-#: 1.5 cm drags it; 0.9 cm pushes the fingers into the table and the cloth slips out).
-PRESS_Z = 0.013
+from pwkit.sim import CLOTH_PRESS_Z as PRESS_Z  # the tool-frame height that presses the cloth
 
 
 def _topdown(u) -> np.ndarray:
@@ -233,3 +230,38 @@ def test_gt_flow_follows_dragged_cloth(cloth_env, cloth_scene):
     assert (
         np.allclose(np.linalg.norm(n, axis=-1), 1.0, atol=1e-6) and np.median(np.abs(n[:, 2])) > 0.9
     )
+
+
+def test_cloth_drag_skill_moves_cloth_to_its_goal(cloth_env):
+    from pwkit.sim import sample_scene, scene_with_cloth
+    from pwkit.sim._skills import make_skill_plan
+
+    env = cloth_env
+    scene = scene_with_cloth(sample_scene(5), rng=0)
+    assert [o.kind for o in scene.objects].count("cloth") == 1
+    env.reset(scene=scene)
+    plan = make_skill_plan(env, "cloth_drag", rng=1)
+    assert plan.target == "cloth" and plan.ik_error < 0.01
+    c0 = env.object_pose("cloth")[:3]
+    env.apply_joint_targets(plan.q_targets)
+    c1 = env.object_pose("cloth")[:3]
+    assert np.linalg.norm(c1 - c0) > 0.05
+    assert np.linalg.norm(c1 - plan.goal_xyz) < 0.025
+    for o in scene.objects:  # the other objects were kept clear of the cloth: none moved much
+        if o.kind not in ("cloth", "drawer"):
+            assert np.linalg.norm(env.object_pose(o.name)[:2] - o.xy) < 0.01
+
+
+def test_cloth_drag_clips_have_moving_cloth_points():
+    from pwkit.data import keys as K
+    from pwkit.sim import SampleConfig, generate_clips
+
+    cfg = SampleConfig(
+        clips=1, clips_per_scene=1, max_points=400, skill_weights=(("cloth_drag", 1.0),)
+    )
+    split, s = next(generate_clips(1, seed=0, config=cfg))
+    flows = s[f"camera_0_{K.SCENE_FLOWS}"].astype(np.float32)  # (T, N, 3)
+    moved = np.linalg.norm(flows[-1] - flows[0], axis=-1)
+    assert (moved > 0.02).sum() > 20  # cloth points dragged along
+    assert (moved < 0.002).mean() > 0.4  # the table stays
+    assert np.isfinite(flows).all()
