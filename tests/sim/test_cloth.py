@@ -224,6 +224,7 @@ def test_gt_flow_follows_dragged_cloth(cloth_env, cloth_scene):
     seen = err < 0.01  # not hidden by the gripper
     assert seen.mean() > 0.8
     assert np.median(err[seen]) < 0.002, f"median depth error {np.median(err[seen]) * 1000:.1f} mm"
+    assert np.percentile(err[seen], 90) < 0.006  # 3.3 mm measured; carried rigidly by the nearest vertex: 8.7 mm
     assert gt.visibility[-1, cloth].mean() > 0.8
     # normals stay unit and point up-ish (the cloth lies flat)
     n = gt.normals[-1, cloth]
