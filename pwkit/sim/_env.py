@@ -240,6 +240,13 @@ class TabletopEnv:
             return np.concatenate([self.cloth_vertices(name).mean(0), [0.0, 0.0, 0.0, 1.0]])
         return matrix_to_pose7(self.body_pose(self._object_body(name)))
 
+    def object_body_ids(self, name: str) -> np.ndarray:
+        """(k,) int64 ids of the bodies that carry object ``name``'s points in segmentation: the
+        object's body, or for a cloth its vertex bodies (see :meth:`render`)."""
+        if name in self.info.cloth_vertex_bodies:
+            return self.info.cloth_vertex_bodies[name].copy()
+        return np.array([self._object_body(name)], dtype=np.int64)
+
     def cloth_vertices(self, name: str) -> np.ndarray:
         """(V, 3) world positions of cloth ``name``'s vertices (flex vertex order), m."""
         if name not in self.info.cloth_vertex_bodies:

@@ -13,7 +13,9 @@ Families (:data:`FAMILIES`), after the paper's real-robot tasks:
 - ``tool``: ``tool_sweep`` (a stick lies across the way between the gripper and a small puck;
   the gripper pushes the stick, which sweeps the puck to a goal 8 cm beyond it; success: the
   puck's centre within 3 cm of its goal).
-- ``deformable``: tasks registered by :mod:`pwkit.tasks` when the simulator has cloth.
+- ``deformable``: ``cloth_drag`` (a cloth dragged 8-10 cm across the table by the pressed closed
+  fingertips; success: its vertex centroid within 3 cm of the goal), in
+  :mod:`pwkit.tasks._deformable`.
 
 Each instance is drawn from its seed alone (the same seed gives the same scene, goal and start on
 every machine); the goal a planner gets is target points (:func:`pwkit.tasks.goal_for`), as a user
@@ -269,6 +271,8 @@ def _tool_sweep(seed, rng, base) -> TaskSpec:
     return TaskSpec("tool_sweep", seed, base.replace(objects=tuple(objs)), "puck", np.r_[goal, 0.02],
                     _start_pose(start, u, PUSH_Z), action_mask=PLANAR_PUSH, family="tool")  # fmt: skip
 
+
+from pwkit.tasks import _deformable  # noqa: E402, F401  (registers the deformable family)
 
 #: Every task name, family by family.
 TASKS: tuple[str, ...] = task_names()

@@ -178,7 +178,7 @@ def goal_for(task: TaskSpec, env, points: np.ndarray, body_ids: np.ndarray) -> P
     """The target object's points (from segmentation) moved to where they are at the goal: the
     object translated to its goal, a drawer slid, a door turned about its hinge."""
     body = env.info.object_bodies[task.target]
-    idx = np.flatnonzero(body_ids == body)
+    idx = np.flatnonzero(np.isin(body_ids, env.object_body_ids(task.target)))  # a cloth: its vertices
     if idx.size == 0:
         raise ConfigError(f"task {task.name!r} seed {task.seed}: no visible point of {task.target!r}")
     if task.joint_goal is None:
@@ -270,7 +270,7 @@ def run_episode(task: TaskSpec, *, model: Any | Literal["oracle"] = "oracle", co
             if model == "oracle":
                 dyn = SimDynamics(env, pts, ids, step_frames=step_frames, nthread=nthread)
             else:
-                clicked = pts[ids == env.info.object_bodies[task.target]]  # the user's clicks
+                clicked = pts[np.isin(ids, env.object_body_ids(task.target))]  # the user's clicks
                 dyn = WorldModelDynamics(model, [{kk: c[kk] for kk in ("rgb", "depth", "intrinsic", "extrinsic")}
                                                  for c in cams], keep_near=clicked,
                                          seed=task.seed * 1000 + k)  # fmt: skip
