@@ -273,24 +273,17 @@ def _cloth_drag(env, rng: np.random.Generator, R_now: np.ndarray, target: str | 
 
 
 def scene_with_cloth(scene, rng=None, *, name: str = "cloth"):
-    """``scene`` with a cloth (16-20 cm a side) added at a free place in the workspace; loose
-    objects within 3 cm of it are dropped (a drawer is kept, the cloth placed clear of it)."""
+    """``scene`` with a cloth (16-20 cm a side) added in the workspace; the loose objects within
+    3 cm of it are dropped, and any drawer or door (there is no room for both beside the cloth)."""
     from pwkit.sim._scene import ObjectSpec, _color
 
     rng = as_rng(rng)
     half = (float(rng.uniform(0.08, 0.1)), float(rng.uniform(0.08, 0.1)))
-    drawers = [o for o in scene.objects if o.kind == "drawer"]
-    for _ in range(50):
-        xy = np.array([rng.uniform(0.46, 0.6), rng.uniform(-0.12, 0.12)])
-        if all(np.linalg.norm(xy - np.asarray(d.xy)) > math.hypot(*half) + math.hypot(*d.size[:2]) + 0.08
-               for d in drawers):  # fmt: skip
-            break
-    else:
-        raise ConfigError("scene_with_cloth: no room for a cloth beside the drawer")
+    xy = np.array([rng.uniform(0.46, 0.6), rng.uniform(-0.12, 0.12)])
     cloth = ObjectSpec(name, "cloth", half, (float(xy[0]), float(xy[1])), float(rng.uniform(-math.pi, math.pi)),
                        _color(rng), mass=0.05, friction=1.0)  # fmt: skip
-    keep = [o for o in scene.objects if o.kind == "drawer"
-            or np.linalg.norm(np.asarray(o.xy) - xy) > math.hypot(*half) + _footprint(o) + 0.03]  # fmt: skip
+    keep = [o for o in scene.objects if o.kind in ("box", "cylinder")
+            and np.linalg.norm(np.asarray(o.xy) - xy) > math.hypot(*half) + _footprint(o) + 0.03]  # fmt: skip
     return scene.replace(objects=(*keep, cloth))
 
 

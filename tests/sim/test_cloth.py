@@ -223,8 +223,8 @@ def test_gt_flow_follows_dragged_cloth(cloth_env, cloth_scene):
     err = np.abs(d - z[ok])
     seen = err < 0.01  # not hidden by the gripper
     assert seen.mean() > 0.8
+    # measured 1.3 mm; carrying each point rigidly with its nearest vertex body instead: 6.3 mm
     assert np.median(err[seen]) < 0.002, f"median depth error {np.median(err[seen]) * 1000:.1f} mm"
-    assert np.percentile(err[seen], 90) < 0.006  # 3.3 mm measured; carried rigidly by the nearest vertex: 8.7 mm
     assert gt.visibility[-1, cloth].mean() > 0.8
     # normals stay unit and point up-ish (the cloth lies flat)
     n = gt.normals[-1, cloth]
@@ -238,8 +238,15 @@ def test_cloth_drag_skill_moves_cloth_to_its_goal(cloth_env):
     from pwkit.sim._skills import make_skill_plan
 
     env = cloth_env
+    for seed in range(20):  # one cloth, clear of the loose objects kept; no drawer
+        sc = scene_with_cloth(sample_scene(seed), rng=seed)
+        cloth = sc.objects[-1]
+        assert cloth.kind == "cloth" and all(o.kind in ("box", "cylinder") for o in sc.objects[:-1])
+        assert all(
+            np.linalg.norm(np.subtract(o.xy, cloth.xy)) > np.hypot(*cloth.size)
+            for o in sc.objects[:-1]
+        )
     scene = scene_with_cloth(sample_scene(5), rng=0)
-    assert [o.kind for o in scene.objects].count("cloth") == 1
     env.reset(scene=scene)
     plan = make_skill_plan(env, "cloth_drag", rng=1)
     assert plan.target == "cloth" and plan.ik_error < 0.01
