@@ -3,7 +3,7 @@
 Usage:
     .venv/bin/python benchmarks/bench_cloth.py [--batch 8] [--seconds 2] [--repeats 3]
 
-The robot starts pressed on the cloth (closed gripper, pointing down, TCP at 1.3 cm) and follows
+The robot starts pressed on the cloth (closed gripper, pointing down, TCP at 1.4 cm) and follows
 a 10 cm planar drag, simulated with ``mujoco.rollout`` (one thread) as the planner's oracle does,
 at the environment's physics step (1/600 s) and at the oracle's (1/150 s). The baseline is the
 same scene and motion without the cloth (a box stands where the cloth was, away from the path),
@@ -32,12 +32,13 @@ def _scene(with_cloth: bool):
 
 def _drag_ctrl(env, seconds: float, substeps: int) -> np.ndarray:
     """Controls (n_steps, nu) of a pressed 10 cm drag along +x, then holding."""
-    from pwkit.plan._sim_oracle import _ctrl
+    from pwkit.robot import FINGER_CLOSED
+    from pwkit.sim import CLOTH_PRESS_Z
 
     def tcp(x):
         T = np.eye(4)
         T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-        T[:3, 3] = [x, 0.0, 0.013]
+        T[:3, 3] = [x, 0.0, CLOTH_PRESS_Z]
         return T
 
     n_frames = int(round(seconds * env.config.control_hz))
@@ -49,7 +50,10 @@ def _drag_ctrl(env, seconds: float, substeps: int) -> np.ndarray:
     Q = np.c_[np.array(qs), np.full(len(qs), 0.8)]
     a = (np.arange(1, substeps + 1) / substeps)[None, :, None]
     ramp = (Q[:-1, None] + (Q[1:, None] - Q[:-1, None]) * a).reshape(-1, 8)
-    return _ctrl(env, ramp)
+    u = np.zeros((len(ramp), env.model.nu))
+    u[:, env.info.arm_act] = ramp[:, :7]
+    u[:, env.info.grip_act] = np.clip(ramp[:, 7] / FINGER_CLOSED, 0.0, 1.0) * 255.0
+    return u
 
 
 def main() -> None:
@@ -61,14 +65,14 @@ def main() -> None:
 
     from mujoco import rollout
 
-    from pwkit.sim import TabletopEnv, import_mujoco
+    from pwkit.sim import CLOTH_PRESS_Z, TabletopEnv, import_mujoco
 
     mujoco = import_mujoco()
     setups = {}
     for name, with_cloth in (("baseline", False), ("cloth", True)):
         env = TabletopEnv(scene=_scene(with_cloth))
         q, _ = env.solve_ik(
-            np.array([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, 0.013], [0, 0, 0, 1.0]])
+            np.array([[1, 0, 0, 0.5], [0, -1, 0, 0], [0, 0, -1, CLOTH_PRESS_Z], [0, 0, 0, 1.0]])
         )
         env.set_joint_positions(np.r_[q, 0.8])
         env.step(np.r_[q, 0.8], n_frames=8)
