@@ -1,7 +1,7 @@
 """pwkit.sim: MuJoCo tabletop simulation of the DROID setup (Franka Panda + Robotiq 2F-85).
 
-What it gives: seeded scenes (:func:`sample_scene`; objects are boxes, cylinders, drawers, doors
-and cloths, a cloth being a MuJoCo flex grid, see :func:`scene_with_cloth`), a closed-loop environment
+What it gives: seeded scenes (:func:`sample_scene`; an :class:`ObjectSpec` is a box, cylinder,
+drawer, door or cloth, a cloth being a MuJoCo flex grid, see :func:`scene_with_cloth`), a closed-loop environment
 (:class:`TabletopEnv`), scripted skills (:func:`make_skill_plan`), recordings at 15 Hz
 (:func:`record_episode`), ground-truth point tracks and PointWorld training clips
 (:func:`build_clips`), and the sample-data generator (:func:`generate_samples`).
