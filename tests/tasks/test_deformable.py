@@ -9,13 +9,6 @@ import pytest
 pytest.importorskip("mujoco")
 
 
-@pytest.fixture(scope="module")
-def ik():
-    from pwkit.robot import IKSolver
-
-    return IKSolver()
-
-
 def test_cloth_drag_is_registered_and_seeded():
     from pwkit.tasks import FAMILIES, TASKS, expand_tasks, family_of, make_task
 
