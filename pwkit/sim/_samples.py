@@ -37,9 +37,11 @@ from pwkit.sim._scene import SceneConfig
 
 #: Default skill mix for training clips: each scene draws among the skills it allows (a drawer
 #: skill needs a drawer, ``push_door`` a door, ``tool_sweep`` the stick and puck), so the
-#: family skills weigh more to make up for the scenes without their objects.
+#: family skills weigh more to make up for the scenes without their objects; ``cloth_drag``
+#: brings its own cloth (:func:`pwkit.sim.scene_with_cloth`), so every scene allows it.
 SKILL_WEIGHTS = {"push": 0.2, "grasp_lift": 0.16, "drag": 0.1, "sweep": 0.1, "open_drawer": 0.12,
-                 "close_drawer": 0.12, "push_door": 0.3, "tool_sweep": 0.3, "reach": 0.06}  # fmt: skip
+                 "close_drawer": 0.12, "push_door": 0.3, "tool_sweep": 0.3, "reach": 0.06,
+                 "cloth_drag": 0.15}  # fmt: skip
 #: Scenes of the training clips: the task families' objects (doors, the stick and puck, slabs)
 #: beside the default boxes, cylinders and drawers.
 SAMPLE_SCENES = SceneConfig(door_prob=0.25, tool_prob=0.25, slab_prob=0.3)
@@ -170,6 +172,10 @@ def generate_clips(n_clips: int, *, seed: int, config: SampleConfig = SampleConf
                 env.reset(scene_seed)
             skill = _pick_skill(env, srng, weights)
             unusable = unusable + 1 if skill is None else 0
+            if skill == "cloth_drag":
+                from pwkit.sim._skills import scene_with_cloth
+
+                env.reset(scene=scene_with_cloth(env.scene, srng))
             plan = None if skill is None else _plan(env, skill, srng)
             scene_i += 1
             if plan is None:
