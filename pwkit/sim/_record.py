@@ -126,7 +126,7 @@ def record_episode(
         cloth_meshes={nm: (vb, cloth_triangles(m, nm)) for nm, vb in env.info.cloth_vertex_bodies.items()},
         movable_bodies=np.array(
             [b for nm, b in env.info.object_bodies.items()
-             if not nm.endswith("_cabinet") and nm not in env.info.cloth_vertex_bodies]
+             if env.model.body_weldid[b] != 0 and nm not in env.info.cloth_vertex_bodies]  # not welded
             + [int(b) for vb in env.info.cloth_vertex_bodies.values() for b in vb],
             dtype=np.int64,
         ),  # fmt: skip
