@@ -10,7 +10,8 @@ refinement runs as ``pwkit annotate`` runs it (SGBM depth at the refinement fram
 robot-depth fit) and each external camera's final error against the simulator's truth is
 printed as one JSON object per seed, then a summary (how many seeds have every camera within
 1 cm and 1 degree; which ones the release's rejection rule rejects; which ones the result's
-``flagged`` marks). Tuning seeds of the default settings: 100-103 (never 110-119).
+``flagged`` marks). Tuning seeds of the default settings: 100-109 (never 110-119); the outline
+term and the restarts were tuned on 100-109 with ``--set stability_check=False``.
 """
 
 from __future__ import annotations
@@ -82,8 +83,10 @@ def run_seed(d: Path, *, work_width: int, refine=None) -> dict:
         E_true = np.asarray(gt["cameras"][s]["extrinsic"])
         ti, ri = pose_error(ep.cameras[s].extrinsic_init, E_true)
         tf, rf = pose_error(res.extrinsics[s], E_true)
-        cams[s] = {"loss_m": round(res.per_camera_loss[s][1], 4), "points": int(np.median(res.points[s])),"initial_cm": round(ti * 100, 2), "initial_deg": round(ri, 2), "cm": round(tf * 100, 2),
-                   "deg": round(rf, 2)}  # fmt: skip
+        px = res.outline_px.get(s, (float("nan"), float("nan")))[1]
+        cams[s] = {"loss_m": round(res.per_camera_loss[s][1], 4), "outline_px": round(px, 2),
+                   "points": int(np.median(res.points[s])), "initial_cm": round(ti * 100, 2),
+                   "initial_deg": round(ri, 2), "cm": round(tf * 100, 2), "deg": round(rf, 2)}  # fmt: skip
     ok = all(c["cm"] <= 1.0 and c["deg"] <= 1.0 for c in cams.values())
     return {"cameras": cams, "within_1cm_1deg": ok, "accepted": res.accepted, "flagged": getattr(res, "flagged", {}),
             "final_loss_m": round(res.final_loss, 4), "depth_s": round(t_depth, 1), "refine_s": round(t_ref, 1)}  # fmt: skip

@@ -42,6 +42,7 @@ from pwkit.geometry import (
 )
 
 from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
+from ._outline import edge_distance_maps, outline_points, sample_map
 
 REJECT_LOSS_M = 0.10
 
@@ -107,6 +108,41 @@ class RefineConfig:
     signal on flat-coloured surfaces (a white robot link), where its depth is filled in by the
     smoothness prior and biases the fit. None: use all depth."""
     texture_window: int = 5
+    outline_weight: float | None = 0.002
+    """With ``images``: weight (m per px) of the outline term, the mean truncated distance from
+    the robot's outline samples to the nearest image edge (:mod:`pwkit.annotate._outline`),
+    added to the optimised depth objective (the reported and rejection loss stays the depth
+    loss). None or 0: depth only."""
+    outline_truncation: float = 6.0
+    """Edge distance at which an outline sample's cost stops growing, px."""
+    outline_truncation_start: float | None = 15.0
+    """When set, the outline truncation anneals from this to ``outline_truncation`` like the depth
+    truncation, px."""
+    outline_points: int = 60000
+    """Dense surface samples used for the outline (a separate draw from ``robot_points``)."""
+    outline_grazing: float = 0.5
+    """Outline samples have |normal . viewing ray| below this (contour points)."""
+    outline_tolerance: float = 0.02
+    """Outline samples lie within this of the nearest robot depth around their pixel, m."""
+    outline_min_points: int = 30
+    """Camera-frames with fewer outline samples have no outline term."""
+    canny: tuple[float, float] = (40.0, 120.0)
+    """Canny thresholds (grey levels) of the image edges, after a 1-px Gaussian blur."""
+    flag_outline: float | None = 3.0
+    """Flag a camera whose final mean (truncated) outline-to-edge distance is at or above this, px."""
+    restarts: int = 4
+    """The first stage runs from the initial extrinsics and from ``restarts - 1`` starts moved by
+    ``restart_offset`` in fixed random directions; per camera a restart replaces the run from
+    the initial extrinsics when its final objective (depth L1 + ``outline_weight`` x outline
+    distance, m) is lower by more than ``restart_margin``, and the lowest such run goes on to
+    the polish. The outline separates the runs clearly where the depth loss does not (1 = no
+    restarts)."""
+    restart_offset: tuple[float, float] = (0.0, 5.0)
+    """(m, degrees) of the restart offsets from the initial extrinsics (tuning seeds 100-109: a
+    wrong basin was a rotation about the camera; 3 cm / 3 degree restarts did not leave it)."""
+    restart_margin: float = 0.001
+    """Objective gain a restart needs to replace the run from the initial extrinsics, m (the
+    outline term's 0.5 px; smaller differences are noise)."""
     reject_loss: float = REJECT_LOSS_M
     """Reject the episode when the final loss is at or above this, m."""
     flag_loss: float = 0.02
@@ -152,6 +188,9 @@ class RefinementResult:
     skipped: dict[str, list[int]] = field(default_factory=dict)
     flagged: dict[str, list[str]] = field(default_factory=dict)
     """serial -> reasons why that camera's result is doubtful (empty: none)."""
+    outline_px: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """serial -> (initial, final) mean truncated outline-to-edge distance, px (empty: no outline
+    term)."""
 
     def summary(self) -> dict:
         return {
@@ -161,7 +200,8 @@ class RefinementResult:
             "flagged": self.flagged,
             "frames": self.frames,
             "per_camera": {s: {"initial_loss_m": a, "final_loss_m": b, "robot_points": self.points.get(s, []),
-                               "frames_skipped": self.skipped.get(s, [])}
+                               "frames_skipped": self.skipped.get(s, []),
+                               "outline_px": list(self.outline_px[s]) if s in self.outline_px else None}
                            for s, (a, b) in self.per_camera_loss.items()},
         }
 
@@ -383,26 +423,35 @@ def refine_extrinsics(
                     raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
                 m = np.stack([textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window) for im in images[s_]])
                 depth[s_] = np.where(m, depth[s_], 0).astype(np.float32)
+        edges = None
+        if images is not None and cfg.outline_weight:
+            edges = {}
+            for s_ in initial:
+                if s_ not in images:
+                    raise ConfigError(f"refine_extrinsics: camera {s_!r} lacks images for the outline term")
+                if images[s_].shape[:3] != depth[s_].shape:
+                    raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
+                edges[s_] = edge_distance_maps(images[s_], canny=cfg.canny)
         try:
-            res = _refine(initial, depth, K, q, cfg)
+            res = _multistart(initial, depth, K, q, cfg, edges)
         except FormatError:
             if depth is raw:
                 raise
             depth = raw  # too little texture on the robot: fall back to all depth
-            res = _refine(initial, depth, K, q, cfg)
+            res = _multistart(initial, depth, K, q, cfg, edges)
         polish_depth = depth
         if cfg.polish_edge_jump is not None:
             polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
                             for s_, d_ in depth.items()}  # fmt: skip
         if cfg.polish_iterations > 0 and cfg.iterations > 0:
-            pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
-                                     truncation=cfg.polish_truncation, icp_iterations=0)
+            pc = _polish_config(cfg)
             try:
-                res2 = _refine(res.extrinsics, polish_depth, K, q, pc)
+                res2 = _refine(res.extrinsics, polish_depth, K, q, pc, edges)
             except FormatError:  # too few robot points left by the edge filter
                 polish_depth = depth
-                res2 = _refine(res.extrinsics, depth, K, q, pc)
+                res2 = _refine(res.extrinsics, depth, K, q, pc, edges)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
+            res2.outline_px = {s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px}
             res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
             res2.history = res.history + res2.history[1:]
             res = res2
@@ -415,13 +464,15 @@ def refine_extrinsics(
             res.per_camera_loss = {s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0]) for s_ in res.per_camera_loss}
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
-        res.flagged = _flags(res, polish_depth, K, q, cfg)
+        res.flagged = _flags(res, polish_depth, K, q, cfg, edges)
         return res
     finally:
         torch.set_num_threads(prev_threads)
 
 
-def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
+def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementResult:
+    """One Adam fit of all cameras; ``edges``: serial -> (F, H, W) edge distance maps (px) for the
+    outline term (None or ``cfg.outline_weight`` 0: depth only)."""
     import torch
 
     serials = list(initial)
@@ -482,6 +533,53 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     frame_of = torch.arange(F).repeat_interleave(pts.shape[1])
     flat_D = {s: D[s].reshape(-1) for s in serials}
 
+    use_outline = bool(edges) and bool(cfg.outline_weight)
+    if use_outline:
+        for s in serials:
+            if s not in edges or tuple(edges[s].shape) != tuple(depth[s].shape):
+                raise ShapeError(f"edge maps of camera {s!r}: expected {tuple(depth[s].shape)}, got "
+                                 f"{None if s not in edges else tuple(edges[s].shape)}")  # fmt: skip
+        from pwkit.robot import franka_robotiq_2f85
+
+        robot = franka_robotiq_2f85()
+        o_pts, o_nrm = robot.robot_flows(torch.as_tensor(q, dtype=torch.float32),
+                                         samples=_surface(robot, cfg.outline_points, cfg.seed + 1))  # fmt: skip
+        o_flat = o_pts.reshape(-1, 3)
+        o_frame = torch.arange(F).repeat_interleave(o_pts.shape[1])
+        flat_edges = {s: torch.as_tensor(np.asarray(edges[s], dtype=np.float32)).reshape(-1) for s in serials}
+
+    def outline_vis(E):
+        """Per camera: indices (flat over F*M) of the outline samples (see ``_outline``)."""
+        if not use_outline:
+            return None
+        out = []
+        with torch.no_grad():
+            for ci, s in enumerate(serials):
+                R, t = E[ci, :3, :3], E[ci, :3, 3]
+                sel = outline_points(o_pts @ R.T + t, o_nrm @ R.T, Ks[ci], tuple(D[s].shape[-2:]),
+                                     grazing=cfg.outline_grazing, tolerance=cfg.outline_tolerance)  # fmt: skip
+                out.append(torch.nonzero(sel.reshape(-1)).squeeze(1))
+        return out
+
+    def outline_terms(E, ovis, tau):
+        """Mean truncated edge distance (px) of the outline samples: over every used
+        camera-frame, and per camera (None where no frame has ``outline_min_points``)."""
+        if ovis is None:
+            return None, [None] * C
+        terms, per_cam = [], []
+        for ci, s in enumerate(serials):
+            sel = ovis[ci]
+            f = o_frame[sel]
+            uv, _ = project_points(o_flat[sel], Ks[ci], E[ci])
+            cost = sample_map(flat_edges[s], f, uv, tuple(D[s].shape[-2:])).clamp(max=tau)
+            n = torch.zeros(F, dtype=cost.dtype).index_add_(0, f, torch.ones_like(cost))
+            per_frame = torch.zeros(F, dtype=cost.dtype).index_add_(0, f, cost) / n.clamp_min(1)
+            use = n >= cfg.outline_min_points
+            per_cam.append(per_frame[use].mean() if bool(use.any()) else None)
+            if bool(use.any()):
+                terms.append(per_frame[use])
+        return (torch.cat(terms).mean() if terms else None), per_cam
+
     def loss_terms(E, vis, robust=False, tau=None):
         per_cam, counts, terms = [], [], []
         for ci, s in enumerate(serials):
@@ -526,8 +624,10 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     with torch.no_grad():
         E = extrinsics(params)
         loss0, per0, _ = loss_terms(E, visibility(E))
+        _, oper0 = outline_terms(E, outline_vis(E), cfg.outline_truncation)
     E0 = torch.as_tensor(np.stack([start[s].astype(np.float32) for s in serials]))
     vis = visibility(extrinsics(params.detach()))
+    ovis = outline_vis(extrinsics(params.detach()))
     if loss0 is None:
         raise FormatError(
             f"extrinsics refinement: no camera-frame shows >= {cfg.min_robot_points} robot points with "
@@ -539,13 +639,23 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     for it in range(cfg.iterations):
         if it % cfg.zbuffer_every == 0 and it > 0:
             vis = visibility(extrinsics(params.detach()))
+            ovis = outline_vis(extrinsics(params.detach()))
         opt.zero_grad()
         tau = None
+        frac = min(1.0, it / max(1, 0.7 * cfg.iterations))
         if cfg.truncation_start is not None and cfg.truncation is not None:
-            tau = cfg.truncation_start * (cfg.truncation / cfg.truncation_start) ** min(1.0, it / max(1, 0.7 * cfg.iterations))
-        loss, _, _ = loss_terms(extrinsics(params), vis, robust=True, tau=tau)
+            tau = cfg.truncation_start * (cfg.truncation / cfg.truncation_start) ** frac
+        E = extrinsics(params)
+        loss, _, _ = loss_terms(E, vis, robust=True, tau=tau)
         if loss is None or not torch.isfinite(loss):
             break
+        if use_outline:
+            o_tau = cfg.outline_truncation
+            if cfg.outline_truncation_start is not None:
+                o_tau = cfg.outline_truncation_start * (cfg.outline_truncation / cfg.outline_truncation_start) ** frac
+            o_loss, _ = outline_terms(E, ovis, o_tau)
+            if o_loss is not None:
+                loss = loss + cfg.outline_weight * o_loss
         loss.backward()
         opt.step()
         sched.step()
@@ -554,20 +664,71 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         E = extrinsics(params)
         vis = visibility(E)
         lossF, perF, counts = loss_terms(E, vis)
+        _, operF = outline_terms(E, outline_vis(E), cfg.outline_truncation)
     final = float(lossF) if lossF is not None else float("inf")
     out = {s: E[ci].numpy().astype(np.float64) for ci, s in enumerate(serials)}
     per_camera = {s: (float(per0[ci]) if per0[ci] is not None else float("nan"),
                       float(perF[ci]) if perF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}
     skipped = {s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points] for ci, s in enumerate(serials)}
+    outline = {}
+    if use_outline:
+        outline = {s: (float(oper0[ci]) if oper0[ci] is not None else float("nan"),
+                       float(operF[ci]) if operF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}  # fmt: skip
     return RefinementResult(
         extrinsics=out, initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
         initial_loss=float(loss0), final_loss=final, per_camera_loss=per_camera,
         points={s: counts[ci] for ci, s in enumerate(serials)}, frames=list(range(F)),
-        accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped,
+        accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped, outline_px=outline,
     )
 
 
-def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig) -> dict[str, list[str]]:
+def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementResult:
+    """The first stage from ``cfg.restarts`` starts per camera (all fitted in one call); per camera
+    the run with the lowest final objective is kept (its loss, points and outline go into the result)."""
+    n = max(1, cfg.restarts) if cfg.iterations > 0 else 1
+    if n == 1:
+        return _refine(initial, depth, K, q, cfg, edges)
+    rng = np.random.default_rng(cfg.seed + 2)
+    dt, dr = cfg.restart_offset
+    starts, dup = {}, {}
+    for s in initial:
+        for k in range(n):
+            key = f"{s}#{k}"
+            E = np.asarray(initial[s], dtype=np.float64)
+            starts[key] = E if k == 0 else perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
+            dup[key] = s
+    pick = lambda d: None if d is None else {key: d[s] for key, s in dup.items()}  # noqa: E731
+    r = _refine(starts, pick(depth), pick(K), q, cfg, pick(edges))
+
+    def score(key):
+        loss = r.per_camera_loss[key][1]
+        px = r.outline_px.get(key, (0.0, 0.0))[1]
+        if not np.isfinite(loss):
+            return math.inf
+        return loss + (cfg.outline_weight or 0.0) * (px if np.isfinite(px) else cfg.outline_truncation)
+
+    best = {}
+    for s in initial:
+        alt = min((f"{s}#{k}" for k in range(1, n)), key=score)
+        best[s] = alt if score(alt) < score(f"{s}#0") - cfg.restart_margin else f"{s}#0"
+    # losses of the initial and of the chosen extrinsics, evaluated over these cameras alone
+    ev = dataclasses.replace(cfg, iterations=0, icp_iterations=0)
+    r0 = _refine(initial, depth, K, q, ev, edges)
+    res = _refine({s: r.extrinsics[b] for s, b in best.items()}, depth, K, q, ev, edges)
+    res.initial, res.initial_loss = r0.initial, r0.initial_loss
+    res.per_camera_loss = {s: (r0.per_camera_loss[s][0], res.per_camera_loss[s][0]) for s in initial}
+    res.outline_px = {s: (r0.outline_px[s][0], res.outline_px[s][0]) for s in res.outline_px}
+    res.history = [r0.initial_loss] + r.history[1:]
+    return res
+
+
+def _polish_config(cfg: RefineConfig) -> RefineConfig:
+    """The polishing stage's settings: fresh Adam at ``polish_lr``, fixed tighter truncations."""
+    return dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
+                               truncation=cfg.polish_truncation, outline_truncation_start=None, icp_iterations=0)
+
+
+def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None) -> dict[str, list[str]]:
     """Per camera the reasons its refined extrinsics are doubtful (see ``RefineConfig``)."""
     F = len(res.frames)
     flags: dict[str, list[str]] = {}
@@ -577,15 +738,22 @@ def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig) -> dict[str, l
             why.append(f"final robot-depth loss {final:.4f} m >= {cfg.flag_loss} m")
         if len(res.skipped.get(s, [])) > F // 2:
             why.append(f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points")
+        if edges is not None and cfg.flag_outline is not None and s in res.outline_px:
+            px = res.outline_px[s][1]
+            if not np.isfinite(px):
+                why.append(f"no frame shows >= {cfg.outline_min_points} robot outline samples")
+            elif px >= cfg.flag_outline:
+                why.append(f"robot outline {px:.2f} px from the image edges >= {cfg.flag_outline} px")
         flags[s] = why
     if cfg.stability_check and cfg.iterations > 0:
         rng = np.random.default_rng(cfg.seed + 1)
         dt, dr = cfg.stability_offset
         moved = {s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng) for s, E in res.extrinsics.items()}
-        pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations or cfg.iterations, lr=cfg.polish_lr,
-                                 truncation_start=None, truncation=cfg.polish_truncation, icp_iterations=0)  # fmt: skip
+        pc = _polish_config(cfg)
+        if not cfg.polish_iterations:
+            pc = dataclasses.replace(pc, iterations=cfg.iterations)
         try:
-            again = _refine(moved, depth, K, q, pc).extrinsics
+            again = _refine(moved, depth, K, q, pc, edges).extrinsics
         except FormatError:
             again = {}
         tt, tr = cfg.stability_tolerance

@@ -127,7 +127,8 @@ def calibrate_camera(frames: list[RGBDFrame], *, initial: np.ndarray | None = No
     rc = RefineConfig(num_frames=len(frames), iterations=cfg.iterations, polish_iterations=cfg.polish_iterations,
                       robot_points=cfg.robot_points, min_robot_points=cfg.min_robot_points,
                       icp_iterations=cfg.icp_iterations, icp_radius=cfg.icp_radius,
-                      texture_threshold=cfg.texture_threshold, seed=cfg.seed)  # fmt: skip
+                      texture_threshold=cfg.texture_threshold, seed=cfg.seed,
+                      outline_weight=None, restarts=1)  # fmt: skip  # the depth fit its benchmark measured
     depth = np.stack([f.depth for f in frames]).astype(np.float32)
     q = np.stack([f.joints for f in frames])
     images = {key: np.stack([f.rgb for f in frames])} if cfg.texture_threshold is not None else None

@@ -69,7 +69,8 @@ def test_refinement_recovers_3cm_3deg(scene):
     for s in truth:
         t, r = pose_error(init[s], truth[s])
         assert abs(t - 0.03) < 1e-9 and abs(r - 3.0) < 1e-6
-    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=RefineConfig(robot_points=4000, min_robot_points=50))
+    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q,
+                            config=RefineConfig(robot_points=4000, min_robot_points=50, restarts=1))
     assert res.accepted and res.final_loss < res.initial_loss
     for s in truth:
         t, r = pose_error(res.extrinsics[s], truth[s])
@@ -101,7 +102,8 @@ def test_texture_mask_and_textured_refinement(scene):
     q, truth, depth = scene
     rng = np.random.default_rng(0)
     init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
-    cfg = RefineConfig(robot_points=4000, min_robot_points=50, iterations=60, polish_iterations=0)
+    cfg = RefineConfig(robot_points=4000, min_robot_points=50, iterations=60, polish_iterations=0, restarts=1,
+                       outline_weight=None)  # the depth fit alone (the outline term is tested below)
     plain = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg)
     # textured images: every depth pixel counts, the same result
     imgs = {s: np.stack([tex] * len(q)) for s in truth}
@@ -186,9 +188,75 @@ def test_doubtful_cameras_are_flagged_not_rejected(scene):
     noise = np.random.default_rng(2).normal(0, 0.05, depth["b"].shape).astype(np.float32)
     noisy["b"] = np.where(depth["b"] > 0, depth["b"] + noise, 0).astype(np.float32)  # 5 cm depth noise
     cfg = RefineConfig(robot_points=3000, min_robot_points=50, iterations=60, polish_iterations=40,
-                       stability_check=False)  # a short fit: the restart check needs the full one
+                       stability_check=False, restarts=1)  # a short fit: the restart check needs the full one
     res = refine_extrinsics(init, noisy, {"a": K, "b": K}, q, config=cfg)
     assert "b" in res.flagged and any("loss" in w for w in res.flagged["b"]), res.flagged
     assert "a" not in res.flagged, res.flagged
     assert res.accepted == (res.final_loss < cfg.reject_loss)
     assert res.summary()["flagged"] == res.flagged
+
+
+def _robot_images(E, q):
+    """Left images of a white robot in front of a speckled dark-brown background."""
+    from pwkit.robot import robot_mask
+
+    rng = np.random.default_rng(7)
+    pts = robot_points_world(q, n=100000, seed=5)
+    out = []
+    for f in range(len(q)):
+        bg = np.clip(rng.normal(0, 1, (H, W, 1)) * 8 + [90, 60, 40], 0, 255).astype(np.uint8)
+        m = robot_mask(pts[f].astype(np.float64), K, E, (H, W), dilate_px=1)
+        out.append(np.where(m[..., None], np.uint8(235), bg))
+    return np.stack(out)
+
+
+def test_edge_distance_maps_find_isoluminant_edges():
+    from pwkit.annotate._outline import edge_distance_maps
+
+    im = np.zeros((60, 80, 3), np.uint8)
+    im[:] = (200, 100, 100)  # grey level ~130
+    im[:, 40:] = (100, 151, 100)  # grey level ~130 too: only the colour changes
+    dt = edge_distance_maps(im[None])[0]
+    assert dt.shape == (60, 80) and dt.dtype == np.float32
+    assert dt[:, 38:42].min(1).max() == 0  # the edge is found on every row
+    assert abs(dt[30, 10] - 29.5) < 2.0 and abs(dt[30, 70] - 30) < 2.0
+    with pytest.raises(ShapeError, match="images"):
+        edge_distance_maps(im)
+
+
+def test_outline_term_recovers_pose_where_depth_is_noisy(scene):
+    """With 1 cm depth noise, the fit with the robot's outline against the image edges brings
+    both cameras from 3 cm / 3 degrees to within 1 cm and 1 degree, the outline onto the edges."""
+    q, truth, depth = scene
+    rng = np.random.default_rng(4)
+    noisy = {s: np.where(d > 0, d + rng.normal(0, 0.01, d.shape), 0).astype(np.float32) for s, d in depth.items()}
+    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
+    imgs = {s: _robot_images(E, q) for s, E in truth.items()}
+    cfg = RefineConfig(robot_points=3000, min_robot_points=50, outline_points=20000, restarts=1,
+                       texture_threshold=None, stability_check=False)
+    res = refine_extrinsics(init, noisy, {"a": K, "b": K}, q, config=cfg, images=imgs)
+    for s in truth:
+        t, r = pose_error(res.extrinsics[s], truth[s])
+        assert t < 0.01 and r < 1.0, (s, t, r)
+        px0, px1 = res.outline_px[s]
+        assert px1 < 2.5 and px1 < 0.6 * px0, res.outline_px
+    assert res.summary()["per_camera"]["a"]["outline_px"] == list(res.outline_px["a"])
+    assert not res.flagged, res.flagged
+
+
+def test_restarts_and_outline_flag(scene):
+    """Restarts keep the start's loss as the initial loss; a camera whose images show no
+    robot outline is flagged (the episode's acceptance still follows the depth loss)."""
+    q, truth, depth = scene
+    rng = np.random.default_rng(5)
+    init = {s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng) for s, E in truth.items()}
+    imgs = {"a": _robot_images(truth["a"], q), "b": np.zeros((len(q), H, W, 3), np.uint8)}
+    cfg = RefineConfig(robot_points=3000, min_robot_points=50, outline_points=20000, iterations=60,
+                       polish_iterations=20, restarts=2, texture_threshold=None, stability_check=False)
+    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=imgs)
+    one = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=RefineConfig(
+        robot_points=3000, min_robot_points=50, iterations=0, texture_threshold=None, stability_check=False))
+    assert np.isclose(res.initial_loss, one.initial_loss)
+    assert "b" in res.flagged and any("outline" in w for w in res.flagged["b"]), res.flagged
+    assert "a" not in res.flagged, res.flagged
+    assert res.accepted == (res.final_loss < cfg.reject_loss)
