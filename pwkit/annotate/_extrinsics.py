@@ -1,4 +1,4 @@
-"""External-camera extrinsics: initialisation (metadata or VGGT) and robot-depth refinement.
+"""External-camera extrinsics: initialisation (metadata or VGGT) and robot refinement.
 
 Refinement moves every external camera by a small SE(3) correction applied in its camera frame
 (``E = exp(delta) @ E_init``, E world-to-camera) and minimises, over a few frames spread across
@@ -7,17 +7,29 @@ points projected through the current extrinsics. Only robot points that are the 
 in a coarse z-buffer count (self-occlusion), only observed depth within the trusted range
 0.3-2.0 m counts, only depth at pixels with image texture counts when the images are given
 (stereo fills flat-coloured surfaces in from their edges, with a bias), and camera-frames with
-fewer than ``min_robot_points`` such points are left out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
-is 0.10 m or more are rejected, as the release does. Cameras whose result is doubtful are
-*flagged* in the result (``RefinementResult.flagged``, reported per episode): their own loss is
-at or above ``flag_loss``, most frames show too few robot points, or a restart 1 cm / 1 degree
-away ends elsewhere (the objective is flat there).
+fewer than ``min_robot_points`` such points are left out.
 
-Known limit (measured on simulated episodes, ``benchmarks/extrinsics_unseen.py``): with SGBM
-depth the mean-L1 robot-depth objective does not resolve 1 cm / 1 degree on every camera; on
-one tuning camera a fit started at the *true* extrinsics drifts to 1.6 cm / 1.6 degrees at an
-equal loss (1.1 cm). More frames (30), ICP pre-alignment and an edge-filtered polish did not
-change that on the tuning seeds 100-103.
+With the images, an outline term is added (:mod:`pwkit.annotate._outline`): the robot's
+silhouette contour at the frame's joints against the image edges (Canny per colour channel),
+a truncated distance in pixels weighted by ``outline_weight`` m/px. Stereo depth alone cannot
+resolve 1 cm here (on a tuning camera a fit started at the truth drifted to 1.6 cm / 1.6 degrees
+at an equal depth loss); the outline pins the image-plane position to about a pixel. The first
+stage runs from the initial extrinsics and from ``restarts - 1`` starts rotated 5 degrees
+about the camera, and keeps, per camera, a restart only when its objective is clearly lower
+(a fit can settle in a wrong basin, a rotation about the camera, whose outline is 3 px off
+while the truth's is 0.6 px). A polishing stage follows. The optimiser is Adam on parameters
+scaled to 1 cm / 1 degree.
+
+Episodes whose final depth loss is 0.10 m or more are rejected, as the release does. Cameras
+whose result is doubtful are *flagged* in the result (``RefinementResult.flagged``, reported per
+episode): their own depth loss is at or above ``flag_loss``, most frames show too few robot
+points, the robot outline ends ``flag_outline`` px or more from the image edges, or a restart
+1 cm / 1 degree away ends elsewhere (the objective is flat there).
+
+Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
+frames, metadata off by 3 cm / 3 degrees): on the tuning seeds 100-109 every camera of 10/10
+episodes ends within 1 cm / 1 degree (worst 0.83 cm, 0.92 degrees; depth term alone: 1/10);
+UNSEEN_RESULT
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """
@@ -161,10 +173,14 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         if self.num_frames < 1 or self.iterations < 0:
-            raise ConfigError(f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}")
+            raise ConfigError(
+                f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}"
+            )
         lo, hi = self.trusted_depth
         if not 0 <= lo < hi:
-            raise ConfigError(f"RefineConfig.trusted_depth: expected (lo, hi) with 0 <= lo < hi, got {self.trusted_depth!r}")
+            raise ConfigError(
+                f"RefineConfig.trusted_depth: expected (lo, hi) with 0 <= lo < hi, got {self.trusted_depth!r}"
+            )
 
 
 @dataclass
@@ -199,10 +215,16 @@ class RefinementResult:
             "accepted": self.accepted,
             "flagged": self.flagged,
             "frames": self.frames,
-            "per_camera": {s: {"initial_loss_m": a, "final_loss_m": b, "robot_points": self.points.get(s, []),
-                               "frames_skipped": self.skipped.get(s, []),
-                               "outline_px": list(self.outline_px[s]) if s in self.outline_px else None}
-                           for s, (a, b) in self.per_camera_loss.items()},
+            "per_camera": {
+                s: {
+                    "initial_loss_m": a,
+                    "final_loss_m": b,
+                    "robot_points": self.points.get(s, []),
+                    "frames_skipped": self.skipped.get(s, []),
+                    "outline_px": list(self.outline_px[s]) if s in self.outline_px else None,
+                }
+                for s, (a, b) in self.per_camera_loss.items()
+            },
         }
 
 
@@ -217,7 +239,9 @@ def pose_error(E_est: np.ndarray, E_true: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(c1 - c2)), ang
 
 
-def perturb_extrinsic(E: np.ndarray, *, translation_m: float, rotation_deg: float, rng) -> np.ndarray:
+def perturb_extrinsic(
+    E: np.ndarray, *, translation_m: float, rotation_deg: float, rng
+) -> np.ndarray:
     """``E`` (world-to-camera) with its camera centre moved by exactly ``translation_m`` and its
     orientation turned by exactly ``rotation_deg``, both in random directions."""
     rng = np.random.default_rng(rng)
@@ -270,9 +294,12 @@ def _sample_depth(depth_t, uv, H: int, W: int):
     gx = uv[..., 0] / (W - 1) * 2 - 1
     gy = uv[..., 1] / (H - 1) * 2 - 1
     grid = torch.stack([gx, gy], -1)[:, None]  # (B, 1, N, 2)
-    val = torch.nn.functional.grid_sample(depth_t, grid, mode="bilinear", align_corners=True)[:, 0, 0]
-    ok = torch.nn.functional.grid_sample((depth_t > 0).to(depth_t.dtype), grid, mode="bilinear",
-                                         align_corners=True)[:, 0, 0]
+    val = torch.nn.functional.grid_sample(depth_t, grid, mode="bilinear", align_corners=True)[
+        :, 0, 0
+    ]
+    ok = torch.nn.functional.grid_sample(
+        (depth_t > 0).to(depth_t.dtype), grid, mode="bilinear", align_corners=True
+    )[:, 0, 0]
     return val, ok > 0.999
 
 
@@ -288,20 +315,25 @@ def _procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return T
 
 
-def _front_points(pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float) -> np.ndarray:
+def _front_points(
+    pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float
+) -> np.ndarray:
     """Mask (N,) of camera-frame points that are in view and in front in a coarse z-buffer."""
     uv, z = project_points(pc, np.asarray(K, np.float64))
     u, v = uv[:, 0], uv[:, 1]
     inside = (z > 0.05) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
     gw = (W + cell - 1) // cell
-    c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (np.clip(u, 0, W - 1) // cell).astype(np.int64)
+    c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (
+        np.clip(u, 0, W - 1) // cell
+    ).astype(np.int64)
     zb = np.full(gw * ((H + cell - 1) // cell), np.inf)
     np.minimum.at(zb, c[inside], z[inside])
     return inside & (z <= zb[c] + tol)
 
 
-def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.ndarray, *,
-                 config: RefineConfig) -> np.ndarray:
+def icp_prealign(
+    E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.ndarray, *, config: RefineConfig
+) -> np.ndarray:
     """Trimmed ICP of the robot's front surface onto the observed points of one camera.
 
     Args:
@@ -332,7 +364,11 @@ def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.
         if med is not None:
             m &= ~(np.abs(d - med) < cfg.icp_static_tolerance)
         z = d[m]
-        P = unproject_pixels(np.stack([uu[m], vv[m]], 1).astype(np.float64), z.astype(np.float64), np.asarray(K, np.float64))
+        P = unproject_pixels(
+            np.stack([uu[m], vv[m]], 1).astype(np.float64),
+            z.astype(np.float64),
+            np.asarray(K, np.float64),
+        )
         trees.append((cKDTree(P), P) if len(P) else None)
     E = np.asarray(E, dtype=np.float64).copy()
     n_it = cfg.icp_iterations
@@ -418,19 +454,32 @@ def refine_extrinsics(
             depth = dict(depth)
             for s_ in initial:
                 if s_ not in images:
-                    raise ConfigError(f"refine_extrinsics: camera {s_!r} lacks images for the texture mask")
+                    raise ConfigError(
+                        f"refine_extrinsics: camera {s_!r} lacks images for the texture mask"
+                    )
                 if images[s_].shape[:3] != depth[s_].shape:
-                    raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
-                m = np.stack([textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window) for im in images[s_]])
+                    raise ShapeError(
+                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
+                    )
+                m = np.stack(
+                    [
+                        textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window)
+                        for im in images[s_]
+                    ]
+                )
                 depth[s_] = np.where(m, depth[s_], 0).astype(np.float32)
         edges = None
         if images is not None and cfg.outline_weight:
             edges = {}
             for s_ in initial:
                 if s_ not in images:
-                    raise ConfigError(f"refine_extrinsics: camera {s_!r} lacks images for the outline term")
+                    raise ConfigError(
+                        f"refine_extrinsics: camera {s_!r} lacks images for the outline term"
+                    )
                 if images[s_].shape[:3] != depth[s_].shape:
-                    raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
+                    raise ShapeError(
+                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
+                    )
                 edges[s_] = edge_distance_maps(images[s_], canny=cfg.canny)
         try:
             res = _multistart(initial, depth, K, q, cfg, edges)
@@ -451,8 +500,13 @@ def refine_extrinsics(
                 polish_depth = depth
                 res2 = _refine(res.extrinsics, depth, K, q, pc, edges)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
-            res2.outline_px = {s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px}
-            res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
+            res2.outline_px = {
+                s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px
+            }
+            res2.per_camera_loss = {
+                s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1])
+                for s in res2.per_camera_loss
+            }
             res2.history = res.history + res2.history[1:]
             res = res2
         if depth is not raw:
@@ -461,7 +515,10 @@ def refine_extrinsics(
             r0 = _refine(initial, raw, K, q, ev)
             rF = _refine(res.extrinsics, raw, K, q, ev)
             res.initial_loss, res.final_loss = r0.initial_loss, rF.initial_loss
-            res.per_camera_loss = {s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0]) for s_ in res.per_camera_loss}
+            res.per_camera_loss = {
+                s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0])
+                for s_ in res.per_camera_loss
+            }
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
         res.flagged = _flags(res, polish_depth, K, q, cfg, edges)
@@ -490,8 +547,16 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
     C = len(serials)
     start = {s: np.asarray(initial[s], dtype=np.float64) for s in serials}
     if cfg.icp_iterations > 0:
-        start = {s: icp_prealign(start[s], np.asarray(depth[s], dtype=np.float64), np.asarray(K[s], dtype=np.float64),
-                                 pts_np.astype(np.float64), config=cfg) for s in serials}
+        start = {
+            s: icp_prealign(
+                start[s],
+                np.asarray(depth[s], dtype=np.float64),
+                np.asarray(K[s], dtype=np.float64),
+                pts_np.astype(np.float64),
+                config=cfg,
+            )
+            for s in serials
+        }
     E0 = torch.as_tensor(np.stack([np.asarray(initial[s], dtype=np.float32) for s in serials]))
     Ks = torch.as_tensor(np.stack([np.asarray(K[s], dtype=np.float32) for s in serials]))
     D = {s: torch.as_tensor(np.asarray(depth[s], dtype=np.float32))[:, None] for s in serials}
@@ -518,10 +583,18 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
             for ci, s in enumerate(serials):
                 H, W = D[s].shape[-2:]
                 uv, z = project(E, ci)
-                inside = (z > 0.05) & (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
+                inside = (
+                    (z > 0.05)
+                    & (uv[..., 0] >= 0)
+                    & (uv[..., 0] <= W - 1)
+                    & (uv[..., 1] >= 0)
+                    & (uv[..., 1] <= H - 1)
+                )
                 cs = cfg.zbuffer_cell
                 gw, gh = (W + cs - 1) // cs, (H + cs - 1) // cs
-                cell = (uv[..., 1].clamp(0, H - 1) // cs).long() * gw + (uv[..., 0].clamp(0, W - 1) // cs).long()
+                cell = (uv[..., 1].clamp(0, H - 1) // cs).long() * gw + (
+                    uv[..., 0].clamp(0, W - 1) // cs
+                ).long()
                 zb = torch.full((F, gw * gh), float("inf"), dtype=z.dtype)
                 zz = torch.where(inside, z, torch.full_like(z, float("inf")))
                 zb.scatter_reduce_(1, cell, zz, reduce="amin")
@@ -546,7 +619,9 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
                                          samples=_surface(robot, cfg.outline_points, cfg.seed + 1))  # fmt: skip
         o_flat = o_pts.reshape(-1, 3)
         o_frame = torch.arange(F).repeat_interleave(o_pts.shape[1])
-        flat_edges = {s: torch.as_tensor(np.asarray(edges[s], dtype=np.float32)).reshape(-1) for s in serials}
+        flat_edges = {
+            s: torch.as_tensor(np.asarray(edges[s], dtype=np.float32)).reshape(-1) for s in serials
+        }
 
     def outline_vis(E):
         """Per camera: indices (flat over F*M) of the outline samples (see ``_outline``)."""
@@ -608,7 +683,11 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
             if robust and cfg.truncation is not None:
                 # optimised objective: every visible point costs min(L1, tau), tau where no trusted
                 # depth is seen, so the optimiser gains nothing by pushing points off the data
-                occl = torch.zeros_like(m) if cfg.occluder_margin is None else (ok & (d_obs < z.detach() - cfg.occluder_margin))
+                occl = (
+                    torch.zeros_like(m)
+                    if cfg.occluder_margin is None
+                    else (ok & (d_obs < z.detach() - cfg.occluder_margin))
+                )
                 tau = cfg.truncation if tau is None else tau
                 cost = torch.where(m, res.clamp(max=tau), torch.full_like(res, tau))
                 cost = torch.where(occl, torch.zeros_like(cost), cost)
@@ -634,7 +713,9 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
             f"trusted depth {cfg.trusted_depth} m (check the depth and the initial extrinsics)"
         )
     opt = torch.optim.Adam([params], lr=cfg.lr, eps=1e-6)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations))))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations)))
+    )
     history = [float(loss0.detach())]
     for it in range(cfg.iterations):
         if it % cfg.zbuffer_every == 0 and it > 0:
@@ -652,7 +733,10 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
         if use_outline:
             o_tau = cfg.outline_truncation
             if cfg.outline_truncation_start is not None:
-                o_tau = cfg.outline_truncation_start * (cfg.outline_truncation / cfg.outline_truncation_start) ** frac
+                o_tau = (
+                    cfg.outline_truncation_start
+                    * (cfg.outline_truncation / cfg.outline_truncation_start) ** frac
+                )
             o_loss, _ = outline_terms(E, ovis, o_tau)
             if o_loss is not None:
                 loss = loss + cfg.outline_weight * o_loss
@@ -667,56 +751,92 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
         _, operF = outline_terms(E, outline_vis(E), cfg.outline_truncation)
     final = float(lossF) if lossF is not None else float("inf")
     out = {s: E[ci].numpy().astype(np.float64) for ci, s in enumerate(serials)}
-    per_camera = {s: (float(per0[ci]) if per0[ci] is not None else float("nan"),
-                      float(perF[ci]) if perF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}
-    skipped = {s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points] for ci, s in enumerate(serials)}
+    per_camera = {
+        s: (
+            float(per0[ci]) if per0[ci] is not None else float("nan"),
+            float(perF[ci]) if perF[ci] is not None else float("nan"),
+        )
+        for ci, s in enumerate(serials)
+    }
+    skipped = {
+        s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points]
+        for ci, s in enumerate(serials)
+    }
     outline = {}
     if use_outline:
         outline = {s: (float(oper0[ci]) if oper0[ci] is not None else float("nan"),
                        float(operF[ci]) if operF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}  # fmt: skip
     return RefinementResult(
-        extrinsics=out, initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
-        initial_loss=float(loss0), final_loss=final, per_camera_loss=per_camera,
-        points={s: counts[ci] for ci, s in enumerate(serials)}, frames=list(range(F)),
-        accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped, outline_px=outline,
+        extrinsics=out,
+        initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
+        initial_loss=float(loss0),
+        final_loss=final,
+        per_camera_loss=per_camera,
+        points={s: counts[ci] for ci, s in enumerate(serials)},
+        frames=list(range(F)),
+        accepted=bool(final < cfg.reject_loss),
+        history=history,
+        skipped=skipped,
+        outline_px=outline,
     )
 
 
 def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementResult:
-    """The first stage from ``cfg.restarts`` starts per camera (all fitted in one call); per camera
-    the run with the lowest final objective is kept (its loss, points and outline go into the result)."""
+    """The first stage from ``cfg.restarts`` starts per camera (all fitted in one call) and, with
+    the outline term, once more on depth alone from the initial extrinsics (a guard: the outline
+    can pull a camera that sees little of the robot onto wrong edges). Per camera the run from
+    the initial extrinsics is kept unless another run's objective is lower by more than
+    ``restart_margin`` (its loss, points and outline go into the result)."""
     n = max(1, cfg.restarts) if cfg.iterations > 0 else 1
-    if n == 1:
+    guard = bool(edges) and bool(cfg.outline_weight) and cfg.iterations > 0
+    if n == 1 and not guard:
         return _refine(initial, depth, K, q, cfg, edges)
     rng = np.random.default_rng(cfg.seed + 2)
     dt, dr = cfg.restart_offset
     starts, dup = {}, {}
     for s in initial:
         for k in range(n):
-            key = f"{s}#{k}"
             E = np.asarray(initial[s], dtype=np.float64)
-            starts[key] = E if k == 0 else perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
-            dup[key] = s
-    pick = lambda d: None if d is None else {key: d[s] for key, s in dup.items()}  # noqa: E731
-    r = _refine(starts, pick(depth), pick(K), q, cfg, pick(edges))
+            if k > 0:
+                E = perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
+            starts[f"{s}#{k}"] = E
+            dup[f"{s}#{k}"] = s
+
+    def pick(d, keys):
+        return None if d is None else {key: d[dup[key]] for key in keys}
+
+    r = _refine(starts, pick(depth, starts), pick(K, starts), q, cfg, pick(edges, starts))
+    cands = dict(r.extrinsics)
+    if guard:
+        rd = _refine(initial, depth, K, q, dataclasses.replace(cfg, outline_weight=None), None)
+        for s in initial:
+            cands[f"{s}#d"] = rd.extrinsics[s]
+            dup[f"{s}#d"] = s
+    # every candidate scored the same way: plain depth L1 + weight x outline distance
+    ev = dataclasses.replace(cfg, iterations=0, icp_iterations=0)
+    sc = _refine(cands, pick(depth, cands), pick(K, cands), q, ev, pick(edges, cands))
 
     def score(key):
-        loss = r.per_camera_loss[key][1]
-        px = r.outline_px.get(key, (0.0, 0.0))[1]
+        loss = sc.per_camera_loss[key][1]
+        px = sc.outline_px.get(key, (0.0, 0.0))[1]
         if not np.isfinite(loss):
             return math.inf
-        return loss + (cfg.outline_weight or 0.0) * (px if np.isfinite(px) else cfg.outline_truncation)
+        return loss + (cfg.outline_weight or 0.0) * (
+            px if np.isfinite(px) else cfg.outline_truncation
+        )
 
     best = {}
     for s in initial:
-        alt = min((f"{s}#{k}" for k in range(1, n)), key=score)
+        others = [key for key in cands if dup[key] == s and key != f"{s}#0"]
+        alt = min(others, key=score)
         best[s] = alt if score(alt) < score(f"{s}#0") - cfg.restart_margin else f"{s}#0"
     # losses of the initial and of the chosen extrinsics, evaluated over these cameras alone
-    ev = dataclasses.replace(cfg, iterations=0, icp_iterations=0)
     r0 = _refine(initial, depth, K, q, ev, edges)
-    res = _refine({s: r.extrinsics[b] for s, b in best.items()}, depth, K, q, ev, edges)
+    res = _refine({s: cands[b] for s, b in best.items()}, depth, K, q, ev, edges)
     res.initial, res.initial_loss = r0.initial, r0.initial_loss
-    res.per_camera_loss = {s: (r0.per_camera_loss[s][0], res.per_camera_loss[s][0]) for s in initial}
+    res.per_camera_loss = {
+        s: (r0.per_camera_loss[s][0], res.per_camera_loss[s][0]) for s in initial
+    }
     res.outline_px = {s: (r0.outline_px[s][0], res.outline_px[s][0]) for s in res.outline_px}
     res.history = [r0.initial_loss] + r.history[1:]
     return res
@@ -724,11 +844,20 @@ def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementRes
 
 def _polish_config(cfg: RefineConfig) -> RefineConfig:
     """The polishing stage's settings: fresh Adam at ``polish_lr``, fixed tighter truncations."""
-    return dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
-                               truncation=cfg.polish_truncation, outline_truncation_start=None, icp_iterations=0)
+    return dataclasses.replace(
+        cfg,
+        iterations=cfg.polish_iterations,
+        lr=cfg.polish_lr,
+        truncation_start=None,
+        truncation=cfg.polish_truncation,
+        outline_truncation_start=None,
+        icp_iterations=0,
+    )
 
 
-def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None) -> dict[str, list[str]]:
+def _flags(
+    res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None
+) -> dict[str, list[str]]:
     """Per camera the reasons its refined extrinsics are doubtful (see ``RefineConfig``)."""
     F = len(res.frames)
     flags: dict[str, list[str]] = {}
@@ -737,18 +866,25 @@ def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None) ->
         if not np.isfinite(final) or final >= cfg.flag_loss:
             why.append(f"final robot-depth loss {final:.4f} m >= {cfg.flag_loss} m")
         if len(res.skipped.get(s, [])) > F // 2:
-            why.append(f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points")
+            why.append(
+                f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points"
+            )
         if edges is not None and cfg.flag_outline is not None and s in res.outline_px:
             px = res.outline_px[s][1]
             if not np.isfinite(px):
                 why.append(f"no frame shows >= {cfg.outline_min_points} robot outline samples")
             elif px >= cfg.flag_outline:
-                why.append(f"robot outline {px:.2f} px from the image edges >= {cfg.flag_outline} px")
+                why.append(
+                    f"robot outline {px:.2f} px from the image edges >= {cfg.flag_outline} px"
+                )
         flags[s] = why
     if cfg.stability_check and cfg.iterations > 0:
         rng = np.random.default_rng(cfg.seed + 1)
         dt, dr = cfg.stability_offset
-        moved = {s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng) for s, E in res.extrinsics.items()}
+        moved = {
+            s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
+            for s, E in res.extrinsics.items()
+        }
         pc = _polish_config(cfg)
         if not cfg.polish_iterations:
             pc = dataclasses.replace(pc, iterations=cfg.iterations)
@@ -776,7 +912,9 @@ def refinement_frames(n_frames: int, num: int) -> np.ndarray:
 # VGGT initialiser
 
 
-def decode_vggt_pose_encoding(pose_enc: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def decode_vggt_pose_encoding(
+    pose_enc: np.ndarray, image_hw: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
     """VGGT's ``absT_quaR_FoV`` pose encoding (S, 9) -> extrinsics (S, 4, 4) world-to-camera in the
     first camera's frame, and intrinsics (S, 3, 3) at ``image_hw``.
 
@@ -842,9 +980,14 @@ class VGGTInitializer:
         self.config = config
         p = Path(config.weights)
         if not p.is_file():
-            raise FormatError(f"VGGT weights {p}: file not found (set VGGTConfig.weights to a local model.pt)")
+            raise FormatError(
+                f"VGGT weights {p}: file not found (set VGGTConfig.weights to a local model.pt)"
+            )
         if model is None:
-            factory = _import_object(config.model_factory, hint="install VGGT (github.com/facebookresearch/vggt) or set model_factory")
+            factory = _import_object(
+                config.model_factory,
+                hint="install VGGT (github.com/facebookresearch/vggt) or set model_factory",
+            )
             model = factory()
         state = load_torch_checkpoint(p, what="VGGT")
         try:

@@ -7,8 +7,9 @@ pixel in the image plane: at the frame's joints the robot's dense surface sample
 into the camera, the pixels on the boundary of that splat mask (the silhouette, not internal
 creases) are kept where the sample is the front surface and its normal is nearly perpendicular
 to the viewing ray (a contour point, which projects onto the true outline), and each such point
-costs its distance to the nearest image edge (Canny on the left image, then a distance
-transform), truncated so that edges of other objects and occluders cost a constant.
+costs its distance to the nearest image edge (Canny on each colour channel of the left image,
+since a grey link on a brown table has almost no luminance edge, then a distance transform),
+truncated so that edges of other objects and occluders cost a constant.
 
 Conventions: pixel centres at integers (x right, y down); distances in pixels; extrinsics
 world-to-camera 4x4 (OpenCV axes).
@@ -21,8 +22,9 @@ import numpy as np
 from pwkit.errors import ShapeError
 
 
-def edge_distance_maps(images: np.ndarray, *, canny: tuple[float, float] = (40.0, 120.0),
-                       blur_sigma: float = 1.0) -> np.ndarray:
+def edge_distance_maps(
+    images: np.ndarray, *, canny: tuple[float, float] = (40.0, 120.0), blur_sigma: float = 1.0
+) -> np.ndarray:
     """Distance (px) from every pixel to the nearest image edge.
 
     Args:
@@ -45,13 +47,23 @@ def edge_distance_maps(images: np.ndarray, *, canny: tuple[float, float] = (40.0
         if blur_sigma > 0:
             g = cv2.GaussianBlur(g, (k, k), blur_sigma)
         # per colour channel: a grey link against a brown table has almost no luminance edge
-        edges = np.maximum.reduce([cv2.Canny(np.ascontiguousarray(g[..., ch]), canny[0], canny[1]) for ch in range(3)])
+        edges = np.maximum.reduce(
+            [cv2.Canny(np.ascontiguousarray(g[..., ch]), canny[0], canny[1]) for ch in range(3)]
+        )
         out[i] = cv2.distanceTransform((edges == 0).astype(np.uint8), cv2.DIST_L2, 5)
     return out
 
 
-def outline_points(pc, nc, K, image_hw: tuple[int, int], *, grazing: float = 0.5,
-                   tolerance: float = 0.02, border: int = 2):
+def outline_points(
+    pc,
+    nc,
+    K,
+    image_hw: tuple[int, int],
+    *,
+    grazing: float = 0.5,
+    tolerance: float = 0.02,
+    border: int = 2,
+):
     """Which robot samples lie on the robot's outline in one camera, frame by frame.
 
     Args:

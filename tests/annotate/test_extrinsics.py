@@ -46,7 +46,10 @@ def _observed_depth(E, q):
         v, u = np.mgrid[0:H, 0:W].astype(np.float64)
         R_wc = E[:3, :3].T
         c = -R_wc @ E[:3, 3]
-        ray = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1) @ R_wc.T
+        ray = (
+            np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+            @ R_wc.T
+        )
         s = -c[2] / ray[..., 2]
         plane = np.where(s > 0, s, np.inf)
         dd = np.minimum(d, plane)
@@ -65,12 +68,20 @@ def scene():
 def test_refinement_recovers_3cm_3deg(scene):
     q, truth, depth = scene
     rng = np.random.default_rng(0)
-    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
+    init = {
+        s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng)
+        for s, E in truth.items()
+    }
     for s in truth:
         t, r = pose_error(init[s], truth[s])
         assert abs(t - 0.03) < 1e-9 and abs(r - 3.0) < 1e-6
-    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q,
-                            config=RefineConfig(robot_points=4000, min_robot_points=50, restarts=1))
+    res = refine_extrinsics(
+        init,
+        depth,
+        {"a": K, "b": K},
+        q,
+        config=RefineConfig(robot_points=4000, min_robot_points=50, restarts=1),
+    )
     assert res.accepted and res.final_loss < res.initial_loss
     for s in truth:
         t, r = pose_error(res.extrinsics[s], truth[s])
@@ -81,14 +92,28 @@ def test_refinement_recovers_3cm_3deg(scene):
 
 def test_refinement_rejects_and_reports(scene):
     q, truth, depth = scene
-    far = {s: perturb_extrinsic(E, translation_m=0.0, rotation_deg=0.0, rng=0) for s, E in truth.items()}
-    res = refine_extrinsics(far, depth, {"a": K, "b": K}, q,
-                            config=RefineConfig(iterations=0, icp_iterations=0, robot_points=2000, min_robot_points=50,
-                                                reject_loss=1e-6))
+    far = {
+        s: perturb_extrinsic(E, translation_m=0.0, rotation_deg=0.0, rng=0)
+        for s, E in truth.items()
+    }
+    res = refine_extrinsics(
+        far,
+        depth,
+        {"a": K, "b": K},
+        q,
+        config=RefineConfig(
+            iterations=0, icp_iterations=0, robot_points=2000, min_robot_points=50, reject_loss=1e-6
+        ),
+    )
     assert not res.accepted  # any loss is above a 1 micron threshold
     with pytest.raises(FormatError, match="robot points"):
-        refine_extrinsics(far, {s: np.zeros_like(d) for s, d in depth.items()}, {"a": K, "b": K}, q,
-                          config=RefineConfig(iterations=1, robot_points=500))
+        refine_extrinsics(
+            far,
+            {s: np.zeros_like(d) for s, d in depth.items()},
+            {"a": K, "b": K},
+            q,
+            config=RefineConfig(iterations=1, robot_points=500),
+        )
 
 
 def test_texture_mask_and_textured_refinement(scene):
@@ -101,9 +126,18 @@ def test_texture_mask_and_textured_refinement(scene):
     assert not textured(flat, threshold=4.0).any() and textured(tex, threshold=4.0).mean() > 0.9
     q, truth, depth = scene
     rng = np.random.default_rng(0)
-    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
-    cfg = RefineConfig(robot_points=4000, min_robot_points=50, iterations=60, polish_iterations=0, restarts=1,
-                       outline_weight=None)  # the depth fit alone (the outline term is tested below)
+    init = {
+        s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng)
+        for s, E in truth.items()
+    }
+    cfg = RefineConfig(
+        robot_points=4000,
+        min_robot_points=50,
+        iterations=60,
+        polish_iterations=0,
+        restarts=1,
+        outline_weight=None,
+    )  # the depth fit alone (the outline term is tested below)
     plain = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg)
     # textured images: every depth pixel counts, the same result
     imgs = {s: np.stack([tex] * len(q)) for s in truth}
@@ -114,12 +148,24 @@ def test_texture_mask_and_textured_refinement(scene):
     # always the release's (all trusted depth)
     flat_imgs = {s: np.stack([flat] * len(q)) for s in truth}
     fb = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=flat_imgs)
-    assert np.isclose(fb.final_loss, plain.final_loss) and np.isclose(fb.initial_loss, plain.initial_loss)
-    half = {s: np.stack([np.concatenate([tex[:, : W // 2], flat[:, W // 2 :]], 1)] * len(q)) for s in truth}
+    assert np.isclose(fb.final_loss, plain.final_loss) and np.isclose(
+        fb.initial_loss, plain.initial_loss
+    )
+    half = {
+        s: np.stack([np.concatenate([tex[:, : W // 2], flat[:, W // 2 :]], 1)] * len(q))
+        for s in truth
+    }
     hm = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=half)
     assert np.isclose(hm.initial_loss, plain.initial_loss)
     with pytest.raises(ShapeError, match="images"):
-        refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images={s: im[:, :10] for s, im in imgs.items()})
+        refine_extrinsics(
+            init,
+            depth,
+            {"a": K, "b": K},
+            q,
+            config=cfg,
+            images={s: im[:, :10] for s, im in imgs.items()},
+        )
 
 
 def test_vggt_pose_encoding_decodes():
@@ -183,12 +229,23 @@ def test_doubtful_cameras_are_flagged_not_rejected(scene):
     episode's own acceptance still follows the release's 0.10 m rule)."""
     q, truth, depth = scene
     rng = np.random.default_rng(1)
-    init = {s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng) for s, E in truth.items()}
+    init = {
+        s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng)
+        for s, E in truth.items()
+    }
     noisy = dict(depth)
     noise = np.random.default_rng(2).normal(0, 0.05, depth["b"].shape).astype(np.float32)
-    noisy["b"] = np.where(depth["b"] > 0, depth["b"] + noise, 0).astype(np.float32)  # 5 cm depth noise
-    cfg = RefineConfig(robot_points=3000, min_robot_points=50, iterations=60, polish_iterations=40,
-                       stability_check=False, restarts=1)  # a short fit: the restart check needs the full one
+    noisy["b"] = np.where(depth["b"] > 0, depth["b"] + noise, 0).astype(
+        np.float32
+    )  # 5 cm depth noise
+    cfg = RefineConfig(
+        robot_points=3000,
+        min_robot_points=50,
+        iterations=60,
+        polish_iterations=40,
+        stability_check=False,
+        restarts=1,
+    )  # a short fit: the restart check needs the full one
     res = refine_extrinsics(init, noisy, {"a": K, "b": K}, q, config=cfg)
     assert "b" in res.flagged and any("loss" in w for w in res.flagged["b"]), res.flagged
     assert "a" not in res.flagged, res.flagged
@@ -229,11 +286,23 @@ def test_outline_term_recovers_pose_where_depth_is_noisy(scene):
     both cameras from 3 cm / 3 degrees to within 1 cm and 1 degree, the outline onto the edges."""
     q, truth, depth = scene
     rng = np.random.default_rng(4)
-    noisy = {s: np.where(d > 0, d + rng.normal(0, 0.01, d.shape), 0).astype(np.float32) for s, d in depth.items()}
-    init = {s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng) for s, E in truth.items()}
+    noisy = {
+        s: np.where(d > 0, d + rng.normal(0, 0.01, d.shape), 0).astype(np.float32)
+        for s, d in depth.items()
+    }
+    init = {
+        s: perturb_extrinsic(E, translation_m=0.03, rotation_deg=3.0, rng=rng)
+        for s, E in truth.items()
+    }
     imgs = {s: _robot_images(E, q) for s, E in truth.items()}
-    cfg = RefineConfig(robot_points=3000, min_robot_points=50, outline_points=20000, restarts=1,
-                       texture_threshold=None, stability_check=False)
+    cfg = RefineConfig(
+        robot_points=3000,
+        min_robot_points=50,
+        outline_points=20000,
+        restarts=1,
+        texture_threshold=None,
+        stability_check=False,
+    )
     res = refine_extrinsics(init, noisy, {"a": K, "b": K}, q, config=cfg, images=imgs)
     for s in truth:
         t, r = pose_error(res.extrinsics[s], truth[s])
@@ -249,13 +318,35 @@ def test_restarts_and_outline_flag(scene):
     robot outline is flagged (the episode's acceptance still follows the depth loss)."""
     q, truth, depth = scene
     rng = np.random.default_rng(5)
-    init = {s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng) for s, E in truth.items()}
+    init = {
+        s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng)
+        for s, E in truth.items()
+    }
     imgs = {"a": _robot_images(truth["a"], q), "b": np.zeros((len(q), H, W, 3), np.uint8)}
-    cfg = RefineConfig(robot_points=3000, min_robot_points=50, outline_points=20000, iterations=60,
-                       polish_iterations=20, restarts=2, texture_threshold=None, stability_check=False)
+    cfg = RefineConfig(
+        robot_points=3000,
+        min_robot_points=50,
+        outline_points=20000,
+        iterations=60,
+        polish_iterations=20,
+        restarts=2,
+        texture_threshold=None,
+        stability_check=False,
+    )
     res = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg, images=imgs)
-    one = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=RefineConfig(
-        robot_points=3000, min_robot_points=50, iterations=0, texture_threshold=None, stability_check=False))
+    one = refine_extrinsics(
+        init,
+        depth,
+        {"a": K, "b": K},
+        q,
+        config=RefineConfig(
+            robot_points=3000,
+            min_robot_points=50,
+            iterations=0,
+            texture_threshold=None,
+            stability_check=False,
+        ),
+    )
     assert np.isclose(res.initial_loss, one.initial_loss)
     assert "b" in res.flagged and any("outline" in w for w in res.flagged["b"]), res.flagged
     assert "a" not in res.flagged, res.flagged
