@@ -34,8 +34,9 @@ on the unseen seeds 110-119 (run once with these settings) 7/10 episodes and 17/
 1.60 degrees, 1.11 cm / 0.75 degrees) are cameras that see little of the robot (median 170-490
 robot points a frame): with the outline on the edges (0.5-1.4 px) the distance along the viewing
 direction is left to the depth; two of the three are flagged, none is rejected. The issue's
-target (9/10) is not met. Cost: about 50 s a two-camera episode on one thread (10 frames,
-640x360), against about 15-45 s for the depth fit alone.
+target (9/10) is not met. Cost on one thread (10 frames, 640x360, two cameras, seed 100):
+53 s per episode against 9.5 s before (4 restarts, the depth-only guard, the outline term;
+``restarts=1`` saves most of it, at the cost of seed 109's wrong basin).
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """

@@ -22,8 +22,13 @@ from pwkit.errors import FormatError
 from .conftest import write_synthetic_episode
 
 # small and quick: no refinement (the synthetic robot is not rendered), coarse grid, one clip
-FAST = AnnotateConfig(work_width=320, refine_enabled=False, max_clips=1, clips=ClipConfig(keep_all=True),
-                      lift=dataclasses.replace(LiftConfig(), grid_step=2, robot_occlusion=False))
+FAST = AnnotateConfig(
+    work_width=320,
+    refine_enabled=False,
+    max_clips=1,
+    clips=ClipConfig(keep_all=True),
+    lift=dataclasses.replace(LiftConfig(), grid_step=2, robot_occlusion=False),
+)
 
 
 def test_load_episode_aligns_to_7_5_hz(synthetic_episode):
@@ -31,7 +36,11 @@ def test_load_episode_aligns_to_7_5_hz(synthetic_episode):
     assert ep.n_frames == 12 and ep.hz == 7.5
     assert ep.recording_index.tolist() == list(range(0, 24, 2))
     c = next(iter(ep.cameras.values()))
-    assert c.left.shape == (12, 90, 160, 3) and np.isclose(c.K[0, 0], 96.5) and np.isclose(c.K[0, 2], 79.5)
+    assert (
+        c.left.shape == (12, 90, 160, 3)
+        and np.isclose(c.K[0, 0], 96.5)
+        and np.isclose(c.K[0, 2], 79.5)
+    )
 
 
 def test_annotate_episode_writes_released_clips(synthetic_episode, tmp_path):
@@ -52,7 +61,14 @@ def test_annotate_episode_writes_released_clips(synthetic_episode, tmp_path):
     gt = json.loads((synthetic_episode / "ground_truth.json").read_text())["cameras"]["11111111"]
     assert np.allclose(s["camera_11111111_ext_extrinsic"], gt["extrinsic"], atol=1e-5)
     st = json.loads((tmp_path / "episodes" / f"{r.uuid}.json").read_text())
-    assert st["status"] == "done" and {"load", "depth", "tracking", "lifting", "cleanup", "total"} <= set(st["timings"])
+    assert st["status"] == "done" and {
+        "load",
+        "depth",
+        "tracking",
+        "lifting",
+        "cleanup",
+        "total",
+    } <= set(st["timings"])
     assert st["metrics"]["two_view_f1@20mm"] > 0.5
     assert st["metrics"]["truth"]["extrinsic_translation_m_max"] < 1e-6
 
@@ -84,7 +100,12 @@ def test_batch_resumes_and_records_failures(tmp_path):
     assert eps[load_episode(a).uuid]["skipped"] is True
     assert eps["bad-uuid"]["status"] == "failed" and "trajectory.h5" in eps["bad-uuid"]["error"]
     assert eps[load_episode(b).uuid]["status"] == "done"
-    assert rep["summary"] == {**rep["summary"], "done": 2, "failed": 1, "skipped": 1}  # done includes skipped
+    assert rep["summary"] == {
+        **rep["summary"],
+        "done": 2,
+        "failed": 1,
+        "skipped": 1,
+    }  # done includes skipped
     assert json.loads((out / "report.json").read_text())["summary"]["failed"] == 1
     assert not list(out.rglob("*.tmp"))
 
@@ -112,8 +133,19 @@ def test_cli_annotate_end_to_end(synthetic_episode, tmp_path, capsys):
     from pwkit.cli import main
 
     out = tmp_path / "cli"
-    rc = main(["annotate", str(synthetic_episode.parent), "--out", str(out), "--no-refine", "--max-clips", "1",
-               "--keep-all-clips", "--quiet"])
+    rc = main(
+        [
+            "annotate",
+            str(synthetic_episode.parent),
+            "--out",
+            str(out),
+            "--no-refine",
+            "--max-clips",
+            "1",
+            "--keep-all-clips",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     rep = json.loads((out / "report.json").read_text())
     (e,) = rep["episodes"].values()
@@ -124,7 +156,9 @@ def test_cli_annotate_end_to_end(synthetic_episode, tmp_path, capsys):
 
 @pytest.fixture(scope="module")
 def sample_run(sample_episode, tmp_path_factory):
-    return annotate_episode(sample_episode, tmp_path_factory.mktemp("sample"), config=AnnotateConfig(max_clips=1))
+    return annotate_episode(
+        sample_episode, tmp_path_factory.mktemp("sample"), config=AnnotateConfig(max_clips=1)
+    )
 
 
 @pytest.mark.slow
@@ -139,11 +173,11 @@ def test_sample_episode_end_to_end(sample_run):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=False, reason=(
-    "extrinsic refinement is not robust yet (issue #19): on the sample episode regenerated with the "
-    "released robot one camera sits on the 1 cm edge, 0.98-1.06 cm / 0.75-0.83 deg depending on "
-    "rounding-level changes elsewhere (0.6 cm / 0.5 deg on the episode it was tuned on)"))
 def test_sample_episode_extrinsics_meet_the_target(sample_run):
-    """The issue's target for the metadata's 3 cm / 3 degree calibration error."""
+    """The issue's target for the metadata's 3 cm / 3 degree calibration error (measured with the
+    outline term: 0.35 cm / 0.33 deg and 0.59 cm / 0.45 deg; before it, one camera sat on the 1 cm
+    edge and the test was an expected failure)."""
     t = sample_run.metrics["truth"]
-    assert t["extrinsic_translation_m_max"] < 0.01 and t["extrinsic_rotation_deg_max"] < 1.0, t["extrinsics"]
+    assert t["extrinsic_translation_m_max"] < 0.01 and t["extrinsic_rotation_deg_max"] < 1.0, t[
+        "extrinsics"
+    ]
