@@ -29,7 +29,8 @@ points, the robot outline ends ``flag_outline`` px or more from the image edges,
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
 frames, metadata off by 3 cm / 3 degrees): on the tuning seeds 100-109 every camera of 10/10
 episodes ends within 1 cm / 1 degree (worst 0.83 cm, 0.92 degrees; depth term alone: 1/10);
-on the unseen seeds 110-119 (run once with these settings) 7/10 episodes and 17/20 cameras
+on the unseen seeds 110-119 (never tuned on; run twice, before and after the depth-only guard,
+which the sample episode motivated, with the same errors) 7/10 episodes and 17/20 cameras
 (before the outline term: 2/10, 7/20). The three misses (1.01 cm / 1.13 degrees, 1.85 cm /
 1.60 degrees, 1.11 cm / 0.75 degrees) are cameras that see little of the robot (median 170-490
 robot points a frame): with the outline on the edges (0.5-1.4 px) the distance along the viewing
