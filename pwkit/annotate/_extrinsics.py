@@ -1,4 +1,4 @@
-"""External-camera extrinsics: initialisation (metadata or VGGT) and robot-depth refinement.
+"""External-camera extrinsics: initialisation (metadata or VGGT) and robot refinement.
 
 Refinement moves every external camera by a small SE(3) correction applied in its camera frame
 (``E = exp(delta) @ E_init``, E world-to-camera) and minimises, over a few frames spread across
@@ -7,17 +7,37 @@ points projected through the current extrinsics. Only robot points that are the 
 in a coarse z-buffer count (self-occlusion), only observed depth within the trusted range
 0.3-2.0 m counts, only depth at pixels with image texture counts when the images are given
 (stereo fills flat-coloured surfaces in from their edges, with a bias), and camera-frames with
-fewer than ``min_robot_points`` such points are left out. The optimiser is Adam on parameters scaled to 1 cm / 1 degree. Episodes whose final loss
-is 0.10 m or more are rejected, as the release does. Cameras whose result is doubtful are
-*flagged* in the result (``RefinementResult.flagged``, reported per episode): their own loss is
-at or above ``flag_loss``, most frames show too few robot points, or a restart 1 cm / 1 degree
-away ends elsewhere (the objective is flat there).
+fewer than ``min_robot_points`` such points are left out.
 
-Known limit (measured on simulated episodes, ``benchmarks/extrinsics_unseen.py``): with SGBM
-depth the mean-L1 robot-depth objective does not resolve 1 cm / 1 degree on every camera; on
-one tuning camera a fit started at the *true* extrinsics drifts to 1.6 cm / 1.6 degrees at an
-equal loss (1.1 cm). More frames (30), ICP pre-alignment and an edge-filtered polish did not
-change that on the tuning seeds 100-103.
+With the images, an outline term is added (:mod:`pwkit.annotate._outline`): the robot's
+silhouette contour at the frame's joints against the image edges (Canny per colour channel),
+a truncated distance in pixels weighted by ``outline_weight`` m/px. Stereo depth alone cannot
+resolve 1 cm here (on a tuning camera a fit started at the truth drifted to 1.6 cm / 1.6 degrees
+at an equal depth loss); the outline pins the image-plane position to about a pixel. The first
+stage runs from the initial extrinsics and from ``restarts - 1`` starts rotated 5 degrees
+about the camera, and keeps, per camera, a restart only when its objective is clearly lower
+(a fit can settle in a wrong basin, a rotation about the camera, whose outline is 3 px off
+while the truth's is 0.6 px). A polishing stage follows. The optimiser is Adam on parameters
+scaled to 1 cm / 1 degree.
+
+Episodes whose final depth loss is 0.10 m or more are rejected, as the release does. Cameras
+whose result is doubtful are *flagged* in the result (``RefinementResult.flagged``, reported per
+episode): their own depth loss is at or above ``flag_loss``, most frames show too few robot
+points, the robot outline ends ``flag_outline`` px or more from the image edges, or a restart
+1 cm / 1 degree away ends elsewhere (the objective is flat there).
+
+Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
+frames, metadata off by 3 cm / 3 degrees): on the tuning seeds 100-109 every camera of 10/10
+episodes ends within 1 cm / 1 degree (worst 0.83 cm, 0.92 degrees; depth term alone: 1/10);
+on the unseen seeds 110-119 (never tuned on; run twice, before and after the depth-only guard,
+which the sample episode motivated, with the same errors) 7/10 episodes and 17/20 cameras
+(before the outline term: 2/10, 7/20). The three misses (1.01 cm / 1.13 degrees, 1.85 cm /
+1.60 degrees, 1.11 cm / 0.75 degrees) are cameras that see little of the robot (median 170-490
+robot points a frame): with the outline on the edges (0.5-1.4 px) the distance along the viewing
+direction is left to the depth; two of the three are flagged, none is rejected. The issue's
+target (9/10) is not met. Cost on one thread (10 frames, 640x360, two cameras, seed 100):
+53 s per episode against 9.5 s before (4 restarts, the depth-only guard, the outline term;
+``restarts=1`` saves most of it, at the cost of seed 109's wrong basin).
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """
@@ -42,6 +62,7 @@ from pwkit.geometry import (
 )
 
 from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
+from ._outline import edge_distance_maps, outline_points, sample_map
 
 REJECT_LOSS_M = 0.10
 
@@ -107,6 +128,41 @@ class RefineConfig:
     signal on flat-coloured surfaces (a white robot link), where its depth is filled in by the
     smoothness prior and biases the fit. None: use all depth."""
     texture_window: int = 5
+    outline_weight: float | None = 0.002
+    """With ``images``: weight (m per px) of the outline term, the mean truncated distance from
+    the robot's outline samples to the nearest image edge (:mod:`pwkit.annotate._outline`),
+    added to the optimised depth objective (the reported and rejection loss stays the depth
+    loss). None or 0: depth only."""
+    outline_truncation: float = 6.0
+    """Edge distance at which an outline sample's cost stops growing, px."""
+    outline_truncation_start: float | None = 15.0
+    """When set, the outline truncation anneals from this to ``outline_truncation`` like the depth
+    truncation, px."""
+    outline_points: int = 60000
+    """Dense surface samples used for the outline (a separate draw from ``robot_points``)."""
+    outline_grazing: float = 0.5
+    """Outline samples have |normal . viewing ray| below this (contour points)."""
+    outline_tolerance: float = 0.02
+    """Outline samples lie within this of the nearest robot depth around their pixel, m."""
+    outline_min_points: int = 30
+    """Camera-frames with fewer outline samples have no outline term."""
+    canny: tuple[float, float] = (40.0, 120.0)
+    """Canny thresholds (grey levels) of the image edges, after a 1-px Gaussian blur."""
+    flag_outline: float | None = 3.0
+    """Flag a camera whose final mean (truncated) outline-to-edge distance is at or above this, px."""
+    restarts: int = 4
+    """The first stage runs from the initial extrinsics and from ``restarts - 1`` starts moved by
+    ``restart_offset`` in fixed random directions; per camera a restart replaces the run from
+    the initial extrinsics when its final objective (depth L1 + ``outline_weight`` x outline
+    distance, m) is lower by more than ``restart_margin``, and the lowest such run goes on to
+    the polish. The outline separates the runs clearly where the depth loss does not (1 = no
+    restarts)."""
+    restart_offset: tuple[float, float] = (0.0, 5.0)
+    """(m, degrees) of the restart offsets from the initial extrinsics (tuning seeds 100-109: a
+    wrong basin was a rotation about the camera; 3 cm / 3 degree restarts did not leave it)."""
+    restart_margin: float = 0.001
+    """Objective gain a restart needs to replace the run from the initial extrinsics, m (the
+    outline term's 0.5 px; smaller differences are noise)."""
     reject_loss: float = REJECT_LOSS_M
     """Reject the episode when the final loss is at or above this, m."""
     flag_loss: float = 0.02
@@ -125,10 +181,14 @@ class RefineConfig:
 
     def __post_init__(self) -> None:
         if self.num_frames < 1 or self.iterations < 0:
-            raise ConfigError(f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}")
+            raise ConfigError(
+                f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}"
+            )
         lo, hi = self.trusted_depth
         if not 0 <= lo < hi:
-            raise ConfigError(f"RefineConfig.trusted_depth: expected (lo, hi) with 0 <= lo < hi, got {self.trusted_depth!r}")
+            raise ConfigError(
+                f"RefineConfig.trusted_depth: expected (lo, hi) with 0 <= lo < hi, got {self.trusted_depth!r}"
+            )
 
 
 @dataclass
@@ -152,6 +212,9 @@ class RefinementResult:
     skipped: dict[str, list[int]] = field(default_factory=dict)
     flagged: dict[str, list[str]] = field(default_factory=dict)
     """serial -> reasons why that camera's result is doubtful (empty: none)."""
+    outline_px: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """serial -> (initial, final) mean truncated outline-to-edge distance, px (empty: no outline
+    term)."""
 
     def summary(self) -> dict:
         return {
@@ -160,9 +223,16 @@ class RefinementResult:
             "accepted": self.accepted,
             "flagged": self.flagged,
             "frames": self.frames,
-            "per_camera": {s: {"initial_loss_m": a, "final_loss_m": b, "robot_points": self.points.get(s, []),
-                               "frames_skipped": self.skipped.get(s, [])}
-                           for s, (a, b) in self.per_camera_loss.items()},
+            "per_camera": {
+                s: {
+                    "initial_loss_m": a,
+                    "final_loss_m": b,
+                    "robot_points": self.points.get(s, []),
+                    "frames_skipped": self.skipped.get(s, []),
+                    "outline_px": list(self.outline_px[s]) if s in self.outline_px else None,
+                }
+                for s, (a, b) in self.per_camera_loss.items()
+            },
         }
 
 
@@ -177,7 +247,9 @@ def pose_error(E_est: np.ndarray, E_true: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(c1 - c2)), ang
 
 
-def perturb_extrinsic(E: np.ndarray, *, translation_m: float, rotation_deg: float, rng) -> np.ndarray:
+def perturb_extrinsic(
+    E: np.ndarray, *, translation_m: float, rotation_deg: float, rng
+) -> np.ndarray:
     """``E`` (world-to-camera) with its camera centre moved by exactly ``translation_m`` and its
     orientation turned by exactly ``rotation_deg``, both in random directions."""
     rng = np.random.default_rng(rng)
@@ -230,9 +302,12 @@ def _sample_depth(depth_t, uv, H: int, W: int):
     gx = uv[..., 0] / (W - 1) * 2 - 1
     gy = uv[..., 1] / (H - 1) * 2 - 1
     grid = torch.stack([gx, gy], -1)[:, None]  # (B, 1, N, 2)
-    val = torch.nn.functional.grid_sample(depth_t, grid, mode="bilinear", align_corners=True)[:, 0, 0]
-    ok = torch.nn.functional.grid_sample((depth_t > 0).to(depth_t.dtype), grid, mode="bilinear",
-                                         align_corners=True)[:, 0, 0]
+    val = torch.nn.functional.grid_sample(depth_t, grid, mode="bilinear", align_corners=True)[
+        :, 0, 0
+    ]
+    ok = torch.nn.functional.grid_sample(
+        (depth_t > 0).to(depth_t.dtype), grid, mode="bilinear", align_corners=True
+    )[:, 0, 0]
     return val, ok > 0.999
 
 
@@ -248,20 +323,25 @@ def _procrustes(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return T
 
 
-def _front_points(pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float) -> np.ndarray:
+def _front_points(
+    pc: np.ndarray, K: np.ndarray, H: int, W: int, cell: int, tol: float
+) -> np.ndarray:
     """Mask (N,) of camera-frame points that are in view and in front in a coarse z-buffer."""
     uv, z = project_points(pc, np.asarray(K, np.float64))
     u, v = uv[:, 0], uv[:, 1]
     inside = (z > 0.05) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
     gw = (W + cell - 1) // cell
-    c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (np.clip(u, 0, W - 1) // cell).astype(np.int64)
+    c = (np.clip(v, 0, H - 1) // cell).astype(np.int64) * gw + (
+        np.clip(u, 0, W - 1) // cell
+    ).astype(np.int64)
     zb = np.full(gw * ((H + cell - 1) // cell), np.inf)
     np.minimum.at(zb, c[inside], z[inside])
     return inside & (z <= zb[c] + tol)
 
 
-def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.ndarray, *,
-                 config: RefineConfig) -> np.ndarray:
+def icp_prealign(
+    E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.ndarray, *, config: RefineConfig
+) -> np.ndarray:
     """Trimmed ICP of the robot's front surface onto the observed points of one camera.
 
     Args:
@@ -292,7 +372,11 @@ def icp_prealign(E: np.ndarray, depth: np.ndarray, K: np.ndarray, pts_world: np.
         if med is not None:
             m &= ~(np.abs(d - med) < cfg.icp_static_tolerance)
         z = d[m]
-        P = unproject_pixels(np.stack([uu[m], vv[m]], 1).astype(np.float64), z.astype(np.float64), np.asarray(K, np.float64))
+        P = unproject_pixels(
+            np.stack([uu[m], vv[m]], 1).astype(np.float64),
+            z.astype(np.float64),
+            np.asarray(K, np.float64),
+        )
         trees.append((cKDTree(P), P) if len(P) else None)
     E = np.asarray(E, dtype=np.float64).copy()
     n_it = cfg.icp_iterations
@@ -378,32 +462,59 @@ def refine_extrinsics(
             depth = dict(depth)
             for s_ in initial:
                 if s_ not in images:
-                    raise ConfigError(f"refine_extrinsics: camera {s_!r} lacks images for the texture mask")
+                    raise ConfigError(
+                        f"refine_extrinsics: camera {s_!r} lacks images for the texture mask"
+                    )
                 if images[s_].shape[:3] != depth[s_].shape:
-                    raise ShapeError(f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}")
-                m = np.stack([textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window) for im in images[s_]])
+                    raise ShapeError(
+                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
+                    )
+                m = np.stack(
+                    [
+                        textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window)
+                        for im in images[s_]
+                    ]
+                )
                 depth[s_] = np.where(m, depth[s_], 0).astype(np.float32)
+        edges = None
+        if images is not None and cfg.outline_weight:
+            edges = {}
+            for s_ in initial:
+                if s_ not in images:
+                    raise ConfigError(
+                        f"refine_extrinsics: camera {s_!r} lacks images for the outline term"
+                    )
+                if images[s_].shape[:3] != depth[s_].shape:
+                    raise ShapeError(
+                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
+                    )
+                edges[s_] = edge_distance_maps(images[s_], canny=cfg.canny)
         try:
-            res = _refine(initial, depth, K, q, cfg)
+            res = _multistart(initial, depth, K, q, cfg, edges)
         except FormatError:
             if depth is raw:
                 raise
             depth = raw  # too little texture on the robot: fall back to all depth
-            res = _refine(initial, depth, K, q, cfg)
+            res = _multistart(initial, depth, K, q, cfg, edges)
         polish_depth = depth
         if cfg.polish_edge_jump is not None:
             polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
                             for s_, d_ in depth.items()}  # fmt: skip
         if cfg.polish_iterations > 0 and cfg.iterations > 0:
-            pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations, lr=cfg.polish_lr, truncation_start=None,
-                                     truncation=cfg.polish_truncation, icp_iterations=0)
+            pc = _polish_config(cfg)
             try:
-                res2 = _refine(res.extrinsics, polish_depth, K, q, pc)
+                res2 = _refine(res.extrinsics, polish_depth, K, q, pc, edges)
             except FormatError:  # too few robot points left by the edge filter
                 polish_depth = depth
-                res2 = _refine(res.extrinsics, depth, K, q, pc)
+                res2 = _refine(res.extrinsics, depth, K, q, pc, edges)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
-            res2.per_camera_loss = {s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1]) for s in res2.per_camera_loss}
+            res2.outline_px = {
+                s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px
+            }
+            res2.per_camera_loss = {
+                s: (res.per_camera_loss[s][0], res2.per_camera_loss[s][1])
+                for s in res2.per_camera_loss
+            }
             res2.history = res.history + res2.history[1:]
             res = res2
         if depth is not raw:
@@ -412,16 +523,21 @@ def refine_extrinsics(
             r0 = _refine(initial, raw, K, q, ev)
             rF = _refine(res.extrinsics, raw, K, q, ev)
             res.initial_loss, res.final_loss = r0.initial_loss, rF.initial_loss
-            res.per_camera_loss = {s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0]) for s_ in res.per_camera_loss}
+            res.per_camera_loss = {
+                s_: (r0.per_camera_loss[s_][0], rF.per_camera_loss[s_][0])
+                for s_ in res.per_camera_loss
+            }
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
-        res.flagged = _flags(res, polish_depth, K, q, cfg)
+        res.flagged = _flags(res, polish_depth, K, q, cfg, edges)
         return res
     finally:
         torch.set_num_threads(prev_threads)
 
 
-def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
+def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementResult:
+    """One Adam fit of all cameras; ``edges``: serial -> (F, H, W) edge distance maps (px) for the
+    outline term (None or ``cfg.outline_weight`` 0: depth only)."""
     import torch
 
     serials = list(initial)
@@ -439,8 +555,16 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     C = len(serials)
     start = {s: np.asarray(initial[s], dtype=np.float64) for s in serials}
     if cfg.icp_iterations > 0:
-        start = {s: icp_prealign(start[s], np.asarray(depth[s], dtype=np.float64), np.asarray(K[s], dtype=np.float64),
-                                 pts_np.astype(np.float64), config=cfg) for s in serials}
+        start = {
+            s: icp_prealign(
+                start[s],
+                np.asarray(depth[s], dtype=np.float64),
+                np.asarray(K[s], dtype=np.float64),
+                pts_np.astype(np.float64),
+                config=cfg,
+            )
+            for s in serials
+        }
     E0 = torch.as_tensor(np.stack([np.asarray(initial[s], dtype=np.float32) for s in serials]))
     Ks = torch.as_tensor(np.stack([np.asarray(K[s], dtype=np.float32) for s in serials]))
     D = {s: torch.as_tensor(np.asarray(depth[s], dtype=np.float32))[:, None] for s in serials}
@@ -467,10 +591,18 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
             for ci, s in enumerate(serials):
                 H, W = D[s].shape[-2:]
                 uv, z = project(E, ci)
-                inside = (z > 0.05) & (uv[..., 0] >= 0) & (uv[..., 0] <= W - 1) & (uv[..., 1] >= 0) & (uv[..., 1] <= H - 1)
+                inside = (
+                    (z > 0.05)
+                    & (uv[..., 0] >= 0)
+                    & (uv[..., 0] <= W - 1)
+                    & (uv[..., 1] >= 0)
+                    & (uv[..., 1] <= H - 1)
+                )
                 cs = cfg.zbuffer_cell
                 gw, gh = (W + cs - 1) // cs, (H + cs - 1) // cs
-                cell = (uv[..., 1].clamp(0, H - 1) // cs).long() * gw + (uv[..., 0].clamp(0, W - 1) // cs).long()
+                cell = (uv[..., 1].clamp(0, H - 1) // cs).long() * gw + (
+                    uv[..., 0].clamp(0, W - 1) // cs
+                ).long()
                 zb = torch.full((F, gw * gh), float("inf"), dtype=z.dtype)
                 zz = torch.where(inside, z, torch.full_like(z, float("inf")))
                 zb.scatter_reduce_(1, cell, zz, reduce="amin")
@@ -481,6 +613,55 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     flat_pts = pts.reshape(-1, 3)
     frame_of = torch.arange(F).repeat_interleave(pts.shape[1])
     flat_D = {s: D[s].reshape(-1) for s in serials}
+
+    use_outline = bool(edges) and bool(cfg.outline_weight)
+    if use_outline:
+        for s in serials:
+            if s not in edges or tuple(edges[s].shape) != tuple(depth[s].shape):
+                raise ShapeError(f"edge maps of camera {s!r}: expected {tuple(depth[s].shape)}, got "
+                                 f"{None if s not in edges else tuple(edges[s].shape)}")  # fmt: skip
+        from pwkit.robot import franka_robotiq_2f85
+
+        robot = franka_robotiq_2f85()
+        o_pts, o_nrm = robot.robot_flows(torch.as_tensor(q, dtype=torch.float32),
+                                         samples=_surface(robot, cfg.outline_points, cfg.seed + 1))  # fmt: skip
+        o_flat = o_pts.reshape(-1, 3)
+        o_frame = torch.arange(F).repeat_interleave(o_pts.shape[1])
+        flat_edges = {
+            s: torch.as_tensor(np.asarray(edges[s], dtype=np.float32)).reshape(-1) for s in serials
+        }
+
+    def outline_vis(E):
+        """Per camera: indices (flat over F*M) of the outline samples (see ``_outline``)."""
+        if not use_outline:
+            return None
+        out = []
+        with torch.no_grad():
+            for ci, s in enumerate(serials):
+                R, t = E[ci, :3, :3], E[ci, :3, 3]
+                sel = outline_points(o_pts @ R.T + t, o_nrm @ R.T, Ks[ci], tuple(D[s].shape[-2:]),
+                                     grazing=cfg.outline_grazing, tolerance=cfg.outline_tolerance)  # fmt: skip
+                out.append(torch.nonzero(sel.reshape(-1)).squeeze(1))
+        return out
+
+    def outline_terms(E, ovis, tau):
+        """Mean truncated edge distance (px) of the outline samples: over every used
+        camera-frame, and per camera (None where no frame has ``outline_min_points``)."""
+        if ovis is None:
+            return None, [None] * C
+        terms, per_cam = [], []
+        for ci, s in enumerate(serials):
+            sel = ovis[ci]
+            f = o_frame[sel]
+            uv, _ = project_points(o_flat[sel], Ks[ci], E[ci])
+            cost = sample_map(flat_edges[s], f, uv, tuple(D[s].shape[-2:])).clamp(max=tau)
+            n = torch.zeros(F, dtype=cost.dtype).index_add_(0, f, torch.ones_like(cost))
+            per_frame = torch.zeros(F, dtype=cost.dtype).index_add_(0, f, cost) / n.clamp_min(1)
+            use = n >= cfg.outline_min_points
+            per_cam.append(per_frame[use].mean() if bool(use.any()) else None)
+            if bool(use.any()):
+                terms.append(per_frame[use])
+        return (torch.cat(terms).mean() if terms else None), per_cam
 
     def loss_terms(E, vis, robust=False, tau=None):
         per_cam, counts, terms = [], [], []
@@ -510,7 +691,11 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
             if robust and cfg.truncation is not None:
                 # optimised objective: every visible point costs min(L1, tau), tau where no trusted
                 # depth is seen, so the optimiser gains nothing by pushing points off the data
-                occl = torch.zeros_like(m) if cfg.occluder_margin is None else (ok & (d_obs < z.detach() - cfg.occluder_margin))
+                occl = (
+                    torch.zeros_like(m)
+                    if cfg.occluder_margin is None
+                    else (ok & (d_obs < z.detach() - cfg.occluder_margin))
+                )
                 tau = cfg.truncation if tau is None else tau
                 cost = torch.where(m, res.clamp(max=tau), torch.full_like(res, tau))
                 cost = torch.where(occl, torch.zeros_like(cost), cost)
@@ -526,26 +711,43 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
     with torch.no_grad():
         E = extrinsics(params)
         loss0, per0, _ = loss_terms(E, visibility(E))
+        _, oper0 = outline_terms(E, outline_vis(E), cfg.outline_truncation)
     E0 = torch.as_tensor(np.stack([start[s].astype(np.float32) for s in serials]))
     vis = visibility(extrinsics(params.detach()))
+    ovis = outline_vis(extrinsics(params.detach()))
     if loss0 is None:
         raise FormatError(
             f"extrinsics refinement: no camera-frame shows >= {cfg.min_robot_points} robot points with "
             f"trusted depth {cfg.trusted_depth} m (check the depth and the initial extrinsics)"
         )
     opt = torch.optim.Adam([params], lr=cfg.lr, eps=1e-6)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations))))
+    sched = torch.optim.lr_scheduler.LambdaLR(
+        opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations)))
+    )
     history = [float(loss0.detach())]
     for it in range(cfg.iterations):
         if it % cfg.zbuffer_every == 0 and it > 0:
             vis = visibility(extrinsics(params.detach()))
+            ovis = outline_vis(extrinsics(params.detach()))
         opt.zero_grad()
         tau = None
+        frac = min(1.0, it / max(1, 0.7 * cfg.iterations))
         if cfg.truncation_start is not None and cfg.truncation is not None:
-            tau = cfg.truncation_start * (cfg.truncation / cfg.truncation_start) ** min(1.0, it / max(1, 0.7 * cfg.iterations))
-        loss, _, _ = loss_terms(extrinsics(params), vis, robust=True, tau=tau)
+            tau = cfg.truncation_start * (cfg.truncation / cfg.truncation_start) ** frac
+        E = extrinsics(params)
+        loss, _, _ = loss_terms(E, vis, robust=True, tau=tau)
         if loss is None or not torch.isfinite(loss):
             break
+        if use_outline:
+            o_tau = cfg.outline_truncation
+            if cfg.outline_truncation_start is not None:
+                o_tau = (
+                    cfg.outline_truncation_start
+                    * (cfg.outline_truncation / cfg.outline_truncation_start) ** frac
+                )
+            o_loss, _ = outline_terms(E, ovis, o_tau)
+            if o_loss is not None:
+                loss = loss + cfg.outline_weight * o_loss
         loss.backward()
         opt.step()
         sched.step()
@@ -554,20 +756,116 @@ def _refine(initial, depth, K, q, cfg: RefineConfig) -> RefinementResult:
         E = extrinsics(params)
         vis = visibility(E)
         lossF, perF, counts = loss_terms(E, vis)
+        _, operF = outline_terms(E, outline_vis(E), cfg.outline_truncation)
     final = float(lossF) if lossF is not None else float("inf")
     out = {s: E[ci].numpy().astype(np.float64) for ci, s in enumerate(serials)}
-    per_camera = {s: (float(per0[ci]) if per0[ci] is not None else float("nan"),
-                      float(perF[ci]) if perF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}
-    skipped = {s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points] for ci, s in enumerate(serials)}
+    per_camera = {
+        s: (
+            float(per0[ci]) if per0[ci] is not None else float("nan"),
+            float(perF[ci]) if perF[ci] is not None else float("nan"),
+        )
+        for ci, s in enumerate(serials)
+    }
+    skipped = {
+        s: [f for f in range(F) if counts[ci][f] < cfg.min_robot_points]
+        for ci, s in enumerate(serials)
+    }
+    outline = {}
+    if use_outline:
+        outline = {s: (float(oper0[ci]) if oper0[ci] is not None else float("nan"),
+                       float(operF[ci]) if operF[ci] is not None else float("nan")) for ci, s in enumerate(serials)}  # fmt: skip
     return RefinementResult(
-        extrinsics=out, initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
-        initial_loss=float(loss0), final_loss=final, per_camera_loss=per_camera,
-        points={s: counts[ci] for ci, s in enumerate(serials)}, frames=list(range(F)),
-        accepted=bool(final < cfg.reject_loss), history=history, skipped=skipped,
+        extrinsics=out,
+        initial={s: np.asarray(initial[s], dtype=np.float64) for s in serials},
+        initial_loss=float(loss0),
+        final_loss=final,
+        per_camera_loss=per_camera,
+        points={s: counts[ci] for ci, s in enumerate(serials)},
+        frames=list(range(F)),
+        accepted=bool(final < cfg.reject_loss),
+        history=history,
+        skipped=skipped,
+        outline_px=outline,
     )
 
 
-def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig) -> dict[str, list[str]]:
+def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementResult:
+    """The first stage from ``cfg.restarts`` starts per camera (all fitted in one call) and, with
+    the outline term, once more on depth alone from the initial extrinsics (a guard: the outline
+    can pull a camera that sees little of the robot onto wrong edges). Per camera the run from
+    the initial extrinsics is kept unless another run's objective is lower by more than
+    ``restart_margin`` (its loss, points and outline go into the result)."""
+    n = max(1, cfg.restarts) if cfg.iterations > 0 else 1
+    guard = bool(edges) and bool(cfg.outline_weight) and cfg.iterations > 0
+    if n == 1 and not guard:
+        return _refine(initial, depth, K, q, cfg, edges)
+    rng = np.random.default_rng(cfg.seed + 2)
+    dt, dr = cfg.restart_offset
+    starts, dup = {}, {}
+    for s in initial:
+        for k in range(n):
+            E = np.asarray(initial[s], dtype=np.float64)
+            if k > 0:
+                E = perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
+            starts[f"{s}#{k}"] = E
+            dup[f"{s}#{k}"] = s
+
+    def pick(d, keys):
+        return None if d is None else {key: d[dup[key]] for key in keys}
+
+    r = _refine(starts, pick(depth, starts), pick(K, starts), q, cfg, pick(edges, starts))
+    cands = dict(r.extrinsics)
+    if guard:
+        rd = _refine(initial, depth, K, q, dataclasses.replace(cfg, outline_weight=None), None)
+        for s in initial:
+            cands[f"{s}#d"] = rd.extrinsics[s]
+            dup[f"{s}#d"] = s
+    # every candidate scored the same way: plain depth L1 + weight x outline distance
+    ev = dataclasses.replace(cfg, iterations=0, icp_iterations=0)
+    sc = _refine(cands, pick(depth, cands), pick(K, cands), q, ev, pick(edges, cands))
+
+    def score(key):
+        loss = sc.per_camera_loss[key][1]
+        px = sc.outline_px.get(key, (0.0, 0.0))[1]
+        if not np.isfinite(loss):
+            return math.inf
+        return loss + (cfg.outline_weight or 0.0) * (
+            px if np.isfinite(px) else cfg.outline_truncation
+        )
+
+    best = {}
+    for s in initial:
+        others = [key for key in cands if dup[key] == s and key != f"{s}#0"]
+        alt = min(others, key=score)
+        best[s] = alt if score(alt) < score(f"{s}#0") - cfg.restart_margin else f"{s}#0"
+    # losses of the initial and of the chosen extrinsics, evaluated over these cameras alone
+    r0 = _refine(initial, depth, K, q, ev, edges)
+    res = _refine({s: cands[b] for s, b in best.items()}, depth, K, q, ev, edges)
+    res.initial, res.initial_loss = r0.initial, r0.initial_loss
+    res.per_camera_loss = {
+        s: (r0.per_camera_loss[s][0], res.per_camera_loss[s][0]) for s in initial
+    }
+    res.outline_px = {s: (r0.outline_px[s][0], res.outline_px[s][0]) for s in res.outline_px}
+    res.history = [r0.initial_loss] + r.history[1:]
+    return res
+
+
+def _polish_config(cfg: RefineConfig) -> RefineConfig:
+    """The polishing stage's settings: fresh Adam at ``polish_lr``, fixed tighter truncations."""
+    return dataclasses.replace(
+        cfg,
+        iterations=cfg.polish_iterations,
+        lr=cfg.polish_lr,
+        truncation_start=None,
+        truncation=cfg.polish_truncation,
+        outline_truncation_start=None,
+        icp_iterations=0,
+    )
+
+
+def _flags(
+    res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None
+) -> dict[str, list[str]]:
     """Per camera the reasons its refined extrinsics are doubtful (see ``RefineConfig``)."""
     F = len(res.frames)
     flags: dict[str, list[str]] = {}
@@ -576,16 +874,30 @@ def _flags(res: RefinementResult, depth, K, q, cfg: RefineConfig) -> dict[str, l
         if not np.isfinite(final) or final >= cfg.flag_loss:
             why.append(f"final robot-depth loss {final:.4f} m >= {cfg.flag_loss} m")
         if len(res.skipped.get(s, [])) > F // 2:
-            why.append(f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points")
+            why.append(
+                f"{len(res.skipped[s])} of {F} frames show < {cfg.min_robot_points} robot points"
+            )
+        if edges is not None and cfg.flag_outline is not None and s in res.outline_px:
+            px = res.outline_px[s][1]
+            if not np.isfinite(px):
+                why.append(f"no frame shows >= {cfg.outline_min_points} robot outline samples")
+            elif px >= cfg.flag_outline:
+                why.append(
+                    f"robot outline {px:.2f} px from the image edges >= {cfg.flag_outline} px"
+                )
         flags[s] = why
     if cfg.stability_check and cfg.iterations > 0:
         rng = np.random.default_rng(cfg.seed + 1)
         dt, dr = cfg.stability_offset
-        moved = {s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng) for s, E in res.extrinsics.items()}
-        pc = dataclasses.replace(cfg, iterations=cfg.polish_iterations or cfg.iterations, lr=cfg.polish_lr,
-                                 truncation_start=None, truncation=cfg.polish_truncation, icp_iterations=0)  # fmt: skip
+        moved = {
+            s: perturb_extrinsic(E, translation_m=dt, rotation_deg=dr, rng=rng)
+            for s, E in res.extrinsics.items()
+        }
+        pc = _polish_config(cfg)
+        if not cfg.polish_iterations:
+            pc = dataclasses.replace(pc, iterations=cfg.iterations)
         try:
-            again = _refine(moved, depth, K, q, pc).extrinsics
+            again = _refine(moved, depth, K, q, pc, edges).extrinsics
         except FormatError:
             again = {}
         tt, tr = cfg.stability_tolerance
@@ -608,7 +920,9 @@ def refinement_frames(n_frames: int, num: int) -> np.ndarray:
 # VGGT initialiser
 
 
-def decode_vggt_pose_encoding(pose_enc: np.ndarray, image_hw: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+def decode_vggt_pose_encoding(
+    pose_enc: np.ndarray, image_hw: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
     """VGGT's ``absT_quaR_FoV`` pose encoding (S, 9) -> extrinsics (S, 4, 4) world-to-camera in the
     first camera's frame, and intrinsics (S, 3, 3) at ``image_hw``.
 
@@ -674,9 +988,14 @@ class VGGTInitializer:
         self.config = config
         p = Path(config.weights)
         if not p.is_file():
-            raise FormatError(f"VGGT weights {p}: file not found (set VGGTConfig.weights to a local model.pt)")
+            raise FormatError(
+                f"VGGT weights {p}: file not found (set VGGTConfig.weights to a local model.pt)"
+            )
         if model is None:
-            factory = _import_object(config.model_factory, hint="install VGGT (github.com/facebookresearch/vggt) or set model_factory")
+            factory = _import_object(
+                config.model_factory,
+                hint="install VGGT (github.com/facebookresearch/vggt) or set model_factory",
+            )
             model = factory()
         state = load_torch_checkpoint(p, what="VGGT")
         try:
