@@ -148,7 +148,7 @@ def _summary(eps: list[dict]) -> dict:
 
 
 #: Tasks whose distance to success is an angle (rad); the others' are in metres.
-_ANGLE_TASKS = ("open_door",)
+ANGLE_TASKS = ("open_door",)
 
 
 def format_table(out: dict) -> str:
@@ -166,7 +166,7 @@ def format_table(out: dict) -> str:
                 f" {'-' if sec is None else f'{sec:.1f}':>7}")
 
     def unit(task: str) -> str:
-        return "rad" if task in _ANGLE_TASKS else "cm"
+        return "rad" if task in ANGLE_TASKS else "cm"
 
     lines = [f"{'task':<16} {'success':>7} {'rate':>5} {'median final':>13} {'s/plan':>7}"]
     lines += [row(name, v, unit(name)) for name, v in out["tasks"].items()]
