@@ -37,7 +37,7 @@ def table(runs: dict[str, dict]) -> str:
         units = {"rad" if t in ANGLE_TASKS else "cm" for t in v["tasks"]}
         unit = units.pop() if len(units) == 1 else None
         cells = [_cell(r["families"][fam], unit) if fam in r.get("families", {}) else "-" for r in runs.values()]
-        lines.append(f"| **{fam}** | " + " | ".join(f"**{c}**" for c in cells) + " |")
+        lines.append(f"| **{fam}** | " + " | ".join(c if c == "-" else f"**{c}**" for c in cells) + " |")
     return "\n".join(lines)
 
 

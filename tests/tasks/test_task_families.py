@@ -94,3 +94,24 @@ def test_bench_table_has_a_row_per_task_and_family():
     lines = text.splitlines()
     assert lines[1].split()[:4] == ["push", "1/2", "50%", "2.00"] and "0.100 rad" in lines[2]
     assert lines[3].startswith("[pushing]") and lines[4].split()[3] == "-"  # mixed units: no median
+
+
+def test_readme_table_script_renders_one_column_per_run(tmp_path):
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "plan_table.py"
+    spec = importlib.util.spec_from_file_location("plan_table", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ep = {"episodes": 3, "success_rate": 2 / 3, "final_distance_median": 0.012, "plan_seconds_mean": 4.0}
+    run = {"tasks": {"push": ep, "open_door": ep}, "families": {"pushing": {**ep, "tasks": ["push"]}}}
+    (tmp_path / "a.json").write_text(json.dumps(run))
+    text = mod.table({"oracle": run, "model": {"tasks": {"push": ep}, "families": {}}})
+    lines = text.splitlines()
+    assert lines[0].count("success, median final") == 2
+    assert lines[2] == "| `push` | 2/3, 1.20 cm, 4.0 s | 2/3, 1.20 cm, 4.0 s |"
+    assert "0.012 rad" in lines[3] and lines[3].endswith("| - |")  # missing in the second run
+    assert lines[4].startswith("| **pushing** |") and lines[4].endswith("| - |")
+    assert mod.main([f"oracle={tmp_path / 'a.json'}"]) == 0 and mod.main(["nope"]) == 2
