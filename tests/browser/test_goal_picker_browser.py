@@ -148,7 +148,7 @@ def test_click_object_set_goal_plan_execute_in_browser(browser_page, scene):
 
 @pytest.fixture()
 def push_scene():
-    """Notebook 05's default scene and planner: push task seed 2, the shipped sample world model,
+    """Notebook 05's planner on push task seed 2 (05 itself now opens seed 102), the shipped sample world model,
     MPPI 32 x 6 in the table plane, SimFranka executing, the picker served the same way."""
     pytest.importorskip("mujoco")
     import torch
