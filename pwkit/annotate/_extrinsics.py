@@ -425,6 +425,16 @@ def textured(image: np.ndarray, *, threshold: float, window: int = 5) -> np.ndar
     return cv2.blur(gx, (window, window)) > threshold
 
 
+def _check_images(images: dict, serial: str, depth_shape: tuple, what: str) -> None:
+    """Raise unless ``images`` holds camera ``serial``'s frames (F, H, W, 3) matching its depth."""
+    if serial not in images:
+        raise ConfigError(f"refine_extrinsics: camera {serial!r} lacks images for {what}")
+    if images[serial].shape[:3] != depth_shape:
+        raise ShapeError(
+            f"images[{serial!r}]: expected {depth_shape} + (3,), got {images[serial].shape}"
+        )
+
+
 def refine_extrinsics(
     initial: dict[str, np.ndarray],
     depth: dict[str, np.ndarray],
@@ -461,14 +471,7 @@ def refine_extrinsics(
         if images is not None and cfg.texture_threshold is not None:
             depth = dict(depth)
             for s_ in initial:
-                if s_ not in images:
-                    raise ConfigError(
-                        f"refine_extrinsics: camera {s_!r} lacks images for the texture mask"
-                    )
-                if images[s_].shape[:3] != depth[s_].shape:
-                    raise ShapeError(
-                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
-                    )
+                _check_images(images, s_, depth[s_].shape, "the texture mask")
                 m = np.stack(
                     [
                         textured(im, threshold=cfg.texture_threshold, window=cfg.texture_window)
@@ -480,14 +483,7 @@ def refine_extrinsics(
         if images is not None and cfg.outline_weight:
             edges = {}
             for s_ in initial:
-                if s_ not in images:
-                    raise ConfigError(
-                        f"refine_extrinsics: camera {s_!r} lacks images for the outline term"
-                    )
-                if images[s_].shape[:3] != depth[s_].shape:
-                    raise ShapeError(
-                        f"images[{s_!r}]: expected {depth[s_].shape} + (3,), got {images[s_].shape}"
-                    )
+                _check_images(images, s_, depth[s_].shape, "the outline term")
                 edges[s_] = edge_distance_maps(images[s_], canny=cfg.canny)
         try:
             res = _multistart(initial, depth, K, q, cfg, edges)
