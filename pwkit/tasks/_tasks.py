@@ -55,11 +55,6 @@ class TaskSpec:
     joint_goal: float | None = None
     joint_tol: float = 0.0
 
-    @property
-    def drawer_open(self) -> float:
-        """The drawer's opening at the start, m (0 for other tasks); kept for older callers."""
-        return self.joint_start if self.target == "drawer" else 0.0
-
 
 def _generator(rng) -> np.random.Generator:
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
