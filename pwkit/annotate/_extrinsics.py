@@ -148,6 +148,18 @@ class RefineConfig:
     """Camera-frames with fewer outline samples have no outline term."""
     canny: tuple[float, float] = (40.0, 120.0)
     """Canny thresholds (grey levels) of the image edges, after a 1-px Gaussian blur."""
+    scene_weight: float | None = 1.0
+    """Weight of the cross-camera static-scene term in the polishing stage and its stability
+    check (:mod:`pwkit.annotate._scene_term`; m per m of depth loss; None or 0: off; it needs two
+    or more cameras)."""
+    scene_tolerance: float = 0.01
+    """A pixel is static scene when its depth at every refinement frame is this close to their median, m."""
+    scene_truncation: float = 0.03
+    """Each static point's cross-camera depth gap is clipped at this, m."""
+    scene_points: int = 4000
+    """Static points per camera (a random subset of a 4 px grid)."""
+    scene_min_points: int = 200
+    """Camera pairs that share fewer static points are left out."""
     flag_outline: float | None = 3.0
     """Flag a camera whose final mean (truncated) outline-to-edge distance is at or above this, px."""
     restarts: int = 4
@@ -215,6 +227,8 @@ class RefinementResult:
     outline_px: dict[str, tuple[float, float]] = field(default_factory=dict)
     """serial -> (initial, final) mean truncated outline-to-edge distance, px (empty: no outline
     term)."""
+    scene_loss: float | None = None
+    """Final cross-camera static-scene gap, m (None: the scene term was not used)."""
 
     def summary(self) -> dict:
         return {
@@ -496,13 +510,19 @@ def refine_extrinsics(
         if cfg.polish_edge_jump is not None:
             polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
                             for s_, d_ in depth.items()}  # fmt: skip
+        scene = None
+        if cfg.scene_weight and len(initial) >= 2:
+            from ._scene_term import static_depth
+
+            scene = {s_: static_depth(depth[s_], tolerance=cfg.scene_tolerance, trusted=cfg.trusted_depth)
+                     for s_ in initial}  # fmt: skip
         if cfg.polish_iterations > 0 and cfg.iterations > 0:
             pc = _polish_config(cfg)
             try:
-                res2 = _refine(res.extrinsics, polish_depth, K, q, pc, edges)
+                res2 = _refine(res.extrinsics, polish_depth, K, q, pc, edges, scene)
             except FormatError:  # too few robot points left by the edge filter
                 polish_depth = depth
-                res2 = _refine(res.extrinsics, depth, K, q, pc, edges)
+                res2 = _refine(res.extrinsics, depth, K, q, pc, edges, scene)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
             res2.outline_px = {
                 s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px
@@ -525,15 +545,16 @@ def refine_extrinsics(
             }
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
-        res.flagged = _flags(res, polish_depth, K, q, cfg, edges)
+        res.flagged = _flags(res, polish_depth, K, q, cfg, edges, scene)
         return res
     finally:
         torch.set_num_threads(prev_threads)
 
 
-def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementResult:
+def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None) -> RefinementResult:
     """One Adam fit of all cameras; ``edges``: serial -> (F, H, W) edge distance maps (px) for the
-    outline term (None or ``cfg.outline_weight`` 0: depth only)."""
+    outline term (None or ``cfg.outline_weight`` 0: depth only); ``scene``: serial -> (H, W)
+    static depth for the cross-camera scene term (None: off; the cameras must be distinct)."""
     import torch
 
     serials = list(initial)
@@ -659,6 +680,22 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
                 terms.append(per_frame[use])
         return (torch.cat(terms).mean() if terms else None), per_cam
 
+    use_scene = bool(scene) and bool(cfg.scene_weight) and C >= 2
+    if use_scene:
+        from ._scene_term import scene_disagreement, static_points
+
+        s_static = [torch.as_tensor(np.asarray(scene[s], dtype=np.float32)) for s in serials]
+        s_points = [torch.as_tensor(static_points(np.asarray(scene[s]), np.asarray(K[s]), stride=4,
+                                                  max_points=cfg.scene_points, seed=cfg.seed + ci))
+                    for ci, s in enumerate(serials)]  # fmt: skip
+
+    def scene_term(E):
+        if not use_scene:
+            return None
+        return scene_disagreement(E, Ks, s_points, s_static, truncation=cfg.scene_truncation,
+                                  occluder_margin=cfg.occluder_margin or cfg.scene_truncation,
+                                  min_points=cfg.scene_min_points)  # fmt: skip
+
     def loss_terms(E, vis, robust=False, tau=None):
         per_cam, counts, terms = [], [], []
         for ci, s in enumerate(serials):
@@ -744,6 +781,9 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
             o_loss, _ = outline_terms(E, ovis, o_tau)
             if o_loss is not None:
                 loss = loss + cfg.outline_weight * o_loss
+        s_loss = scene_term(E)
+        if s_loss is not None:
+            loss = loss + cfg.scene_weight * s_loss
         loss.backward()
         opt.step()
         sched.step()
@@ -753,6 +793,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
         vis = visibility(E)
         lossF, perF, counts = loss_terms(E, vis)
         _, operF = outline_terms(E, outline_vis(E), cfg.outline_truncation)
+        sF = scene_term(E)
     final = float(lossF) if lossF is not None else float("inf")
     out = {s: E[ci].numpy().astype(np.float64) for ci, s in enumerate(serials)}
     per_camera = {
@@ -782,6 +823,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None) -> RefinementRe
         history=history,
         skipped=skipped,
         outline_px=outline,
+        scene_loss=None if sF is None else float(sF),
     )
 
 
@@ -860,7 +902,7 @@ def _polish_config(cfg: RefineConfig) -> RefineConfig:
 
 
 def _flags(
-    res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None
+    res: RefinementResult, depth, K, q, cfg: RefineConfig, edges=None, scene=None
 ) -> dict[str, list[str]]:
     """Per camera the reasons its refined extrinsics are doubtful (see ``RefineConfig``)."""
     F = len(res.frames)
@@ -893,7 +935,7 @@ def _flags(
         if not cfg.polish_iterations:
             pc = dataclasses.replace(pc, iterations=cfg.iterations)
         try:
-            again = _refine(moved, depth, K, q, pc, edges).extrinsics
+            again = _refine(moved, depth, K, q, pc, edges, scene).extrinsics
         except FormatError:
             again = {}
         tt, tr = cfg.stability_tolerance

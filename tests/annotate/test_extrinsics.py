@@ -351,3 +351,66 @@ def test_restarts_and_outline_flag(scene):
     assert "b" in res.flagged and any("outline" in w for w in res.flagged["b"]), res.flagged
     assert "a" not in res.flagged, res.flagged
     assert res.accepted == (res.final_loss < cfg.reject_loss)
+
+
+def test_static_depth_keeps_only_still_pixels(scene):
+    """The moving robot drops out of the static depth; the table stays, at its depth."""
+    from pwkit.annotate._scene_term import static_depth
+
+    q, truth, depth = scene
+    d = depth["a"]
+    st = static_depth(d, tolerance=0.01, trusted=(0.3, 2.0))
+    moving = (np.abs(d - d[0]).max(0) > 0.05) & (d > 0).all(0)
+    assert moving.sum() > 500  # the robot moves in this fixture
+    assert (st[moving] == 0).all()
+    still = (np.abs(d - d[0]).max(0) == 0) & (d[0] > 0.3) & (d[0] < 2.0)
+    assert np.allclose(st[still], d[0][still])
+    # depth invalid in more than a fifth of the frames is not static
+    d2 = d.copy()
+    d2[:2] = 0
+    assert not static_depth(d2, tolerance=0.01, trusted=(0.3, 2.0)).any()
+
+
+def test_scene_term_is_small_at_truth_and_grows_off_it(scene):
+    """Each camera's static table, projected into the other, lands on its depth at the true
+    extrinsics (mm: interpolation), and a 2 degree tilt of one camera opens a cm-scale gap."""
+    import torch
+
+    from pwkit.annotate._scene_term import scene_disagreement, static_depth, static_points
+
+    q, truth, depth = scene
+    st = {s: static_depth(depth[s], tolerance=0.01, trusted=(0.3, 2.0)) for s in truth}
+    pts = [torch.as_tensor(static_points(st[s], K, stride=4, max_points=3000)) for s in truth]
+    maps = [torch.as_tensor(st[s]) for s in truth]
+    Ks = torch.as_tensor(np.stack([K, K]), dtype=torch.float32)
+
+    def gap(Eb):
+        E = torch.as_tensor(np.stack([truth["a"], Eb]), dtype=torch.float32)
+        return float(scene_disagreement(E, Ks, pts, maps, truncation=0.05, occluder_margin=0.05, min_points=100))
+
+    at_truth = gap(truth["b"])
+    rng = np.random.default_rng(0)
+    tilted = gap(perturb_extrinsic(truth["b"], translation_m=0.0, rotation_deg=2.0, rng=rng))
+    assert at_truth < 0.002, at_truth
+    assert tilted > at_truth + 0.005, (at_truth, tilted)
+
+
+def test_refinement_reports_the_scene_term(scene):
+    """With two cameras the polishing stage adds the static-scene term (reported); with it off
+    or with one camera there is none."""
+    q, truth, depth = scene
+    rng = np.random.default_rng(6)
+    init = {s: perturb_extrinsic(E, translation_m=0.01, rotation_deg=1.0, rng=rng) for s, E in truth.items()}
+    cfg = RefineConfig(robot_points=3000, min_robot_points=50, iterations=60, polish_iterations=40,
+                       restarts=1, stability_check=False)  # fmt: skip
+    res = refine_extrinsics(init, depth, {"a": K, "b": K}, q, config=cfg)
+    off = refine_extrinsics(init, depth, {"a": K, "b": K}, q,
+                            config=RefineConfig(**{**cfg.__dict__, "scene_weight": None}))  # fmt: skip
+    assert off.scene_loss is None
+    assert res.scene_loss is not None and res.scene_loss < 0.005, res.scene_loss
+    for s in truth:
+        with_scene, without = pose_error(res.extrinsics[s], truth[s]), pose_error(off.extrinsics[s], truth[s])
+        print(s, with_scene, without)
+        assert with_scene[0] < 0.015 and with_scene[1] < 1.0, (s, with_scene)
+    one = refine_extrinsics({"a": init["a"]}, {"a": depth["a"]}, {"a": K}, q, config=cfg)
+    assert one.scene_loss is None
