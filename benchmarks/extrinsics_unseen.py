@@ -78,18 +78,19 @@ def run_seed(d: Path, *, work_width: int, refine=None) -> dict:
     )
     t_ref = time.perf_counter() - t0
     gt, _ = read_droid_ground_truth(d)
-    cams = {}
+    cams, within = {}, []
     for s in serials:
         E_true = np.asarray(gt["cameras"][s]["extrinsic"])
         ti, ri = pose_error(ep.cameras[s].extrinsic_init, E_true)
         tf, rf = pose_error(res.extrinsics[s], E_true)
+        within.append(tf <= 0.01 and rf <= 1.0)  # unrounded: 1.004 cm is a miss
         px = res.outline_px.get(s, (float("nan"), float("nan")))[1]
         cams[s] = {"loss_m": round(res.per_camera_loss[s][1], 4), "outline_px": round(px, 2),
                    "points": int(np.median(res.points[s])), "initial_cm": round(ti * 100, 2),
-                   "initial_deg": round(ri, 2), "cm": round(tf * 100, 2), "deg": round(rf, 2)}  # fmt: skip
-    ok = all(c["cm"] <= 1.0 and c["deg"] <= 1.0 for c in cams.values())
+                   "initial_deg": round(ri, 2), "cm": round(tf * 100, 3), "deg": round(rf, 3)}  # fmt: skip
+    ok = all(within)
     return {"cameras": cams, "within_1cm_1deg": ok, "accepted": res.accepted, "flagged": getattr(res, "flagged", {}),
-            "final_loss_m": round(res.final_loss, 4), "depth_s": round(t_depth, 1), "refine_s": round(t_ref, 1)}  # fmt: skip
+            "final_loss_m": round(res.final_loss, 4), "scene_m": res.scene_loss, "depth_s": round(t_depth, 1), "refine_s": round(t_ref, 1)}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -17,8 +17,13 @@ at an equal depth loss); the outline pins the image-plane position to about a pi
 stage runs from the initial extrinsics and from ``restarts - 1`` starts rotated 5 degrees
 about the camera, and keeps, per camera, a restart only when its objective is clearly lower
 (a fit can settle in a wrong basin, a rotation about the camera, whose outline is 3 px off
-while the truth's is 0.6 px). A polishing stage follows. The optimiser is Adam on parameters
-scaled to 1 cm / 1 degree.
+while the truth's is 0.6 px). A polishing stage follows. With two or more cameras it adds the
+static scene (:mod:`pwkit.annotate._scene_term`, ``scene_weight``): every camera's still depth,
+carried through its extrinsics into each other camera, must land on that camera's still depth.
+A camera that sees a few hundred robot points can slide sideways and turn back at almost no
+cost in depth or outline (seen on seed 114: 0.94 cm of its 1.01 cm error was that slide); the
+table and the still objects, seen by both cameras at many depths, do not allow it. The optimiser
+is Adam on parameters scaled to 1 cm / 1 degree.
 
 Episodes whose final depth loss is 0.10 m or more are rejected, as the release does. Cameras
 whose result is doubtful are *flagged* in the result (``RefinementResult.flagged``, reported per
@@ -27,17 +32,18 @@ points, the robot outline ends ``flag_outline`` px or more from the image edges,
 1 cm / 1 degree away ends elsewhere (the objective is flat there).
 
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
-frames, metadata off by 3 cm / 3 degrees): on the tuning seeds 100-109 every camera of 10/10
-episodes ends within 1 cm / 1 degree (worst 0.83 cm, 0.92 degrees; depth term alone: 1/10);
-on the unseen seeds 110-119 (never tuned on; run twice, before and after the depth-only guard,
-which the sample episode motivated, with the same errors) 7/10 episodes and 17/20 cameras
-(before the outline term: 2/10, 7/20). The three misses (1.01 cm / 1.13 degrees, 1.85 cm /
-1.60 degrees, 1.11 cm / 0.75 degrees) are cameras that see little of the robot (median 170-490
-robot points a frame): with the outline on the edges (0.5-1.4 px) the distance along the viewing
-direction is left to the depth; two of the three are flagged, none is rejected. The issue's
-target (9/10) is not met. Cost on one thread (10 frames, 640x360, two cameras, seed 100):
-53 s per episode against 9.5 s before (4 restarts, the depth-only guard, the outline term;
-``restarts=1`` saves most of it, at the cost of seed 109's wrong basin).
+frames, metadata off by 3 cm / 3 degrees; a seed passes when both cameras are within 1 cm and
+1 degree, unrounded). Tuning seeds 100-109 (outline, restarts): 10/10 before the scene term
+(not re-run with it). Seeds 110-119, unseen for the outline term (7/10 with it) and the tuning
+seeds of the scene term: 9/10 with it (the miss, seed 115, 1.22 cm / 1.06 degrees, is flagged).
+Seeds 120-129, never tuned on: **7/10 with the scene term and 7/10 without**; the scene term
+bounds the worst camera at 1.03 cm / 1.21 degrees (without it 1.71 cm / 1.78 degrees) but moves
+seed 120 from 0.61 cm to 1.03 cm (both cameras then share a rotation error of about 1 degree:
+the cameras agree with each other and the pair turns against the robot). Its misses are at
+1.00-1.03 cm and none is flagged. The issue's target (9/10 on unseen seeds) is not met. Cost on
+one thread: 60-100 s per episode (two cameras; 4 restarts, the depth-only guard, the outline
+term, the stability check; ``restarts=1`` saves most of it, at the cost of seed 109's wrong
+basin).
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """
