@@ -202,6 +202,12 @@ class RefineConfig:
             raise ConfigError(
                 f"RefineConfig: num_frames >= 1 and iterations >= 0 expected, got {self.num_frames!r}/{self.iterations!r}"
             )
+        if self.scene_weight and not (self.scene_tolerance > 0 and self.scene_truncation > 0
+                                      and self.scene_points >= 1 and self.scene_min_points >= 1):
+            raise ConfigError(
+                "RefineConfig: the scene term needs scene_tolerance > 0, scene_truncation > 0, scene_points >= 1 "
+                f"and scene_min_points >= 1, got {self.scene_tolerance!r}/{self.scene_truncation!r}/"
+                f"{self.scene_points!r}/{self.scene_min_points!r}")
         lo, hi = self.trusted_depth
         if not 0 <= lo < hi:
             raise ConfigError(
@@ -243,6 +249,7 @@ class RefinementResult:
             "accepted": self.accepted,
             "flagged": self.flagged,
             "frames": self.frames,
+            "scene_gap_m": self.scene_loss,
             "per_camera": {
                 s: {
                     "initial_loss_m": a,

@@ -414,3 +414,8 @@ def test_refinement_reports_the_scene_term(scene):
         assert with_scene[0] < 0.015 and with_scene[1] < 1.0, (s, with_scene)
     one = refine_extrinsics({"a": init["a"]}, {"a": depth["a"]}, {"a": K}, q, config=cfg)
     assert one.scene_loss is None
+    assert res.summary()["scene_gap_m"] == res.scene_loss
+    from pwkit.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="scene_truncation"):
+        RefineConfig(scene_truncation=0.0)
