@@ -14,7 +14,7 @@ from pwkit.annotate import (
     refine_extrinsics,
 )
 from pwkit.annotate._extrinsics import decode_vggt_pose_encoding, robot_points_world
-from pwkit.errors import FormatError, ShapeError
+from pwkit.errors import ConfigError, FormatError, ShapeError
 
 from .conftest import look_at
 
@@ -408,14 +408,11 @@ def test_refinement_reports_the_scene_term(scene):
                             config=RefineConfig(**{**cfg.__dict__, "scene_weight": None}))  # fmt: skip
     assert off.scene_loss is None
     assert res.scene_loss is not None and res.scene_loss < 0.005, res.scene_loss
-    for s in truth:
-        with_scene, without = pose_error(res.extrinsics[s], truth[s]), pose_error(off.extrinsics[s], truth[s])
-        print(s, with_scene, without)
-        assert with_scene[0] < 0.015 and with_scene[1] < 1.0, (s, with_scene)
+    for s in truth:  # a short fit (60 + 40 steps) from 1 cm / 1 deg: it stays close
+        t, r = pose_error(res.extrinsics[s], truth[s])
+        assert t < 0.015 and r < 1.0, (s, t, r)
     one = refine_extrinsics({"a": init["a"]}, {"a": depth["a"]}, {"a": K}, q, config=cfg)
     assert one.scene_loss is None
     assert res.summary()["scene_gap_m"] == res.scene_loss
-    from pwkit.errors import ConfigError
-
     with pytest.raises(ConfigError, match="scene_truncation"):
         RefineConfig(scene_truncation=0.0)
