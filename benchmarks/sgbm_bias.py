@@ -13,6 +13,8 @@ within 5 cm of each other it prints, per camera and depth band, the median dispa
 Measured 2026-12-17 (seeds 120, 125, 127, 3 frames each): disparity -0.11 to -0.13 px at 320 px
 wide, flat over 0.3-1.2 m, so depth is 0.25-0.5 % too far (about 5 mm at 1 m) on every camera.
 A constant disparity offset is what a principal-point mismatch between the rectified eyes gives.
+Fitting such an offset per camera in the extrinsics refinement (tried) did not move the misses
+of seeds 120 and 127.
 """
 
 from __future__ import annotations

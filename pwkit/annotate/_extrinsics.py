@@ -40,10 +40,11 @@ Seeds 120-129, never tuned on: **7/10 with the scene term and 7/10 without**; th
 bounds the worst camera at 1.03 cm / 1.21 degrees (without it 1.71 cm / 1.78 degrees) but moves
 seed 120 from 0.61 cm to 1.03 cm (both cameras then share a rotation error of about 1 degree:
 the cameras agree with each other and the pair turns against the robot). Its misses are at
-1.00-1.03 cm and none is flagged. The issue's target (9/10 on unseen seeds) is not met. A likely
-floor: SGBM depth here is 0.25-0.5 % too far on every camera, a disparity error of -0.11 to
--0.13 px at 320 px wide, flat over depth (``benchmarks/sgbm_bias.py``), i.e. about 5 mm along
-the ray at 1 m. Cost on
+1.00-1.03 cm and none is flagged. The issue's target (9/10 on unseen seeds) is not met. Noticed:
+SGBM depth here is 0.25-0.5 % too far on every camera, a disparity error of -0.11 to -0.13 px
+at 320 px wide, flat over depth (``benchmarks/sgbm_bias.py``), about 5 mm along the ray at 1 m;
+but fitting a per-camera inverse-depth offset along with the scene term (tried, not kept) left
+seeds 120 and 127 where they were (1.12 / 0.98 cm and 1.04 cm), so it is not what stops them. Cost on
 one thread: 60-100 s per episode (two cameras; 4 restarts, the depth-only guard, the outline
 term, the stability check; ``restarts=1`` saves most of it, at the cost of seed 109's wrong
 basin).
