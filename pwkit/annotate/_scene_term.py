@@ -19,6 +19,8 @@ Conventions: extrinsics world-to-camera 4x4 (OpenCV axes), depth along the optic
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 
@@ -35,13 +37,11 @@ def static_depth(depth: np.ndarray, *, tolerance: float, trusted: tuple[float, f
     n = valid.sum(0)
     enough = n >= max(1, int(np.ceil(min_fraction * d.shape[0])))
     masked = np.where(valid, d, np.nan)
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels
-            med = np.nanmedian(masked, axis=0)
-    dev = np.where(valid, np.abs(d - med[None]), 0.0).max(0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN pixels: their median is NaN
+        med = np.nanmedian(masked, axis=0)
+    with np.errstate(invalid="ignore"):
+        dev = np.where(valid, np.abs(d - med[None]), 0.0).max(0)
     keep = enough & (dev <= tolerance) & np.isfinite(med)
     return np.where(keep, med, 0.0).astype(np.float32)
 
