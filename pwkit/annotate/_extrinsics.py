@@ -40,7 +40,9 @@ Seeds 120-129, never tuned on: **7/10 with the scene term and 7/10 without**; th
 bounds the worst camera at 1.03 cm / 1.21 degrees (without it 1.71 cm / 1.78 degrees) but moves
 seed 120 from 0.61 cm to 1.03 cm (both cameras then share a rotation error of about 1 degree:
 the cameras agree with each other and the pair turns against the robot). Its misses are at
-1.00-1.03 cm and none is flagged. The issue's target (9/10 on unseen seeds) is not met. Noticed:
+1.00-1.03 cm and none is flagged. Seeds 130-139, never tuned on, run after that: 10/10 with the
+scene term (worst 0.75 cm / 0.72 degrees) and 10/10 without (worst 0.95 cm / 0.99 degrees).
+Over the 20 unseen seeds 120-139: 17/20 either way (target: 9 of 10, so 18 of 20). Noticed:
 SGBM depth here is 0.25-0.5 % too far on every camera, a disparity error of -0.11 to -0.13 px
 at 320 px wide, flat over depth (``benchmarks/sgbm_bias.py``), about 5 mm along the ray at 1 m;
 but fitting a per-camera inverse-depth offset along with the scene term (tried, not kept) left
