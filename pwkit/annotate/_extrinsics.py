@@ -74,7 +74,7 @@ from pwkit.geometry import (
 )
 
 from ._depth import TRUSTED_DEPTH_M, _import_object, load_torch_checkpoint
-from ._outline import edge_distance_maps, outline_points, sample_map
+from ._outline import edge_distance_maps, outline_points, sample_map, sample_map_corners
 
 REJECT_LOSS_M = 0.10
 
@@ -722,15 +722,8 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None) -> 
             sel = vis[ci]
             f = frame_of[sel]
             uv, z = project_points(flat_pts[sel], Ks[ci], E[ci])  # in view: z > 0.05 when selected
-            u = uv[:, 0].clamp(0, W - 1.001)
-            v = uv[:, 1].clamp(0, H - 1.001)
-            x0, y0 = u.detach().floor(), v.detach().floor()
-            wx, wy = u - x0, v - y0
-            base = f * (H * W) + y0.long() * W + x0.long()
-            d00, d01 = flat_D[s][base], flat_D[s][base + 1]
-            d10, d11 = flat_D[s][base + W], flat_D[s][base + W + 1]
-            d_obs = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
-            ok = (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
+            d_obs, lowest = sample_map_corners(flat_D[s], f, uv, (H, W))
+            ok = lowest > 0
             m = ok & (d_obs >= lo) & (d_obs <= hi)
             if cfg.occluder_margin is not None:
                 m = m & ~(d_obs < z.detach() - cfg.occluder_margin)

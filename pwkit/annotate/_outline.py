@@ -124,6 +124,12 @@ def sample_map(maps_flat, frame, uv, image_hw: tuple[int, int]):
     Returns:
         (P,) values (positions are clamped into the image).
     """
+    return sample_map_corners(maps_flat, frame, uv, image_hw)[0]
+
+
+def sample_map_corners(maps_flat, frame, uv, image_hw: tuple[int, int]):
+    """:func:`sample_map` and the lowest of the four map values each position interpolates
+    (``> 0`` there: every corner holds data, for maps where 0 means none)."""
     H, W = image_hw
     u = uv[:, 0].clamp(0, W - 1.001)
     v = uv[:, 1].clamp(0, H - 1.001)
@@ -132,7 +138,8 @@ def sample_map(maps_flat, frame, uv, image_hw: tuple[int, int]):
     base = frame * (H * W) + y0.long() * W + x0.long()
     d00, d01 = maps_flat[base], maps_flat[base + 1]
     d10, d11 = maps_flat[base + W], maps_flat[base + W + 1]
-    return (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
+    value = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
+    return value, d00.minimum(d01).minimum(d10.minimum(d11))
 
 
-__all__ = ["edge_distance_maps", "outline_points", "sample_map"]
+__all__ = ["edge_distance_maps", "outline_points", "sample_map", "sample_map_corners"]

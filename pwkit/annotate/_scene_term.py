@@ -84,6 +84,8 @@ def scene_disagreement(E, Ks, points, static, *, truncation: float, occluder_mar
 
     from pwkit.geometry import project_points
 
+    from ._outline import sample_map_corners
+
     terms = []
     C = E.shape[0]
     for a in range(C):
@@ -100,14 +102,8 @@ def scene_disagreement(E, Ks, points, static, *, truncation: float, occluder_mar
             if int(inside.sum()) < min_points:
                 continue
             uv, z = uv[inside], z[inside]
-            x0, y0 = uv[:, 0].detach().floor(), uv[:, 1].detach().floor()
-            wx, wy = uv[:, 0] - x0, uv[:, 1] - y0
-            flat = static[b].reshape(-1)
-            base = y0.long() * W + x0.long()
-            d00, d01, d10, d11 = flat[base], flat[base + 1], flat[base + W], flat[base + W + 1]
-            ok = (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
-            d = (d00 * (1 - wx) + d01 * wx) * (1 - wy) + (d10 * (1 - wx) + d11 * wx) * wy
-            ok = ok & ~(d < z.detach() - occluder_margin)
+            d, lowest = sample_map_corners(static[b].reshape(-1), torch.zeros_like(z, dtype=torch.long), uv, (H, W))
+            ok = (lowest > 0) & ~(d < z.detach() - occluder_margin)
             if int(ok.sum()) < min_points:
                 continue
             terms.append((z[ok] - d[ok]).abs().clamp(max=truncation).mean())
