@@ -12,9 +12,11 @@ on the push task's scene from the simulator's two cameras. Variants:
 - ``baseline``: one torch thread, all 32 candidates in one model call (the path before the
   worker groups; what ``--threads 1`` still does);
 - ``threads2``: the same call with two torch intra-op threads;
-- ``workers2``: the candidates split into two groups of 16 run at once on two threads, one torch
-  thread each (the default on a 2-core machine). Exact: the same predictions as the two groups
-  run one after another;
+- ``workers2_threads``: the candidates split into two groups of 16 run at once on two threads,
+  one torch thread each (the default before the worker processes). Exact: the same predictions
+  as the two groups run one after another;
+- ``workers2``: the same two groups on two worker processes (the default on a 2-core machine):
+  no GIL between them. Exact, as above;
 - ``bf16``: ``workers2`` under bfloat16 autocast (lower precision: counts only where
   ``pwkit bench plan`` success does not drop).
 
@@ -34,10 +36,11 @@ import torch
 
 CHECKPOINT = "data/samples/checkpoints/tiny-droid-sim/model-last.pt"
 VARIANTS = {
-    "baseline": {"threads": 1, "workers": 1, "dtype": None},
-    "threads2": {"threads": 2, "workers": 1, "dtype": None},
-    "workers2": {"threads": 2, "workers": 2, "dtype": None},
-    "bf16": {"threads": 2, "workers": 2, "dtype": torch.bfloat16},
+    "baseline": {"threads": 1, "workers": 1, "backend": "thread", "dtype": None},
+    "threads2": {"threads": 2, "workers": 1, "backend": "thread", "dtype": None},
+    "workers2_threads": {"threads": 2, "workers": 2, "backend": "thread", "dtype": None},
+    "workers2": {"threads": 2, "workers": 2, "backend": "process", "dtype": None},
+    "bf16": {"threads": 2, "workers": 2, "backend": "process", "dtype": torch.bfloat16},
 }
 
 
@@ -71,7 +74,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--seed", type=int, default=21, help="push task seed of the scene")
-    ap.add_argument("--variants", default="baseline,workers2")
+    ap.add_argument("--variants", default="baseline,workers2_threads,workers2")
     ap.add_argument("--checkpoint", default=CHECKPOINT)
     args = ap.parse_args()
     names = [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -82,6 +85,8 @@ def main() -> None:
     from pwkit.plan import MPPIConfig, MPPIPlanner, WorldModelDynamics
 
     model, task, ik, scene, goal, q = _setup(args.seed, args.checkpoint)
+    torch.set_num_threads(2)
+    model.start_workers(2)  # started ahead, as the planning front-ends do
     pts = scene.points.numpy()
     cfg = MPPIConfig(num_samples=32, num_iterations=6, horizon=30, action_mask=task.action_mask)
     times: dict[str, list[float]] = {n: [] for n in names}
@@ -92,6 +97,7 @@ def main() -> None:
             v = VARIANTS[n]
             torch.set_num_threads(v["threads"])
             model.dtype = v["dtype"]
+            model._pools.backend = v["backend"]
             dyn = WorldModelDynamics(model, scene, workers=v["workers"], seed=r)
             t0 = time.perf_counter()
             res = MPPIPlanner(dyn, cfg, ik=ik).plan(pts, q, goal, rng=r)

@@ -136,18 +136,27 @@ def robot_distances(points0, robot_points, robot_exists=None):
     from each point to the nearest robot point of each step.
 
     numpy: exact nearest neighbour (KD-tree), unbatched, result float32 (the data pipeline).
-    torch: ``cdist`` one step at a time, in the dtype of ``points0``; ``robot_exists``
-    ``(..., T, Nr)`` bool masks out padded robot points (the inference path).
+    torch: one step at a time, in the dtype of ``points0``; ``robot_exists`` ``(..., T, Nr)``
+    bool masks out padded robot points (the inference path). The squared distances come from
+    one matrix product ``[-2p, |p|^2, 1] . [r, 1, |r|^2]``, the form ``torch.cdist`` uses for
+    more than 25 points (so the same values), and the square root is taken of each minimum
+    only: about 1.5x faster than ``cdist(...).min(-1)`` at 16 x 1024 x 91 points.
     """
     t = robot_points.shape[-3]
     if _is_torch(points0):
+        import torch
+
+        p_sq = points0.pow(2).sum(-1, keepdim=True)
+        p_ext = torch.cat([points0.mul(-2), p_sq, torch.ones_like(p_sq)], -1)  # (..., Ns, 5)
         dist = points0.new_empty(*points0.shape[:-1], t)
         for k in range(t):  # one step at a time bounds the (..., Ns, Nr) distance buffer
-            d = __import__("torch").cdist(points0, robot_points[..., k, :, :])
+            r = robot_points[..., k, :, :]
+            r_sq = r.pow(2).sum(-1, keepdim=True)
+            d2 = p_ext.matmul(torch.cat([r, torch.ones_like(r_sq), r_sq], -1).mT)
             if robot_exists is not None:
-                d = d.masked_fill(~robot_exists[..., k, :].unsqueeze(-2), float("inf"))
-            dist[..., k] = d.min(-1).values
-        return dist
+                d2 = d2.masked_fill(~robot_exists[..., k, :].unsqueeze(-2), float("inf"))
+            dist[..., k] = d2.amin(-1)
+        return dist.clamp_min_(1e-30).sqrt_()
     from ._transforms import nearest_distances
 
     if robot_exists is not None:

@@ -21,14 +21,9 @@ from pwkit.data import FeatureLayout
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError
 from pwkit.geometry import voxel_first
-from pwkit.model._inputs import (
-    GRIPPER_OPEN_BELOW,
-    SceneSet,
-    robot_features,
-    scene_features,
-    scene_from_cameras,
-)
+from pwkit.model._inputs import GRIPPER_OPEN_BELOW, SceneSet, scene_from_cameras
 from pwkit.model._pointworld import NUM_STEPS, PointWorldModel
+from pwkit.model._workers import GroupPredictor, WorkerPools, collate_candidates
 
 
 @dataclass
@@ -63,7 +58,8 @@ class WorldModel:
 
     def __init__(self, model: PointWorldModel, *, device: str | torch.device = "cpu",
                  embodiment=None, domain: str | None = None, contract: Mapping[str, Any] | None = None,
-                 num_robot_points: int = 500, seed: int = 0, dtype: torch.dtype | None = None):
+                 num_robot_points: int = 500, seed: int = 0, dtype: torch.dtype | None = None,
+                 workers_backend: str = "process"):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.dtype = dtype
@@ -74,6 +70,7 @@ class WorldModel:
         self._embodiment = embodiment
         self._samples = None
         self._camera_features = None  # (scene, centre, features) of the last rollout
+        self._pools = WorkerPools(workers_backend)
         self.num_robot_points = int(num_robot_points)
         self.seed = int(seed)
         self.grid_size = float(model.config.get("grid_size", 0.015))
@@ -111,6 +108,25 @@ class WorldModel:
         if self._samples is None:
             self._samples = self.embodiment.sample_surface(self.num_robot_points, seed=self.seed)
         return self._samples
+
+    @property
+    def predictor(self) -> GroupPredictor:
+        """The function that puts one group of candidates through the model (see ``predict``)."""
+        return GroupPredictor(self.model, self.domain, self.num_grippers, self.device, self.dtype)
+
+    def start_workers(self, workers: int | None = None) -> None:
+        """Start the CPU worker processes of ``predict`` now rather than on its first call
+        (``workers`` default: as ``predict``'s). Planning front-ends call this while the user
+        picks a goal."""
+        self._pools.start(self.predictor, self._default_workers() if workers is None else int(workers))
+
+    def close_workers(self) -> None:
+        """Stop the worker processes (needed only after replacing the model's parameter tensors;
+        in-place updates reach the workers). The next ``predict`` starts new ones."""
+        self._pools.close()
+
+    def _default_workers(self) -> int:
+        return 1 if self.device.type == "cuda" else min(torch.get_num_threads(), CPU_DEFAULT_WORKERS)
 
     # ------------------------------------------------------------------ observation
     def scene_from_observation(self, observation: Any, *, keep_near=None) -> SceneSet:
@@ -209,7 +225,7 @@ class WorldModel:
         if max_batch < 1:
             raise ConfigError(f"max_batch: expected >= 1, got {max_batch!r}")
         if workers is None:
-            workers = 1 if self.device.type == "cuda" else min(torch.get_num_threads(), CPU_DEFAULT_WORKERS)
+            workers = self._default_workers()
         if workers < 1:
             raise ConfigError(f"workers: expected >= 1, got {workers!r}")
         return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch,
@@ -258,73 +274,32 @@ class WorldModel:
             cen = centre.expand(e - s, 3) if c0 == 0 else torch.cat([world_pts, r_world[:, 0]], 1).mean(1)
             return world_pts - cen[:, None], r_world - cen[:, None, None], cen
 
-        def run(c0: int, s: int, e: int, seed: int, parts, frame) -> None:
-            sl = slice(c0, c0 + NUM_STEPS)
-            p0, rpc, cen = parts
-            batch = self._batch(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], None)
-            batch = {k: (v.to(dev) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-            gen = torch.Generator(device="cpu").manual_seed(seed)
-            # grad mode is per thread: predict's no_grad does not reach the pool's threads
-            with torch.no_grad(), self._autocast():
-                token = model.encode_scene(batch, camera_features=dino)
-                out = model(batch, encoded_scene_feat0=token, generator=gen, grid_frame=frame)
-            sf = out[K.SCENE_FLOWS].float().cpu() + cen[:, None, None]
-            flows[s:e, sl] = sf
-            conf[s:e, c0 + 1: c0 + NUM_STEPS] = out["confidence"][:, 1:].float().cpu()
-            if c0 == 0:
-                conf[s:e, 0] = out["confidence"][:, 0].float().cpu()
-            logv[s:e, c0 + 1: c0 + NUM_STEPS] = out["log_var"][:, 1:, :, 0].float().cpu()
-            cur[s:e] = sf[:, -1] - offset[s:e, None]
-
-        pool = _group_pool(min(workers, len(groups)))
+        predictor = self.predictor
         grid_size = model.dynamics_predictor._grid_size
         for c0 in range(0, t_total - 1, NUM_STEPS - 1):
-            # one order shuffle per chunk, shared by its groups (each group runs on its own thread)
+            sl = slice(c0, c0 + NUM_STEPS)
+            # one order shuffle per chunk, shared by its groups (each group runs on its own worker)
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
             parts = [centred(c0, s, e) for s, e in groups]
             frame = _grid_frame(parts, grid_size) if len(groups) > 1 else None
-            if pool is None:
-                for (s, e), part in zip(groups, parts, strict=True):
-                    run(c0, s, e, seed, part, frame)
-            else:
-                futures = [pool.submit(run, c0, s, e, seed, part, frame) for (s, e), part in zip(groups, parts, strict=True)]
-                for f in futures:
-                    f.result()
+            jobs = [(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], dino, seed, frame)
+                    for (s, e), (p0, rpc, _) in zip(groups, parts, strict=True)]
+            results = self._pools.run(predictor, workers, jobs)
+            for (s, e), (_, _, cen), (sf, cf, lv) in zip(groups, parts, results, strict=True):
+                sf = sf + cen[:, None, None]
+                flows[s:e, sl] = sf
+                conf[s:e, c0 + 1: c0 + NUM_STEPS] = cf[:, 1:]
+                if c0 == 0:
+                    conf[s:e, 0] = cf[:, 0]
+                logv[s:e, c0 + 1: c0 + NUM_STEPS] = lv[:, 1:]
+                cur[s:e] = sf[:, -1] - offset[s:e, None]
         return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
                           {"centre": centre, "domain": self.domain})
 
-    def _autocast(self):
-        if self.dtype in (torch.bfloat16, torch.float16):
-            return torch.autocast(self.device.type, dtype=self.dtype)
-        import contextlib
-
-        return contextlib.nullcontext()
-
     def _batch(self, p0, colors, normals, rp, rn, go, cams) -> dict[str, Any]:
         """Collated model batch for n candidates (centred frame)."""
-        n, ns, _ = p0.shape
-        t = rp.shape[1]
-        nr = rp.shape[2]
-        g = self.num_grippers
-        feats = scene_features(p0, colors[None], normals[None], rp, go, num_grippers=g)
-        batch: dict[str, Any] = {
-            K.SCENE_FLOWS: p0[:, None].expand(n, t, ns, 3),
-            K.SCENE_FEATURES: feats,
-            K.SCENE_EXISTS: torch.ones(n, t, ns, dtype=torch.bool),
-            K.ROBOT_FLOWS: rp,
-            K.ROBOT_FEATURES: robot_features(rp, rn, go, num_grippers=g),
-            K.ROBOT_EXISTS: torch.ones(n, t, nr, dtype=torch.bool),
-            K.DOMAIN: [self.domain] * n,
-        }
-        for i, cam in enumerate(cams or []):
-            batch[K.model_camera_key(i, K.INITIAL_RGB)] = cam["rgb"][None].to(self.device)
-            batch[K.model_camera_key(i, K.INITIAL_DEPTH)] = cam["depth"][None].float().to(self.device)
-            batch[K.model_camera_key(i, K.INTRINSIC)] = cam["intrinsic"][None].float().to(self.device)
-            batch[K.model_camera_key(i, K.EXTRINSIC)] = cam["extrinsic"][None].float().to(self.device)
-            batch[f"cam{i}_exists"] = torch.ones(1, dtype=torch.bool, device=self.device)
-        if cams:
-            batch = {k: (v.to(self.device) if isinstance(v, torch.Tensor) else v) for k, v in batch.items()}
-        return batch
+        return collate_candidates(p0, colors, normals, rp, rn, go, cams, domain=self.domain,
+                                  num_grippers=self.num_grippers, device=self.device)
 
 
 #: Default worker threads of a CPU prediction (see ``WorldModel.predict``). Measured, one
@@ -352,21 +327,6 @@ def _grid_frame(parts, grid_size: torch.Tensor) -> tuple[torch.Tensor, int]:
     hi = max(int(torch.div(torch.cat([p.reshape(-1, 3), r.reshape(-1, 3)]) - lo, grid_size, rounding_mode="trunc")
                  .int().max()) for p, r, _ in parts)  # fmt: skip
     return lo, hi
-
-
-_POOLS: dict[int, Any] = {}
-
-
-def _group_pool(workers: int):
-    """A persistent pool of ``workers`` threads, each pinned to one torch thread (None for 1)."""
-    if workers <= 1:
-        return None
-    if workers not in _POOLS:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _POOLS[workers] = ThreadPoolExecutor(workers, thread_name_prefix="pwkit-predict",
-                                             initializer=torch.set_num_threads, initargs=(1,))
-    return _POOLS[workers]
 
 
 def flow_l2_metrics(pred_flows, gt_flows, *, supervised=None, moved=None) -> dict[str, float]:

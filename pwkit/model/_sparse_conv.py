@@ -61,12 +61,33 @@ class Rulebook:
         self._deltas = (_OFFSETS.to(device) * strides).sum(1)  # (27,)
         self._neighbours: torch.Tensor | None = None
         self.pairs: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}
-        for k in range(_CENTRE + 1, 27):
-            # query in key order (point perm[s] asks for sorted key s + delta): the binary searches
-            # then walk the sorted keys in order, about 2x faster than querying in point order
-            i = self._lookup(self._sorted + self._deltas[k])
-            ok = i < n
-            self.pairs[k] = (self._perm[ok], i[ok])
+        if n:
+            self._find_pairs()
+
+    def _find_pairs(self) -> None:
+        """``pairs`` for the 13 upper-half offsets, in five runs of z-neighbours.
+
+        Queries go in key order (point ``perm[s]`` asks for sorted key ``s + delta``), so the
+        searches walk the sorted keys in order. Offsets ``(dx, dy, dz - 1 .. dz + 1)`` are
+        consecutive keys: one binary search finds where the first lands, and the next key's
+        position is one step on (past the run of equal keys, if it was found), which replaces
+        8 of the 13 binary searches with two gathers each (the same pairs, in the same order).
+        """
+        n, srt, perm = self.num_points, self._sorted, self._perm
+        # one past the end: a position ``n`` gathers a key no query equals, and point ``n``
+        big = srt.new_full((1,), torch.iinfo(srt.dtype).max)
+        srt_x, perm_x = torch.cat([srt, big]), torch.cat([perm, perm.new_full((1,), n)])
+        _, counts = torch.unique_consecutive(srt, return_counts=True)
+        run_end = torch.repeat_interleave(torch.cumsum(counts, 0), counts)  # end of each key's run
+        run_end_x = torch.cat([run_end, run_end.new_full((1,), n)])
+        for run in ((14,), (15, 16, 17), (18, 19, 20), (21, 22, 23), (24, 25, 26)):
+            pos = torch.searchsorted(srt, srt + self._deltas[run[0]])
+            for k in run:
+                if k != run[0]:  # the key one z-step on starts where the previous one's run ends
+                    pos = torch.where(found, run_end_x[pos], pos)
+                found = srt_x[pos] == srt + self._deltas[k]
+                ok = torch.nonzero(found).squeeze(1)
+                self.pairs[k] = (perm[ok], perm_x[pos[ok]])
 
     def _lookup(self, q: torch.Tensor) -> torch.Tensor:
         n = self.num_points

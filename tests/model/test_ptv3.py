@@ -26,6 +26,48 @@ def test_serialization_codes_match_reference(tiny):
             assert torch.equal(code, st["serialized_code"][r]), (name, order)
 
 
+def _reference_codes(x: int, y: int, z: int, depth: int) -> tuple[int, int]:
+    """(z-order, Hilbert) code of one voxel, bit by bit in plain Python (Skilling's transpose,
+    interleave with x most significant, Gray to binary): the readable definition."""
+    morton = 0
+    for i in range(depth):
+        morton |= ((x >> i) & 1) << (3 * i + 2) | ((y >> i) & 1) << (3 * i + 1) | ((z >> i) & 1) << (3 * i)
+    a = [x, y, z]
+    for level in range(depth - 1, 0, -1):
+        q, low = 1 << level, (1 << level) - 1
+        for d in range(3):
+            if a[d] & q:
+                a[0] ^= low
+            else:
+                t = (a[0] ^ a[d]) & low
+                a[0] ^= t
+                a[d] ^= t
+    code = 0
+    for level in range(depth - 1, -1, -1):
+        for d in range(3):
+            code = (code << 1) | ((a[d] >> level) & 1)
+    out, shift = code, 1
+    while shift < 64:
+        out ^= out >> shift
+        shift <<= 1
+    return morton, out
+
+
+@pytest.mark.parametrize("depth", [1, 2, 3, 5, 9, 12, 16])
+def test_serialization_codes_match_the_bitwise_definition(depth):
+    g = torch.Generator().manual_seed(depth)
+    grid = torch.randint(0, 1 << depth, (300, 3), generator=g)
+    if depth <= 3:  # every voxel of the cube
+        r = torch.arange(1 << depth)
+        grid = torch.cartesian_prod(r, r, r)
+    ref = torch.tensor([_reference_codes(*map(int, p), depth) for p in grid])
+    assert torch.equal(encode(grid, None, depth, "z"), ref[:, 0])
+    assert torch.equal(encode(grid, None, depth, "hilbert"), ref[:, 1])
+    if depth <= 3:  # the Hilbert order visits neighbouring voxels one after another
+        step = grid[torch.argsort(ref[:, 1])].diff(dim=0).abs().sum(1)
+        assert bool((step == 1).all())
+
+
 def test_duplicate_voxels_serialize_in_input_order():
     # Points sharing a voxel tie in every serialization code. They keep input order, as the
     # release's CUDA sort gives them (stable beyond 32 points), whatever they are batched with.
