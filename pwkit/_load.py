@@ -35,8 +35,9 @@ def load_model(path_or_name: str | os.PathLike, *, device: str | torch.device = 
         compile: ``torch.compile`` the backbone's dense parts
             (:meth:`PointWorldModel.compile_backbone`; the first prediction compiles).
         **kwargs: :class:`WorldModel` options (``embodiment``, ``domain``, ``num_robot_points``,
-            ``seed``, ``dtype``). From a file, ``num_robot_points`` defaults to the checkpoint's
-            ``max_robot_points`` (the release: 500), so the gripper is sampled as in training.
+            ``seed``, ``dtype``, ``workers_backend`` "process" or "thread"). From a file,
+            ``num_robot_points`` defaults to the checkpoint's ``max_robot_points`` (the release:
+            500), so the gripper is sampled as in training.
 
     Returns:
         The world model. Its ``contract`` holds the checkpoint's ``model_contract``,

@@ -175,12 +175,14 @@ class WorldModel:
             robot_points: optional ``(points, normals)`` (B, T, Nr, 3) world frame instead of FK.
             gripper_open: optional (B, T) (or (B, T, G) right / left) bool, instead of
                 ``finger_joint < 0.1``.
-            workers: candidate groups run at once, each on one thread (default: on the CPU,
-                ``torch.get_num_threads()`` up to :data:`CPU_DEFAULT_WORKERS`; on a GPU 1).
+            workers: candidate groups run at once, each with one torch thread (default: on the
+                CPU, ``torch.get_num_threads()`` up to :data:`CPU_DEFAULT_WORKERS`; on a GPU 1).
                 Candidates are independent, so this splits the batch across cores instead of
-                splitting every small op, which is faster on few cores. The groups share the
-                whole batch's voxel grid and serialization depth, so the predictions are those of
-                one call of all candidates, whatever the split.
+                splitting every small op, which is faster on few cores. On the CPU the groups run
+                in worker processes that stay up between calls (``workers_backend="thread"``
+                keeps them in this process; see :mod:`pwkit.model._workers`). The groups share
+                the whole batch's voxel grid and serialization depth, so the predictions are
+                those of one call of all candidates, whatever the split or the backend.
             generator: draws the PTv3 serialization-order shuffle (default: torch's global
                 RNG). Every group of one chunk uses the same shuffle, so a candidate's
                 prediction does not depend on how the batch is split.
@@ -302,9 +304,9 @@ class WorldModel:
                                   num_grippers=self.num_grippers, device=self.device)
 
 
-#: Default worker threads of a CPU prediction (see ``WorldModel.predict``). Measured, one
-#: reduced plan (32 candidates) on 2 idle cores: one thread 25.4-27.1 s, two groups of 16 on two
-#: threads 14.9-15.7 s (benchmarks/bench_plan_speed.py).
+#: Default workers of a CPU prediction (see ``WorldModel.predict``). Measured, one reduced plan
+#: (32 candidates x 6 iterations) on 2 cores: one thread 27.1 s, two groups of 16 on two threads
+#: 17.1 s, on two worker processes 15.1 s (benchmarks/bench_plan_speed.py, 2026-12-17).
 CPU_DEFAULT_WORKERS = 2
 
 #: Fewest candidates per group when a batch is split across worker threads: smaller groups

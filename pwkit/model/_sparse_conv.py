@@ -82,8 +82,9 @@ class Rulebook:
         run_end_x = torch.cat([run_end, run_end.new_full((1,), n)])
         for run in ((14,), (15, 16, 17), (18, 19, 20), (21, 22, 23), (24, 25, 26)):
             pos = torch.searchsorted(srt, srt + self._deltas[run[0]])
+            found = None
             for k in run:
-                if k != run[0]:  # the key one z-step on starts where the previous one's run ends
+                if found is not None:  # the key one z-step on starts where the previous one's run ends
                     pos = torch.where(found, run_end_x[pos], pos)
                 found = srt_x[pos] == srt + self._deltas[k]
                 ok = torch.nonzero(found).squeeze(1)

@@ -157,8 +157,8 @@ class WorkerPools:
         self._finalizer = None
 
     def start(self, predictor: GroupPredictor, workers: int) -> None:
-        """Start ``workers`` worker processes for ``predictor`` now (no-op for threads)."""
-        if self.backend == "process" and workers > 1:
+        """Start ``workers`` worker processes for ``predictor`` now (no-op for threads and GPUs)."""
+        if self.backend == "process" and workers > 1 and predictor.device.type == "cpu":
             pool = self._process_pool(predictor, workers)
             if pool is not None:
                 for f in [pool.submit(_ready) for _ in range(workers)]:
@@ -169,7 +169,7 @@ class WorkerPools:
         if workers <= 1 or len(jobs) <= 1:
             return [predictor(*job) for job in jobs]
         workers = min(workers, len(jobs))
-        if self.backend == "process":
+        if self.backend == "process" and predictor.device.type == "cpu":  # a forked CUDA context is unusable
             pool = self._process_pool(predictor, workers)
             if pool is not None:
                 from concurrent.futures.process import BrokenProcessPool

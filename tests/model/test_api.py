@@ -200,11 +200,51 @@ def test_predict_worker_groups_match_sequential_groups(golden):
                              generator=torch.Generator().manual_seed(7)).flows
 
     seq = run(1, 4)
-    par = run(2, 8)  # two groups of 4 on two threads
+    assert model._pools.backend == "process"  # the CPU default
+    par = run(2, 8)  # two groups of 4 on two worker processes
     torch.testing.assert_close(par, seq, rtol=0, atol=0)
+    model._pools.backend = "thread"
+    torch.testing.assert_close(run(2, 8), seq, rtol=0, atol=0)  # on two threads
+    model._pools.backend = "process"
     torch.testing.assert_close(run(1, 4), seq, rtol=0, atol=0)  # the seed fixes the shuffles
     # and the groups are voxelized and serialized in the whole batch's grid: one call of all
     # eight gives the same predictions (up to float rounding of differently sized GEMMs)
     torch.testing.assert_close(run(1, 8), seq, rtol=0, atol=1e-4)
     with pytest.raises(ConfigError, match="workers"):
         model.predict(scene, q, workers=0)
+    model.close_workers()
+
+
+def test_predict_worker_processes_see_weight_updates_and_survive_a_dead_worker(golden):
+    """The worker processes read the model's parameters in shared memory (an in-place update
+    reaches them), and a killed worker makes the prediction fall back to threads with a
+    warning instead of failing."""
+    import os
+    import signal
+
+    import pwkit
+    from pwkit.model import _workers
+
+    model = pwkit.load_model("random-tiny")
+    scene = model.scene_from_observation(_golden_cameras(golden))
+    q0 = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+    q = q0 + 0.01 * torch.randn(8, 11, 8, generator=torch.Generator().manual_seed(1)).cumsum(1)
+
+    def run(workers):
+        return model.predict(scene, q, max_batch=8, workers=workers, generator=torch.Generator().manual_seed(3)).flows
+
+    model.start_workers(2)
+    before = run(2)
+    with torch.no_grad():
+        model.model.dynamics_predictor.dynamics_head[-1].bias.add_(0.01)  # in place
+    after = run(2)
+    torch.testing.assert_close(after, run(1), rtol=0, atol=0)
+    assert not torch.equal(after, before)
+    pids = list(model._pools._pool._processes)
+    os.kill(pids[0], signal.SIGKILL)
+    with pytest.warns(RuntimeWarning, match="threads"):
+        fallback = run(2)
+    torch.testing.assert_close(fallback, after, rtol=0, atol=0)
+    assert model._pools.backend == "thread" and model._pools._pool is None
+    with pytest.raises(pwkit.errors.ConfigError, match="backend"):
+        _workers.WorkerPools("mpi")

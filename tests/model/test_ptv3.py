@@ -68,6 +68,31 @@ def test_serialization_codes_match_the_bitwise_definition(depth):
         assert bool((step == 1).all())
 
 
+def test_rulebook_pairs_follow_the_definition_with_duplicate_voxels():
+    """Each upper-half offset pairs point j with the lowest-index point i of the voxel at
+    voxel(j) + offset (same sample), listed in j's key order: checked against a dict lookup on
+    a dense, duplicate-rich voxel set (the z-run search steps past runs of equal keys)."""
+    g = torch.Generator().manual_seed(0)
+    idx = torch.cat([torch.randint(0, 3, (1500, 1), generator=g), torch.randint(0, 6, (1500, 3), generator=g)], 1)
+    rb = Rulebook(idx)
+    assert not rb.unique
+    lowest: dict[tuple, int] = {}
+    for n, v in enumerate(map(tuple, idx.tolist())):
+        lowest.setdefault(v, n)
+    offsets = [(a - 1, b - 1, c - 1) for a in range(3) for b in range(3) for c in range(3)]
+    key_order = torch.sort(rb._keys, stable=True).indices.tolist()
+    for k in range(14, 27):
+        want_j, want_i = [], []
+        for j in key_order:
+            bi, x, y, z = idx[j].tolist()
+            dx, dy, dz = offsets[k]
+            i = lowest.get((bi, x + dx, y + dy, z + dz))
+            if i is not None:
+                want_j.append(j)
+                want_i.append(i)
+        assert rb.pairs[k][0].tolist() == want_j and rb.pairs[k][1].tolist() == want_i, k
+
+
 def test_duplicate_voxels_serialize_in_input_order():
     # Points sharing a voxel tie in every serialization code. They keep input order, as the
     # release's CUDA sort gives them (stable beyond 32 points), whatever they are batched with.
