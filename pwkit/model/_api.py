@@ -309,7 +309,7 @@ class WorldModel:
 #: 17.1 s, on two worker processes 15.1 s (benchmarks/bench_plan_speed.py, 2026-12-17).
 CPU_DEFAULT_WORKERS = 2
 
-#: Fewest candidates per group when a batch is split across worker threads: smaller groups
+#: Fewest candidates per group when a batch is split across workers: smaller groups
 #: spend more in per-call overhead than a second core gives back.
 CPU_GROUP_MIN = 4
 
