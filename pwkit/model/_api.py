@@ -59,7 +59,7 @@ class WorldModel:
     def __init__(self, model: PointWorldModel, *, device: str | torch.device = "cpu",
                  embodiment=None, domain: str | None = None, contract: Mapping[str, Any] | None = None,
                  num_robot_points: int = 500, seed: int = 0, dtype: torch.dtype | None = None,
-                 workers_backend: str = "process"):
+                 workers_backend: str | None = None):
         self.model = model.to(device).eval()
         self.device = torch.device(device)
         self.dtype = dtype
@@ -70,7 +70,8 @@ class WorldModel:
         self._embodiment = embodiment
         self._samples = None
         self._camera_features = None  # (scene, centre, features) of the last rollout
-        self._pools = WorkerPools(workers_backend)
+        # "process" unless told otherwise (here or by PWKIT_WORKERS_BACKEND=thread)
+        self._pools = WorkerPools(workers_backend or os.environ.get("PWKIT_WORKERS_BACKEND", "process"))
         self.num_robot_points = int(num_robot_points)
         self.seed = int(seed)
         self.grid_size = float(model.config.get("grid_size", 0.015))
@@ -180,7 +181,8 @@ class WorldModel:
                 Candidates are independent, so this splits the batch across cores instead of
                 splitting every small op, which is faster on few cores. On the CPU the groups run
                 in worker processes that stay up between calls (``workers_backend="thread"``
-                keeps them in this process; see :mod:`pwkit.model._workers`). The groups share
+                or ``PWKIT_WORKERS_BACKEND=thread`` keeps them in this process; see
+                :mod:`pwkit.model._workers`). The groups share
                 the whole batch's voxel grid and serialization depth, so the predictions are
                 those of one call of all candidates, whatever the split or the backend.
             generator: draws the PTv3 serialization-order shuffle (default: torch's global
