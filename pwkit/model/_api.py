@@ -122,8 +122,8 @@ class WorldModel:
         self._pools.start(self.predictor, self._default_workers() if workers is None else int(workers))
 
     def close_workers(self) -> None:
-        """Stop the worker processes (needed only after replacing the model's parameter tensors;
-        in-place updates reach the workers). The next ``predict`` starts new ones."""
+        """Stop the worker processes now, to free their memory (a change to the model's weights
+        restarts them by itself). The next ``predict`` starts new ones."""
         self._pools.close()
 
     def _default_workers(self) -> int:

@@ -2,9 +2,9 @@
 
 Conventions: a *group* is a slice of the candidates of one 10-step chunk, in the centred frame
 of :meth:`pwkit.model.WorldModel.predict`. :class:`GroupPredictor` is the one function that puts
-a group through the model; the thread pool calls it in this process, the process pool in spawned
-workers that got the predictor (the model's tensors shared, not copied, through
-``torch.multiprocessing``) once, when they started.
+a group through the model; the thread pool calls it in this process, the process pool in worker
+processes that got the predictor once, when they started (forked on Linux: see
+:func:`_start_method`).
 
 Why processes: measured on 2 idle cores (tiny sample model, 16 candidates x 11 steps x 2025
 points a group, one torch thread each), a group takes 0.66 s alone, 0.74 s beside a second
@@ -12,9 +12,11 @@ points a group, one torch thread each), a group takes 0.66 s alone, 0.74 s besid
 the GIL, which the two threads then take turns on. Both backends run the same code with one
 torch thread, so they return the same numbers.
 
-The workers see the model's parameters in shared memory: in-place changes (``load_state_dict``,
-an optimizer step) reach them; parameters *replaced* by new tensors do not, so call
-:meth:`WorkerPools.close` (``WorldModel.close_workers``) after doing that.
+Inputs and outputs travel as numpy arrays through the pool's pipes, not as shared-memory
+tensors: no ``/dev/shm`` space is needed (Docker gives 64 MB by default). A forked worker
+inherits the model; the pool is keyed to the model's parameter tensors and their in-place
+version counters, so an optimizer step, a ``load_state_dict`` or new parameters start fresh
+workers at the next prediction.
 """
 
 from __future__ import annotations
@@ -105,8 +107,32 @@ def _init_worker(predictor: GroupPredictor) -> None:
     _WORKER_PREDICTOR = predictor
 
 
-def _run_in_worker(args: tuple) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    return _WORKER_PREDICTOR(*args)
+def _run_in_worker(args: tuple) -> tuple:
+    return _to_numpy(_WORKER_PREDICTOR(*_to_torch(args)))
+
+
+def _to_numpy(obj):
+    """Tensors (in tuples / lists) -> numpy arrays, for plain pickling through a pipe."""
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu().numpy()
+    if isinstance(obj, (tuple, list)):
+        return type(obj)(_to_numpy(o) for o in obj)
+    return obj
+
+
+def _to_torch(obj):
+    import numpy as np
+
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj)
+    if isinstance(obj, (tuple, list)):
+        return type(obj)(_to_torch(o) for o in obj)
+    return obj
+
+
+def _weights_key(model: torch.nn.Module) -> tuple:
+    """Which tensors hold the weights and how often each was changed in place."""
+    return tuple((id(t), t._version) for t in (*model.parameters(), *model.buffers()))
 
 
 def _ready() -> bool:
@@ -175,26 +201,28 @@ class WorkerPools:
                 from concurrent.futures.process import BrokenProcessPool
 
                 try:
-                    return [f.result() for f in [pool.submit(_run_in_worker, job) for job in jobs]]
+                    futures = [pool.submit(_run_in_worker, _to_numpy(job)) for job in jobs]
+                    return [_to_torch(f.result()) for f in futures]
                 except BrokenProcessPool as e:
                     self._fall_back(f"a worker process died ({e})")
         pool = thread_pool(workers)
         return [f.result() for f in [pool.submit(predictor, *job) for job in jobs]]
 
     def _process_pool(self, predictor: GroupPredictor, workers: int):
-        key = (id(predictor.model), predictor.domain, predictor.dtype, predictor.device, workers)
+        key = (_weights_key(predictor.model), predictor.domain, predictor.dtype, predictor.device, workers)
         if self._pool is not None and self._key == key:
             return self._pool
         self.close()
         from concurrent.futures import ProcessPoolExecutor
 
-        import torch.multiprocessing as tmp  # registers the shared-memory tensor reductions
+        import multiprocessing as mp
 
-        # shared memory: in-place parameter updates in this process reach the workers
-        predictor.model.share_memory()
+        method = _start_method()
+        if method != "fork":  # a spawned worker gets the model pickled: torch shares its tensors
+            import torch.multiprocessing  # noqa: F401  (registers the shared-memory reductions)
         try:
-            pool = ProcessPoolExecutor(workers, mp_context=tmp.get_context(_start_method()),
-                                       initializer=_init_worker, initargs=(predictor,))
+            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(method), initializer=_init_worker,
+                                       initargs=(predictor,))
         except (OSError, RuntimeError) as e:
             self._fall_back(f"worker processes could not start ({e})")
             return None

@@ -216,9 +216,9 @@ def test_predict_worker_groups_match_sequential_groups(golden):
 
 
 def test_predict_worker_processes_see_weight_updates_and_survive_a_dead_worker(golden):
-    """The worker processes read the model's parameters in shared memory (an in-place update
-    reaches them), and a killed worker makes the prediction fall back to threads with a
-    warning instead of failing."""
+    """A change to the weights in place (an optimizer step, ``load_state_dict``) reaches the
+    worker processes (the pool restarts on the tensors' version counters), and a killed worker
+    makes the prediction fall back to threads with a warning instead of failing."""
     import os
     import signal
 
@@ -240,6 +240,8 @@ def test_predict_worker_processes_see_weight_updates_and_survive_a_dead_worker(g
     after = run(2)
     torch.testing.assert_close(after, run(1), rtol=0, atol=0)
     assert not torch.equal(after, before)
+    pool = model._pools._pool
+    assert run(2) is not None and model._pools._pool is pool  # no change: the same workers
     pids = list(model._pools._pool._processes)
     os.kill(pids[0], signal.SIGKILL)
     with pytest.warns(RuntimeWarning, match="threads"):
