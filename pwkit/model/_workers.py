@@ -186,9 +186,11 @@ class WorkerPools:
         """Start ``workers`` worker processes for ``predictor`` now (no-op for threads and GPUs)."""
         if self.backend == "process" and workers > 1 and predictor.device.type == "cpu":
             pool = self._process_pool(predictor, workers)
-            if pool is not None:
+            try:
                 for f in [pool.submit(_ready) for _ in range(workers)]:
                     f.result()
+            except Exception as e:  # noqa: BLE001 (any start failure: the threads will do)
+                self._fall_back(f"worker processes could not start ({e})")
 
     def run(self, predictor: GroupPredictor, workers: int, jobs: list[tuple]) -> list[tuple]:
         """``predictor(*job)`` for every job, ``workers`` at a time, results in job order."""
@@ -196,12 +198,15 @@ class WorkerPools:
             return [predictor(*job) for job in jobs]
         workers = min(workers, len(jobs))
         if self.backend == "process" and predictor.device.type == "cpu":  # a forked CUDA context is unusable
-            pool = self._process_pool(predictor, workers)
-            if pool is not None:
-                from concurrent.futures.process import BrokenProcessPool
+            from concurrent.futures.process import BrokenProcessPool
 
+            pool = self._process_pool(predictor, workers)
+            try:
+                futures = [pool.submit(_run_in_worker, _to_numpy(job)) for job in jobs]
+            except (OSError, RuntimeError) as e:  # a worker could not start (spawned: no main guard)
+                self._fall_back(f"worker processes could not start ({e})")
+            else:
                 try:
-                    futures = [pool.submit(_run_in_worker, _to_numpy(job)) for job in jobs]
                     return [_to_torch(f.result()) for f in futures]
                 except BrokenProcessPool as e:
                     self._fall_back(f"a worker process died ({e})")
@@ -213,19 +218,14 @@ class WorkerPools:
         if self._pool is not None and self._key == key:
             return self._pool
         self.close()
-        from concurrent.futures import ProcessPoolExecutor
-
         import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
 
         method = _start_method()
         if method != "fork":  # a spawned worker gets the model pickled: torch shares its tensors
             import torch.multiprocessing  # noqa: F401  (registers the shared-memory reductions)
-        try:
-            pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(method), initializer=_init_worker,
-                                       initargs=(predictor,))
-        except (OSError, RuntimeError) as e:
-            self._fall_back(f"worker processes could not start ({e})")
-            return None
+        pool = ProcessPoolExecutor(workers, mp_context=mp.get_context(method), initializer=_init_worker,
+                                   initargs=(predictor,))  # processes start at the first submit
         self._pool, self._key = pool, key
         self._finalizer = weakref.finalize(self, pool.shutdown, wait=False, cancel_futures=True)
         return pool
