@@ -168,8 +168,9 @@ def thread_pool(workers: int):
 class WorkerPools:
     """The worker pools of one :class:`~pwkit.model.WorldModel`: run groups, keep the processes.
 
-    ``backend`` "process" (default): ``workers`` spawned processes hold the predictor and stay up
-    for the next prediction (started on first use, about 2 s; :meth:`start` starts them ahead).
+    ``backend`` "process" (default): ``workers`` processes hold the predictor and stay up for the
+    next prediction (started on first use: forked in milliseconds, spawned in about 3 s;
+    :meth:`start` starts them ahead).
     If they cannot start or die, the pools warn once and fall back to threads. "thread": a
     thread pool in this process.
     """
