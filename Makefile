@@ -1,6 +1,6 @@
 # pwkit: the named commands README.md and .ci/run use.
 #   make lab    set up if needed, (re)make sample data if it does not match its manifest, start
-#               JupyterLab on notebooks/ (token-protected; NO_TOKEN=1 turns that off, see README)
+#               JupyterLab on notebooks/ (always token-protected, see README)
 #   make test   set up if needed, run the test suite, then the notebooks under nbmake
 SHELL := /bin/bash
 PYTHON ?= python3
@@ -41,22 +41,15 @@ samples: setup
 	  echo "[samples] data/samples does not match its MANIFEST.json: regenerating"; \
 	  $(VENV)/bin/pwkit samples --out data/samples; }
 
-# JupyterLab keeps its login token: open the printed URL (it carries ?token=...). NO_TOKEN=1 turns
-# the token off: then any local user or web page that can reach the port can run code as you.
-NO_TOKEN ?=
+# JupyterLab always keeps its login token: open the printed URL (it carries ?token=...);
+# JUPYTER_TOKEN chooses the token. There is no way to turn it off here: without one, any local
+# user or web page that reaches the port could run code as you.
 lab: setup samples
-ifeq ($(NO_TOKEN),1)
-	@echo "[lab] WARNING: NO_TOKEN=1: no token; anyone who can reach 127.0.0.1:$(PORT) can run code as $$USER"
-	@echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab"
-	$(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) --ServerApp.root_dir=notebooks \
-	  --IdentityProvider.token='' $(if $(filter 0,$(shell id -u)),--allow-root)
-else
 	@token="$${JUPYTER_TOKEN:-$$($(PY) -c 'import secrets; print(secrets.token_hex(24))')}"; \
 	  test -n "$$token" || { echo "[lab] could not make a token" >&2; exit 1; }; \
 	  echo "[lab] JupyterLab on notebooks/ at http://127.0.0.1:$(PORT)/lab?token=$$token"; \
 	  JUPYTER_TOKEN="$$token" exec $(VENV)/bin/jupyter lab --no-browser --ip=127.0.0.1 --port=$(PORT) \
 	    --ServerApp.root_dir=notebooks $(if $(filter 0,$(shell id -u)),--allow-root)
-endif
 
 test: setup
 	$(VENV)/bin/pytest -q tests
