@@ -57,10 +57,9 @@ def static_points(static: np.ndarray, K: np.ndarray, *, stride: int, max_points:
     if z.size > max_points:
         pick = np.random.default_rng(seed).choice(z.size, max_points, replace=False)
         u, v, z = u[pick], v[pick], z[pick]
-    K = np.asarray(K, dtype=np.float64)
-    x = (u - K[0, 2]) / K[0, 0] * z
-    y = (v - K[1, 2]) / K[1, 1] * z
-    return np.stack([x, y, z], 1).astype(np.float32)
+    from pwkit.geometry import unproject_pixels
+
+    return np.asarray(unproject_pixels(np.stack([u, v], 1), z, np.asarray(K, dtype=np.float64)), dtype=np.float32)
 
 
 def scene_disagreement(E, Ks, points, static, *, truncation: float, occluder_margin: float,

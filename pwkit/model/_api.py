@@ -257,8 +257,9 @@ class WorldModel:
         if cached is not None and cached[0] is scene and torch.equal(cached[1], centre):
             dino = cached[2]
         else:
-            batch0 = self._batch(cur[:1], colors, normals, rp[:1, :NUM_STEPS] - centre, rn[:1, :NUM_STEPS],
-                                 go[:1, :NUM_STEPS], cams)
+            batch0 = collate_candidates(cur[:1], colors, normals, rp[:1, :NUM_STEPS] - centre, rn[:1, :NUM_STEPS],
+                                        go[:1, :NUM_STEPS], cams, domain=self.domain,
+                                        num_grippers=self.num_grippers, device=dev)
             dino = model.scene_feature_encoder.camera_features(batch0).to(dev)
             self._camera_features = (scene, centre.clone(), dino)
         flows = torch.empty(b, t_total, ns, 3)
@@ -299,11 +300,6 @@ class WorldModel:
                 cur[s:e] = sf[:, -1] - offset[s:e, None]
         return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
                           {"centre": centre, "domain": self.domain})
-
-    def _batch(self, p0, colors, normals, rp, rn, go, cams) -> dict[str, Any]:
-        """Collated model batch for n candidates (centred frame)."""
-        return collate_candidates(p0, colors, normals, rp, rn, go, cams, domain=self.domain,
-                                  num_grippers=self.num_grippers, device=self.device)
 
 
 #: Default workers of a CPU prediction (see ``WorldModel.predict``). Measured, one reduced plan

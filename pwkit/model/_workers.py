@@ -185,7 +185,7 @@ class WorkerPools:
 
     def start(self, predictor: GroupPredictor, workers: int) -> None:
         """Start ``workers`` worker processes for ``predictor`` now (no-op for threads and GPUs)."""
-        if self.backend == "process" and workers > 1 and predictor.device.type == "cpu":
+        if self._uses_processes(predictor, workers):
             pool = self._process_pool(predictor, workers)
             try:
                 for f in [pool.submit(_ready) for _ in range(workers)]:
@@ -198,7 +198,7 @@ class WorkerPools:
         if workers <= 1 or len(jobs) <= 1:
             return [predictor(*job) for job in jobs]
         workers = min(workers, len(jobs))
-        if self.backend == "process" and predictor.device.type == "cpu":  # a forked CUDA context is unusable
+        if self._uses_processes(predictor, workers):
             from concurrent.futures.process import BrokenProcessPool
 
             pool = self._process_pool(predictor, workers)
@@ -213,6 +213,10 @@ class WorkerPools:
                     self._fall_back(f"a worker process died ({e})")
         pool = thread_pool(workers)
         return [f.result() for f in [pool.submit(predictor, *job) for job in jobs]]
+
+    def _uses_processes(self, predictor: GroupPredictor, workers: int) -> bool:
+        # a forked CUDA context is unusable: GPU models stay on threads
+        return self.backend == "process" and workers > 1 and predictor.device.type == "cpu"
 
     def _process_pool(self, predictor: GroupPredictor, workers: int):
         key = (_weights_key(predictor.model), predictor.domain, predictor.dtype, predictor.device, workers)
