@@ -42,8 +42,9 @@ def episode_dir(cache: Path, seed: int) -> Path:
     return d
 
 
-def run_seed(d: Path, *, work_width: int, refine=None) -> dict:
-    """Refine one episode's external cameras; errors against truth per camera."""
+def run_seed(d: Path, *, work_width: int, refine=None, depth_options: dict | None = None) -> dict:
+    """Refine one episode's external cameras; errors against truth per camera. ``depth_options``:
+    :class:`pwkit.annotate.SGBMConfig` overrides."""
     import numpy as np
 
     from pwkit.annotate import (
@@ -59,7 +60,7 @@ def run_seed(d: Path, *, work_width: int, refine=None) -> dict:
     cfg = refine or RefineConfig()
     ep = load_episode(d, work_width=work_width)
     fr = refinement_frames(ep.n_frames, cfg.num_frames)
-    est = make_depth_estimator("sgbm")
+    est = make_depth_estimator("sgbm", **(depth_options or {}))
     serials = list(ep.cameras)
     t0 = time.perf_counter()
     depth = {
@@ -114,6 +115,8 @@ def main(argv: list[str] | None = None) -> None:
         metavar="FIELD=VALUE",
         help="override a RefineConfig field (Python literal), e.g. --set num_frames=20",
     )
+    p.add_argument("--subpixel-window", type=int, default=None,
+                   help="SGBMConfig.subpixel_window (0: SGBM's own sub-pixel values; default: the library's)")
     a = p.parse_args(argv)
     import ast
     import dataclasses
@@ -122,14 +125,15 @@ def main(argv: list[str] | None = None) -> None:
 
     over = {k: ast.literal_eval(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     refine = dataclasses.replace(RefineConfig(), **over)
+    depth = {} if a.subpixel_window is None else {"subpixel_window": a.subpixel_window}
     cache = Path(a.cache)
     rows = []
     for seed in _seeds(a.seeds):
         r = {
             "bench": "extrinsics_unseen",
             "seed": seed,
-            **run_seed(episode_dir(cache, seed), work_width=a.work_width, refine=refine),
-            "overrides": over,
+            **run_seed(episode_dir(cache, seed), work_width=a.work_width, refine=refine, depth_options=depth),
+            "overrides": over, "depth_options": depth,
         }
         rows.append(r)
         print(json.dumps(r), flush=True)

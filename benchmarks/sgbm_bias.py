@@ -10,11 +10,21 @@ texture mask the extrinsics refinement uses, and on pixels where both are in 0.3
 within 5 cm of each other it prints, per camera and depth band, the median disparity error
 (px, ``fx B / sgbm - fx B / true``) and the median depth ratio minus one.
 
-Measured 2026-12-17 (seeds 120, 125, 127, 3 frames each): disparity -0.11 to -0.13 px at 320 px
-wide, flat over 0.3-1.2 m, so depth is 0.25-0.5 % too far (about 5 mm at 1 m) on every camera.
-A constant disparity offset is what a principal-point mismatch between the rectified eyes gives.
-Fitting such an offset per camera in the extrinsics refinement (tried) did not move the misses
-of seeds 120 and 127.
+Each camera is printed twice: ``sgbm_raw`` (SGBM's own sub-pixel values, ``subpixel_window=0``)
+and ``sgbm`` (the default, with the Lucas-Kanade sub-pixel refinement).
+
+Measured 2026-12-17 (seeds 120, 125, 127, 3 frames each), raw SGBM: disparity -0.11 to -0.13 px
+at 320 px wide, flat over 0.3-1.2 m, so depth is 0.25-0.5 % too far (about 5 mm at 1 m) on every
+camera. It is SGBM's sub-pixel step locking towards whole pixels (on an exactly shifted texture
+it is 0.14-0.34 px off at fractional disparities, ``tests/annotate/test_depth.py``), not the
+simulated cameras. Fitting a per-camera offset in the extrinsics refinement (tried) did not move
+the misses of seeds 120 and 127; removing the bias at its source did (2026-12-18, see
+``pwkit/annotate/_extrinsics.py``).
+
+Measured 2026-12-18 (same seeds and frames, ``benchmarks/results/sgbm_bias_subpixel_seeds120-127.jsonl``):
+raw -0.09 to -0.13 px over 0.3-1.2 m; refined -0.014 to +0.062 px there (depth -0.27 % to
++0.03 %). Beyond 1.2 m (few pixels, the far end of the table and the background) the refined
+values spread more: -0.22 to +0.41 px on single cameras, against -0.06 to +0.09 raw.
 """
 
 from __future__ import annotations
@@ -28,12 +38,13 @@ import numpy as np
 BANDS = ((0.3, 0.6), (0.6, 0.9), (0.9, 1.2), (1.2, 2.0))
 
 
-def camera_bias(ep, truth, serial: str, frames) -> list[dict]:
-    """Per depth band: pixel count, median disparity error (px), median depth ratio - 1."""
+def camera_bias(ep, truth, serial: str, frames, *, subpixel_window: int | None = None) -> list[dict]:
+    """Per depth band: pixel count, median disparity error (px), median depth ratio - 1.
+    ``subpixel_window``: the SGBM setting (None: the default; 0: SGBM's own sub-pixel values)."""
     from pwkit.annotate import make_depth_estimator
     from pwkit.annotate._extrinsics import textured
 
-    est = make_depth_estimator("sgbm")
+    est = make_depth_estimator("sgbm", **({} if subpixel_window is None else {"subpixel_window": subpixel_window}))
     c = ep.cameras[serial]
     fb = float(c.K[0, 0]) * float(c.baseline)
     gt_all = truth[f"{serial}_depth_mm"] / 1000.0
@@ -77,8 +88,9 @@ def main(argv: list[str] | None = None) -> None:
         ep = load_episode(d, work_width=width)
         frames = refinement_frames(ep.n_frames, 10)[: a.frames]
         for serial in ep.cameras:
-            print(json.dumps({"bench": "sgbm_bias", "seed": seed, "camera": serial, "width": width,
-                              "bands": camera_bias(ep, truth, serial, frames)}))  # fmt: skip
+            for name, window in (("sgbm_raw", 0), ("sgbm", None)):
+                print(json.dumps({"bench": "sgbm_bias", "seed": seed, "camera": serial, "width": width,
+                                  "depth": name, "bands": camera_bias(ep, truth, serial, frames, subpixel_window=window)}))  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ from ._depth import SGBMConfig as SGBMConfig
 from ._depth import SGBMDepth as SGBMDepth
 from ._depth import disparity_to_depth as disparity_to_depth
 from ._depth import make_depth_estimator as make_depth_estimator
+from ._depth import refine_disparity as refine_disparity
 from ._extrinsics import RefineConfig as RefineConfig
 from ._extrinsics import RefinementResult as RefinementResult
 from ._extrinsics import VGGTConfig as VGGTConfig
@@ -74,6 +75,7 @@ __all__ = [
     "annotate_episode",
     "depth_abs_rel",
     "disparity_to_depth",
+    "refine_disparity",
     "load_episode",
     "make_depth_estimator",
     "make_tracker",

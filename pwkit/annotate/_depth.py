@@ -1,5 +1,14 @@
 """Stereo depth: OpenCV StereoSGBM with a left-right check (default), FoundationStereo adapter.
 
+SGBM's disparity is refined to sub-pixel by a few Lucas-Kanade steps along the epipolar line
+(:func:`refine_disparity`): SGBM's own sub-pixel step (a parabola through the aggregated cost,
+in 1/16 px) locks towards whole pixels. On the simulated DROID episodes its disparity reads
+0.08-0.17 px low, the same at every depth (``benchmarks/sgbm_bias.py``): depth 0.25-0.5 % too
+far, about 4 mm at 1 m. After the refinement the median error is -0.003 to -0.028 px and the
+mean absolute error 30-60 % lower (seeds 120 and 126, both cameras, at 320 and 640 px wide; on
+the slanted test plane 0.125 -> 0.04 px). A bias averaged over hundreds of robot pixels is what
+the extrinsics refinement cannot average away (see :mod:`pwkit.annotate._extrinsics`).
+
 Conventions: rectified pairs, right eye at +x of the left one; disparity in pixels of the left
 image; depth ``fx * baseline / disparity`` in metres, 0 = invalid. Depth outside
 ``(0, max_depth]`` (4.0 m, the release's lifting range) is set to 0.
@@ -76,6 +85,12 @@ class SGBMConfig:
     """Smoothness penalties per channel and block pixel (OpenCV's suggested 8 and 32)."""
     speckle_window: int = 100
     speckle_range: int = 2
+    subpixel_window: int = 15
+    """Window (px, odd) of the Lucas-Kanade sub-pixel refinement of SGBM's disparity
+    (:func:`refine_disparity`); 0 keeps SGBM's own sub-pixel values. Chosen at 640 px wide on
+    seeds 120 and 126 (7 to 15 px removed the same bias; 15 was the least noisy)."""
+    subpixel_iterations: int = 3
+    """Lucas-Kanade steps of that refinement."""
 
     def __post_init__(self) -> None:
         if self.mode not in _SGBM_MODES:
@@ -84,6 +99,74 @@ class SGBMConfig:
             raise ConfigError(f"SGBMConfig.block_size: expected a positive odd int, got {self.block_size!r}")
         if not self.min_depth > 0:
             raise ConfigError(f"SGBMConfig.min_depth: expected > 0, got {self.min_depth!r}")
+        if self.subpixel_window < 0 or (self.subpixel_window and self.subpixel_window % 2 == 0):
+            raise ConfigError(f"SGBMConfig.subpixel_window: expected 0 or a positive odd int, got {self.subpixel_window!r}")
+        if self.subpixel_iterations < 0:
+            raise ConfigError(f"SGBMConfig.subpixel_iterations: expected >= 0, got {self.subpixel_iterations!r}")
+
+
+#: A sub-pixel refinement that moves a disparity by this much or more is not trusted (occlusion
+#: edges, where one window holds two depths): SGBM's value is kept there.
+SUBPIXEL_MAX_SHIFT_PX = 1.0
+#: Largest change of one Lucas-Kanade step, px.
+SUBPIXEL_MAX_STEP_PX = 0.5
+
+
+def refine_disparity(left: np.ndarray, right: np.ndarray, disp: np.ndarray, *, window: int = 15,
+                     iterations: int = 3) -> np.ndarray:
+    """Sub-pixel refinement of a left disparity map by Lucas-Kanade steps along the rows.
+
+    Each step warps the right image by the current disparity (``right(x - d)``, bicubic) and
+    solves the windowed least-squares shift that best aligns it with the left image (grey
+    levels, valid pixels only; the window sums are box filters, so the whole map moves at once).
+    That shift corrects the window's *mean* disparity, so the new value of a pixel is the
+    window's mean disparity plus the shift: SGBM's per-pixel whole-pixel locking (a sawtooth
+    over a slanted surface) averages out, and a surface whose disparity is linear over the
+    window keeps its slant (the mean of a linear function over a centred window is its centre
+    value). A pixel's refined value is kept only when it ends less than
+    :data:`SUBPIXEL_MAX_SHIFT_PX` from the input (occlusion edges, where a window holds two
+    depths, keep SGBM's value); NaN (invalid) stays NaN.
+
+    Args:
+        left, right: (H, W, 3) uint8 rectified images.
+        disp: (H, W) float disparity in px, NaN where invalid.
+        window: odd window size, px.
+        iterations: Lucas-Kanade steps.
+
+    Returns:
+        (H, W) float32 disparity, px.
+    """
+    import cv2
+
+    _check_pair(left, right)
+    d_in = np.asarray(disp, dtype=np.float32)
+    if d_in.shape != left.shape[:2]:
+        raise ShapeError(f"disp: expected shape {left.shape[:2]}, got {d_in.shape}")
+    valid = np.isfinite(d_in)
+    if window <= 0 or iterations <= 0 or not valid.any():
+        return d_in.copy()
+    gl = cv2.cvtColor(np.ascontiguousarray(left), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    gr = cv2.cvtColor(np.ascontiguousarray(right), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    H, W = gl.shape
+    xs, ys = np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32))
+    d0 = np.where(valid, d_in, 0.0).astype(np.float32)
+    d = d0.copy()
+    grad = cv2.Sobel(gr, cv2.CV_32F, 1, 0, ksize=3) / 8.0  # d right / dx, grey levels per px
+    box = (window, window)
+    vf = valid.astype(np.float32)
+    count = cv2.boxFilter(vf, -1, box, normalize=False)
+    for _ in range(iterations):
+        mx = xs - d
+        warped = cv2.remap(gr, mx, ys, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
+        g = cv2.remap(grad, mx, ys, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        # right(x - d - s) ~ warped - s g = left  =>  s = sum(g (warped - left)) / sum(g^2)
+        num = cv2.boxFilter(g * (warped - gl) * vf, -1, box, normalize=False)
+        den = cv2.boxFilter(g * g * vf, -1, box, normalize=False)
+        step = np.divide(num, den, out=np.zeros_like(num), where=den > 1e-3)
+        mean = np.divide(cv2.boxFilter(d * vf, -1, box, normalize=False), count, out=d.copy(), where=count > 0)
+        d = mean + np.clip(step, -SUBPIXEL_MAX_STEP_PX, SUBPIXEL_MAX_STEP_PX)
+    keep = valid & (np.abs(d - d0) < SUBPIXEL_MAX_SHIFT_PX)
+    return np.where(keep, d, d_in).astype(np.float32)
 
 
 class SGBMDepth:
@@ -144,6 +227,9 @@ class SGBMDepth:
             d_back[inside] = dr[rows[inside], xr[inside]]
             bad = ~(np.abs(dl - d_back) <= self.config.lr_tolerance)
             dl[bad] = np.nan
+        c = self.config
+        if c.subpixel_window and c.subpixel_iterations:
+            dl = refine_disparity(left, right, dl, window=c.subpixel_window, iterations=c.subpixel_iterations)
         return dl
 
     def __call__(self, left: np.ndarray, right: np.ndarray, K: np.ndarray, baseline: float) -> np.ndarray:
@@ -345,6 +431,7 @@ __all__ = [
     "SGBMConfig",
     "SGBMDepth",
     "disparity_to_depth",
+    "refine_disparity",
     "make_depth_estimator",
     "resolve_foundation_stereo_checkpoint",
 ]

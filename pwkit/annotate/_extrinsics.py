@@ -33,20 +33,31 @@ points, the robot outline ends ``flag_outline`` px or more from the image edges,
 
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
 frames, metadata off by 3 cm / 3 degrees; a seed passes when both cameras are within 1 cm and
-1 degree, unrounded). Tuning seeds 100-109 (outline, restarts): 10/10 before the scene term
-and 10/10 with it (worst 0.73 cm / 0.78 degrees). Seeds 110-119, unseen for the outline term (7/10 with it) and the tuning
-seeds of the scene term: 9/10 with it (the miss, seed 115, 1.22 cm / 1.06 degrees, is flagged).
-Seeds 120-129, never tuned on: **7/10 with the scene term and 7/10 without**; the scene term
-bounds the worst camera at 1.03 cm / 1.21 degrees (without it 1.71 cm / 1.78 degrees) but moves
-seed 120 from 0.61 cm to 1.03 cm (both cameras then share a rotation error of about 1 degree:
-the cameras agree with each other and the pair turns against the robot). Its misses are at
-1.00-1.03 cm and none is flagged. Seeds 130-139, never tuned on, run after that: 10/10 with the
-scene term (worst 0.75 cm / 0.72 degrees) and 10/10 without (worst 0.95 cm / 0.99 degrees).
-Over the 20 unseen seeds 120-139: 17/20 either way (target: 9 of 10, so 18 of 20). Noticed:
-SGBM depth here is 0.25-0.5 % too far on every camera, a disparity error of -0.11 to -0.13 px
-at 320 px wide, flat over depth (``benchmarks/sgbm_bias.py``), about 5 mm along the ray at 1 m;
-but fitting a per-camera inverse-depth offset along with the scene term (tried, not kept) left
-seeds 120 and 127 where they were (1.12 / 0.98 cm and 1.04 cm), so it is not what stops them. Cost on
+1 degree, unrounded). Tuning seeds: 100-109 (outline, restarts), 110-119 (scene term), 120-129
+(the sub-pixel stereo refinement of :mod:`pwkit.annotate._depth`, chosen after its misses).
+Seeds passing, with SGBM's own sub-pixel disparity / with the refinement (the default):
+
+=========  ===========  ==========
+seeds      raw SGBM     refined
+=========  ===========  ==========
+100-109    10/10        9/10 (106)
+110-119    9/10 (115)   9/10 (115)
+120-129    7/10         10/10
+130-139    10/10        9/10 (133)
+140-149    8/10         8/10 (143, 146)
+150-159    9/10         9/10 (156)
+=========  ===========  ==========
+
+Seeds 160-179 were made after the refinement was chosen and run once (18/20); over the 50
+seeds never tuned on (130-179) the default passes 44 (9, 8, 9, 8, 10 per set of 10), so the
+target of 9 in every 10 is not met reliably. The refinement removes the depth bias (raw SGBM read 0.25-0.5 % too far) and turns seeds 120,
+126 and 127 (1.00-1.03 cm, a rotation shared by both cameras) into passes, but over 60 seeds it
+is 54 against 53: the remaining misses are other failure modes. 143, 146 and 156 (never tuned
+on) have a camera that sees little of the robot (94-263 points: the gripper cut by the top of
+the image, the base cut by its side) and are flagged; 133 (1.12 cm, not flagged) and 106 (1.43 cm /
+1.48 degrees, flagged; a camera with a high depth loss either way) passed with raw SGBM at 0.52
+cm and 0.52 cm: the refined depth is less biased but about 5 % noisier. See ``benchmarks/results/extrinsics_subpixel_*.jsonl`` and
+``extrinsics_rawsgbm_*.jsonl`` (``--subpixel-window 0``). Cost on
 one thread: 60-100 s per episode (two cameras; 4 restarts, the depth-only guard, the outline
 term, the stability check; ``restarts=1`` saves most of it, at the cost of seed 109's wrong
 basin).

@@ -13,8 +13,9 @@ from pwkit.annotate import (
     SGBMConfig,
     SGBMDepth,
     disparity_to_depth,
+    refine_disparity,
 )
-from pwkit.errors import ConfigError, FormatError, OptionalDependencyError
+from pwkit.errors import ConfigError, FormatError, OptionalDependencyError, ShapeError
 
 from .conftest import K_matrix, _texture, look_at, render_plane_views
 
@@ -58,6 +59,66 @@ def test_disparity_to_depth_invalid_and_range():
 def test_sgbm_config_validation():
     with pytest.raises(ConfigError, match="block_size"):
         SGBMConfig(block_size=4)
+    with pytest.raises(ConfigError, match="subpixel_window"):
+        SGBMConfig(subpixel_window=14)
+    with pytest.raises(ConfigError, match="subpixel_iterations"):
+        SGBMConfig(subpixel_iterations=-1)
+
+
+def _shifted_pair(disp: float, *, seed: int = 0, H: int = 120, W: int = 200):
+    """A band-limited texture (sums of sinusoids, periods 4-30 px) and the same texture seen at
+    a constant sub-pixel disparity: ``left(x) = right(x - disp)``, sampled exactly."""
+    rng = np.random.default_rng(seed)
+    waves = [(rng.uniform(4, 30), rng.uniform(0, np.pi), rng.uniform(0, 2 * np.pi)) for _ in range(40)]
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+
+    def texture(xx):
+        return sum(np.sin(2 * np.pi / p * (np.cos(a) * xx + np.sin(a) * y) + ph) for p, a, ph in waves)
+
+    a, b = texture(x), texture(x + disp)
+    scale = 40 / np.abs(a).max()
+    return tuple(np.clip(128 + scale * v, 0, 255).astype(np.uint8)[..., None].repeat(3, -1) for v in (a, b))
+
+
+@pytest.mark.parametrize("frac", [0.2, 0.4, 0.6, 0.8])
+def test_subpixel_refinement_removes_sgbm_pixel_locking(frac):
+    # SGBM's own sub-pixel step pulls towards whole pixels (measured 0.14-0.34 px off here);
+    # the Lucas-Kanade refinement (the default) lands within a few hundredths of a pixel
+    left, right = _shifted_pair(10 + frac)
+    K = np.array([[100.0, 0, 100], [0, 100, 60], [0, 0, 1]])
+    raw = SGBMDepth(SGBMConfig(subpixel_window=0, min_depth=0.5)).disparity(left, right, K, 0.12)
+    ref = SGBMDepth(SGBMConfig(min_depth=0.5)).disparity(left, right, K, 0.12)
+    err_raw = np.abs(raw[:, 40:-20] - (10 + frac))
+    err_ref = np.abs(ref[:, 40:-20] - (10 + frac))
+    assert np.isfinite(err_ref).mean() > 0.9
+    assert np.nanmedian(err_raw) > 0.1
+    assert np.nanmedian(err_ref) < 0.05
+
+
+def test_subpixel_refinement_on_a_slanted_plane():
+    # a slanted textured plane: SGBM's whole-pixel locking is a sawtooth along the slant; the
+    # refinement (window mean + Lucas-Kanade shift) keeps the slant and removes the sawtooth
+    left, right, depth, K = _pair()
+    true = K[0, 0] * 0.12 / np.where(depth > 0, depth, np.nan)
+    raw = SGBMDepth(SGBMConfig(subpixel_window=0)).disparity(left, right, K, 0.12)
+    ref = SGBMDepth().disparity(left, right, K, 0.12)
+    e_raw, e_ref = np.abs(raw - true), np.abs(ref - true)
+    both = np.isfinite(e_raw) & np.isfinite(e_ref)
+    assert both.mean() > 0.5
+    assert np.mean(e_ref[both]) < 0.5 * np.mean(e_raw[both])  # measured 0.04 vs 0.125 px
+    assert abs(float(np.median(ref[both] - true[both]))) < 0.02
+
+
+def test_refine_disparity_keeps_invalid_and_checks_shapes():
+    left, right = _shifted_pair(10.4)
+    d = np.full(left.shape[:2], 10.0, dtype=np.float32)
+    d[:5] = np.nan
+    out = refine_disparity(left, right, d)
+    assert np.isnan(out[:5]).all() and np.isfinite(out[5:]).all()
+    assert abs(float(np.median(out[5:, 40:-20])) - 10.4) < 0.05  # 0.4 px off to start: found
+    assert np.array_equal(refine_disparity(left, right, d, iterations=0), d, equal_nan=True)
+    with pytest.raises(ShapeError, match="disp"):
+        refine_disparity(left, right, d[:, :-1])
 
 
 # --- FoundationStereo through its loading code, with a stand-in network --------------------
