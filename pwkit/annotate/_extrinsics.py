@@ -34,30 +34,34 @@ points, the robot outline ends ``flag_outline`` px or more from the image edges,
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
 frames, metadata off by 3 cm / 3 degrees; a seed passes when both cameras are within 1 cm and
 1 degree, unrounded). Tuning seeds: 100-109 (outline, restarts), 110-119 (scene term), 120-129
-(the sub-pixel stereo refinement of :mod:`pwkit.annotate._depth`, chosen after its misses).
-Seeds passing, with SGBM's own sub-pixel disparity / with the refinement (the default):
+(the sub-pixel stereo refinement of :mod:`pwkit.annotate._depth`, tried after its misses).
+Seeds passing with SGBM's own sub-pixel disparity (raw), with a first refinement that moved
+each pixel by its window's Lucas-Kanade shift (box, not kept) and with the shipped one (the
+window's mean disparity plus that shift, the default):
 
-=========  ===========  ==========
-seeds      raw SGBM     refined
-=========  ===========  ==========
-100-109    10/10        9/10 (106)
-110-119    9/10 (115)   9/10 (115)
-120-129    7/10         10/10
-130-139    10/10        9/10 (133)
-140-149    8/10         8/10 (143, 146)
-150-159    9/10         9/10 (156)
-=========  ===========  ==========
+=========  ===========  ================  ===========
+seeds      raw          box               default
+=========  ===========  ================  ===========
+100-109    10/10        9/10 (106)        -
+110-119    9/10 (115)   9/10 (115)        -
+120-129    7/10         10/10             9/10 (126)
+130-139    10/10        9/10 (133)        9/10 (133)
+140-149    8/10         8/10 (143, 146)   8/10 (143, 146)
+150-159    9/10 (156)   9/10 (156)        9/10 (156)
+160-169    -            8/10 (165, 167)   9/10 (165)
+170-179    -            10/10             9/10 (176)
+180-189    -            -                 9/10 (181)
+190-199    -            -                 9/10 (199)
+=========  ===========  ================  ===========
 
-Seeds 160-179 were made after the refinement was chosen and run once (18/20); over the 50
-seeds never tuned on (130-179) the default passes 44 (9, 8, 9, 8, 10 per set of 10), so the
-target of 9 in every 10 is not met reliably. The refinement removes the depth bias (raw SGBM read 0.25-0.5 % too far) and turns seeds 120,
-126 and 127 (1.00-1.03 cm, a rotation shared by both cameras) into passes, but over 60 seeds it
-is 54 against 53: the remaining misses are other failure modes. 143, 146 and 156 (never tuned
-on) have a camera that sees little of the robot (94-263 points: the gripper cut by the top of
-the image, the base cut by its side) and are flagged; 133 (1.12 cm, not flagged) and 106 (1.43 cm /
-1.48 degrees, flagged; a camera with a high depth loss either way) passed with raw SGBM at 0.52
-cm and 0.52 cm: the refined depth is less biased but about 5 % noisier. See ``benchmarks/results/extrinsics_subpixel_*.jsonl`` and
-``extrinsics_rawsgbm_*.jsonl`` (``--subpixel-window 0``). Cost on
+Seeds 130-199 were never tuned on; 180-199 were made after the default was fixed and run once.
+The default passes 62 of those 70 (one set of ten at 8, six at 9): the target of 9 in every 10
+is met by 6 of 7 sets, not reliably. The stereo refinement removes SGBM's depth bias (0.25-0.5 %
+too far) and 30-60 % of its pixel error, but it does not change the count: the misses are
+cameras that see little of the robot (143, 146, 156: 94-263 robot points, the gripper cut by
+the top of the image, the base by its side; flagged) or a pair of cameras that turn together by
+about a degree against the robot (133, 126; not flagged). Results:
+``benchmarks/results/extrinsics_{rawsgbm,lkbox,subpixel}_seeds*.jsonl``. Cost on
 one thread: 60-100 s per episode (two cameras; 4 restarts, the depth-only guard, the outline
 term, the stability check; ``restarts=1`` saves most of it, at the cost of seed 109's wrong
 basin).
