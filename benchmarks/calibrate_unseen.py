@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> None:
 
     import pwkit.sim as S
     from pwkit.annotate import perturb_extrinsic, pose_error
+    from pwkit.errors import FormatError
     from pwkit.sense import (
         CalibrationConfig,
         calibrate_camera,
@@ -62,7 +63,7 @@ def main(argv: list[str] | None = None) -> None:
     tex = {"auto": 4.0 if a.depth == "stereo" else None, "none": None}.get(a.texture_threshold)
     tex = float(a.texture_threshold) if a.texture_threshold not in ("auto", "none") else tex
     cfg = CalibrationConfig(texture_threshold=tex)
-    rows = []
+    rows, failed = [], []
     for seed in parse_seeds(a.seeds):
         env = S.TabletopEnv(seed=seed)
         try:
@@ -75,7 +76,13 @@ def main(argv: list[str] | None = None) -> None:
                 )
                 frames = sim_calibration_frames(env, cam, q, depth=a.depth, T_cam_world=guess)
                 t0 = time.perf_counter()
-                res = calibrate_camera(frames, config=cfg)
+                try:
+                    res = calibrate_camera(frames, config=cfg)
+                except FormatError as e:  # e.g. no frame shows enough robot depth: a failed run, not a crash
+                    row = {"seed": seed, "camera": cam, "depth": a.depth, "frames": a.frames, "error": str(e)}
+                    failed.append(row)
+                    print(json.dumps(row), flush=True)
+                    continue
                 dt, dr = pose_error(res.T_cam_world, truth)
                 row = {
                     "seed": seed,
@@ -100,11 +107,12 @@ def main(argv: list[str] | None = None) -> None:
         json.dumps(
             {
                 "summary": "calibrate_unseen",
-                "runs": len(rows),
+                "runs": len(rows) + len(failed),
                 "within_1cm_1deg": len(met),
-                "max_error_cm": max(r["error_cm"] for r in rows),
-                "max_error_deg": max(r["error_deg"] for r in rows),
-                "mean_seconds": round(sum(r["seconds"] for r in rows) / len(rows), 2),
+                "failed": [f"{r['seed']}/{r['camera']}" for r in failed],
+                "max_error_cm": max((r["error_cm"] for r in rows), default=None),
+                "max_error_deg": max((r["error_deg"] for r in rows), default=None),
+                "mean_seconds": round(sum(r["seconds"] for r in rows) / len(rows), 2) if rows else None,
             }
         )
     )
