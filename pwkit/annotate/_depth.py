@@ -88,7 +88,8 @@ class SGBMConfig:
     subpixel_window: int = 15
     """Window (px, odd) of the Lucas-Kanade sub-pixel refinement of SGBM's disparity
     (:func:`refine_disparity`); 0 keeps SGBM's own sub-pixel values. Chosen at 640 px wide on
-    seeds 120 and 126 (7 to 15 px removed the same bias; 15 was the least noisy)."""
+    seeds 120 and 126 with a first form of the refinement (7 to 15 px removed the same bias; 15
+    was the least noisy); the shipped form was not re-tuned."""
     subpixel_iterations: int = 3
     """Lucas-Kanade steps of that refinement."""
 
