@@ -199,6 +199,10 @@ class RefineConfig:
     restart_offset: tuple[float, float] = (0.0, 5.0)
     """(m, degrees) of the restart offsets from the initial extrinsics (tuning seeds 100-109: a
     wrong basin was a rotation about the camera; 3 cm / 3 degree restarts did not leave it)."""
+    anchored_polish: bool = True
+    """With the scene term: the polish also runs once per camera held at its first-stage pose
+    (the others fitted to it first), and the run with the lowest objective, by more than
+    ``restart_margin``, is kept (see ``_anchored_polish``)."""
     restart_margin: float = 0.001
     """Objective gain a restart needs to replace the run from the initial extrinsics, m (the
     outline term's 0.5 px; smaller differences are noise)."""
@@ -557,6 +561,8 @@ def refine_extrinsics(
             except FormatError:  # too few robot points left by the edge filter
                 polish_depth = depth
                 res2 = _refine(res.extrinsics, depth, K, q, pc, edges, scene)
+            if cfg.anchored_polish and scene is not None:
+                res2 = _anchored_polish(res.extrinsics, res2, polish_depth, K, q, pc, edges, scene)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
             res2.outline_px = {
                 s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px
@@ -585,10 +591,12 @@ def refine_extrinsics(
         torch.set_num_threads(prev_threads)
 
 
-def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None) -> RefinementResult:
+def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None,
+            fixed: frozenset = frozenset()) -> RefinementResult:
     """One Adam fit of all cameras; ``edges``: serial -> (F, H, W) edge distance maps (px) for the
     outline term (None or ``cfg.outline_weight`` 0: depth only); ``scene``: serial -> (H, W)
-    static depth for the cross-camera scene term (None: off; the cameras must be distinct)."""
+    static depth for the cross-camera scene term (None: off; the cameras must be distinct);
+    ``fixed``: serials held at their initial extrinsics (they still enter the scene term)."""
     import torch
 
     serials = list(initial)
@@ -780,6 +788,7 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None) -> 
             f"extrinsics refinement: no camera-frame shows >= {cfg.min_robot_points} robot points with "
             f"trusted depth {cfg.trusted_depth} m (check the depth and the initial extrinsics)"
         )
+    frozen_rows = [ci for ci, s in enumerate(serials) if s in fixed]
     opt = torch.optim.Adam([params], lr=cfg.lr, eps=1e-6)
     sched = torch.optim.lr_scheduler.LambdaLR(
         opt, lambda k: 0.5 * (1 + math.cos(math.pi * k / max(1, cfg.iterations)))
@@ -812,6 +821,8 @@ def _refine(initial, depth, K, q, cfg: RefineConfig, edges=None, scene=None) -> 
         if s_loss is not None:
             loss = loss + cfg.scene_weight * s_loss
         loss.backward()
+        if frozen_rows:
+            params.grad[frozen_rows] = 0  # zero gradient from the start: Adam never moves them
         opt.step()
         sched.step()
         history.append(float(loss.detach()))
@@ -913,6 +924,40 @@ def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementRes
     res.outline_px = {s: (r0.outline_px[s][0], res.outline_px[s][0]) for s in res.outline_px}
     res.history = [r0.initial_loss] + r.history[1:]
     return res
+
+
+def _polish_score(r: RefinementResult, cfg: RefineConfig) -> float:
+    """The polish's objective at a result, untruncated: mean over cameras of depth L1 + weight x
+    outline distance, plus weight x scene gap, m."""
+    cams = []
+    for s, (_, loss) in r.per_camera_loss.items():
+        px = r.outline_px.get(s, (0.0, 0.0))[1]
+        if not np.isfinite(loss):
+            return math.inf
+        cams.append(loss + (cfg.outline_weight or 0.0) * (px if np.isfinite(px) else cfg.outline_truncation))
+    return float(np.mean(cams)) + (cfg.scene_weight or 0.0) * (r.scene_loss or 0.0)
+
+
+def _anchored_polish(stage1, plain, depth, K, q, pc: RefineConfig, edges, scene) -> RefinementResult:
+    """``plain`` (the polish from the first stage's ``stage1`` extrinsics) or, when its objective
+    is lower, a polish anchored on one camera: that camera held at its first-stage pose while
+    the others are fitted to it (their robot terms and the scene term), then all together.
+
+    Why: the scene term ties the cameras to each other, so one camera left in a wrong basin
+    by the first stage drags the others into it (tuning seed 126: one camera 1.1 degrees off,
+    the other right; after the plain polish both 1.4 degrees off about the same axis). Anchored
+    on the right camera, the wrong one is pulled out by the scene instead."""
+    best, best_score = plain, _polish_score(plain, pc)
+    for anchor in stage1:
+        try:
+            fitted = _refine(stage1, depth, K, q, pc, edges, scene, fixed=frozenset({anchor}))
+            r = _refine(fitted.extrinsics, depth, K, q, pc, edges, scene)
+        except FormatError:
+            continue
+        score = _polish_score(r, pc)
+        if score < best_score - pc.restart_margin:
+            best, best_score = r, score
+    return best
 
 
 def _polish_config(cfg: RefineConfig) -> RefineConfig:

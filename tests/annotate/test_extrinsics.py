@@ -416,3 +416,33 @@ def test_refinement_reports_the_scene_term(scene):
     assert res.summary()["scene_gap_m"] == res.scene_loss
     with pytest.raises(ConfigError, match="scene_truncation"):
         RefineConfig(scene_truncation=0.0)
+
+
+def test_fixed_camera_stays_and_anchored_polish_pulls_the_other_out(scene):
+    """A camera held fixed keeps its extrinsics exactly while the other is fitted to it; when
+    the plain polish ends with one camera in a wrong pose, the polish anchored on the right
+    camera has a lower objective and replaces it."""
+    import dataclasses
+
+    from pwkit.annotate._extrinsics import _anchored_polish, _polish_config, _polish_score, _refine
+    from pwkit.annotate._scene_term import static_depth
+
+    q, truth, depth = scene
+    cfg = RefineConfig(robot_points=3000, min_robot_points=50, iterations=60, polish_iterations=150,
+                       restarts=1, stability_check=False)  # fmt: skip
+    pc = _polish_config(cfg)
+    Ks = {"a": K, "b": K}
+    st = {s: static_depth(depth[s], tolerance=cfg.scene_tolerance, trusted=cfg.trusted_depth) for s in truth}
+    wrong = perturb_extrinsic(truth["b"], translation_m=0.015, rotation_deg=1.5, rng=np.random.default_rng(1))
+    stage1 = {"a": truth["a"], "b": wrong}
+    held = _refine(stage1, depth, Ks, q, pc, None, st, fixed=frozenset({"a"}))
+    assert np.array_equal(held.extrinsics["a"], truth["a"].astype(np.float32).astype(np.float64))
+    before, after = pose_error(wrong, truth["b"]), pose_error(held.extrinsics["b"], truth["b"])
+    assert after[0] < before[0] and after[1] < before[1] / 2, (before, after)
+    # a plain result left at the wrong pose (no steps): the anchored polish must beat it
+    plain = _refine(stage1, depth, Ks, q, dataclasses.replace(pc, iterations=0), None, st)
+    best = _anchored_polish(stage1, plain, depth, Ks, q, pc, None, st)
+    assert best is not plain and _polish_score(best, pc) < _polish_score(plain, pc) - pc.restart_margin
+    for s in truth:
+        t, r = pose_error(best.extrinsics[s], truth[s])
+        assert t < 0.01 and r < 1.0, (s, t, r)
