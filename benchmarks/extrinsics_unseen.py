@@ -10,8 +10,9 @@ refinement runs as ``pwkit annotate`` runs it (SGBM depth at the refinement fram
 robot-depth fit) and each external camera's final error against the simulator's truth is
 printed as one JSON object per seed, then a summary (how many seeds have every camera within
 1 cm and 1 degree; which ones the release's rejection rule rejects; which ones the result's
-``flagged`` marks). Tuning seeds of the default settings: 100-109 (never 110-119); the outline
-term and the restarts were tuned on 100-109 with ``--set stability_check=False``.
+``flagged`` marks). Tuning seeds of the default settings: 100-129 (which setting on which
+seeds: :mod:`pwkit.annotate._extrinsics`); 130 and up were never tuned on. The outline term and
+the restarts were tuned on 100-109 with ``--set stability_check=False``.
 """
 
 from __future__ import annotations

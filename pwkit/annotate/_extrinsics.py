@@ -22,8 +22,15 @@ static scene (:mod:`pwkit.annotate._scene_term`, ``scene_weight``): every camera
 carried through its extrinsics into each other camera, must land on that camera's still depth.
 A camera that sees a few hundred robot points can slide sideways and turn back at almost no
 cost in depth or outline (seen on seed 114: 0.94 cm of its 1.01 cm error was that slide); the
-table and the still objects, seen by both cameras at many depths, do not allow it. The optimiser
-is Adam on parameters scaled to 1 cm / 1 degree.
+table and the still objects, seen by both cameras at many depths, do not allow it. The scene
+term also ties the cameras to each other, so one camera that the first stage left in a wrong
+basin drags the others into it (tuning seed 126: one camera 1.1 degrees off and the other right
+after the first stage; after the polish both 1.4 degrees off, turned about the same axis). So
+the polish also runs *anchored* on each camera in turn: that camera held at its first-stage
+pose while the others are fitted to it, then all together; the run with the lowest objective,
+lower by more than ``restart_margin``, is kept (``anchored_polish``; two extra polishes per
+camera, about 17 s more per two-camera episode). The optimiser is Adam on parameters scaled to
+1 cm / 1 degree.
 
 Episodes whose final depth loss is 0.10 m or more are rejected, as the release does. Cameras
 whose result is doubtful are *flagged* in the result (``RefinementResult.flagged``, reported per
@@ -34,37 +41,45 @@ points, the robot outline ends ``flag_outline`` px or more from the image edges,
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
 frames, metadata off by 3 cm / 3 degrees; a seed passes when both cameras are within 1 cm and
 1 degree, unrounded). Tuning seeds: 100-109 (outline, restarts), 110-119 (scene term), 120-129
-(the sub-pixel stereo refinement of :mod:`pwkit.annotate._depth`, tried after its misses).
-Seeds passing with SGBM's own sub-pixel disparity (raw), with a first refinement that moved
-each pixel by its window's Lucas-Kanade shift (box, not kept) and with the shipped one (the
-window's mean disparity plus that shift, the default):
+(the sub-pixel stereo refinement of :mod:`pwkit.annotate._depth`, tried after its misses; the
+anchored polish, after seed 126). Seeds passing with SGBM's own sub-pixel disparity (raw), with
+a first refinement that moved each pixel by its window's Lucas-Kanade shift (box, not kept),
+with the shipped one (the window's mean disparity plus that shift: mean) and with that plus the
+anchored polish (the default):
 
-=========  ===========  ================  ===========
-seeds      raw          box               default
-=========  ===========  ================  ===========
-100-109    10/10        9/10 (106)        -
-110-119    9/10 (115)   9/10 (115)        -
-120-129    7/10         10/10             9/10 (126)
-130-139    10/10        9/10 (133)        9/10 (133)
-140-149    8/10         8/10 (143, 146)   8/10 (143, 146)
-150-159    9/10 (156)   9/10 (156)        9/10 (156)
-160-169    -            8/10 (165, 167)   9/10 (165)
-170-179    -            10/10             9/10 (176)
-180-189    -            -                 9/10 (181)
-190-199    -            -                 9/10 (199)
-=========  ===========  ================  ===========
+=========  ===========  ================  ===============  ===========
+seeds      raw          box               mean             default
+=========  ===========  ================  ===============  ===========
+100-109    10/10        9/10 (106)        -                10/10
+110-119    9/10 (115)   9/10 (115)        -                9/10 (115)
+120-129    7/10         10/10             9/10 (126)       10/10
+130-139    10/10        9/10 (133)        9/10 (133)       9/10 (133)
+140-149    8/10         8/10 (143, 146)   8/10 (143, 146)  9/10 (143)
+150-159    9/10 (156)   9/10 (156)        9/10 (156)       9/10 (156)
+160-169    -            8/10 (165, 167)   9/10 (165)       10/10
+170-179    -            10/10             9/10 (176)       9/10 (176)
+180-189    -            -                 9/10 (181)       -
+190-199    -            -                 9/10 (199)       -
+200-209    -            -                 -                9/10 (203)
+210-219    -            -                 -                9/10 (219)
+220-229    -            -                 -                10/10
+=========  ===========  ================  ===============  ===========
 
-Seeds 130-199 were never tuned on; 180-199 were made after the default was fixed and run once.
-The default passes 62 of those 70 (one set of ten at 8, six at 9): the target of 9 in every 10
-is met by 6 of 7 sets, not reliably. The stereo refinement removes SGBM's depth bias (0.25-0.5 %
-too far) and 30-60 % of its pixel error, but it does not change the count: the misses are
-cameras that see little of the robot (143, 146, 156: 94-263 robot points, the gripper cut by
-the top of the image, the base by its side; flagged) or a pair of cameras that turn together by
-about a degree against the robot (133, 126; not flagged). Results:
-``benchmarks/results/extrinsics_{rawsgbm,lkbox,subpixel}_seeds*.jsonl``. Cost on
-one thread: 60-100 s per episode (two cameras; 4 restarts, the depth-only guard, the outline
-term, the stability check; ``restarts=1`` saves most of it, at the cost of seed 109's wrong
-basin).
+Seeds 130-229 were never tuned on; 200-229 were made after the default was fixed and run once.
+The default passes 74 of the 80 never-tuned seeds it ran on (every set of ten at 9 or 10; fresh
+200-229: 28/30); the mean column, without the anchored polish, passed 62 of 70 (one set at 8).
+At 9 passes in 10 per set the target holds with little room. The misses left: a camera that
+sees little of the robot (156: the gripper cut by the top of the image; flagged) and, mostly, a
+pair of cameras turned together by about a degree against the robot, just outside the limit
+(115, 133, 143, 176, 203, 219: 1.04-1.25 cm or 0.98-1.07 degrees), where the objective is
+flat: on tuning seed 115 the polish from the truth ends at an objective only 0.0002 m lower
+than the result's, below ``restart_margin``. 115, 176 and 203 are flagged (unstable, loss);
+133, 143 and 219 are not. Results:
+``benchmarks/results/extrinsics_{rawsgbm,lkbox,subpixel,anchored}_seeds*.jsonl``. Cost on
+one thread (two cameras; 4 restarts, the depth-only guard, the outline term, the anchored
+polish, the stability check): median 66 s per episode, 59-87 s for 80 % of them (49 s before
+the anchored polish, same bench, both cores busy); ``restarts=1`` saves most of it, at the cost
+of seed 109's wrong basin.
 
 Conventions: world = robot base, metres, extrinsics world-to-camera 4x4 (OpenCV axes).
 """
