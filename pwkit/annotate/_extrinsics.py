@@ -35,8 +35,10 @@ camera, about 17 s more per two-camera episode). The optimiser is Adam on parame
 Episodes whose final depth loss is 0.10 m or more are rejected, as the release does. Cameras
 whose result is doubtful are *flagged* in the result (``RefinementResult.flagged``, reported per
 episode): their own depth loss is at or above ``flag_loss``, most frames show too few robot
-points, the robot outline ends ``flag_outline`` px or more from the image edges, or a restart
-1 cm / 1 degree away ends elsewhere (the objective is flat there).
+points, the robot outline ends ``flag_outline`` px or more from the image edges, a restart
+1 cm / 1 degree away ends elsewhere (the objective is flat there), or an anchored polish ends
+more than ``stability_tolerance`` away at an objective within ``restart_margin`` (ambiguous:
+the objective cannot tell the two apart).
 
 Measured (``benchmarks/extrinsics_unseen.py``: simulated episodes, SGBM depth at 640x360, 10
 frames, metadata off by 3 cm / 3 degrees; a seed passes when both cameras are within 1 cm and
@@ -73,8 +75,10 @@ sees little of the robot (156: the gripper cut by the top of the image; flagged)
 pair of cameras turned together by about a degree against the robot, just outside the limit
 (115, 133, 143, 176, 203, 219: 1.04-1.25 cm or 0.98-1.07 degrees), where the objective is
 flat: on tuning seed 115 the polish from the truth ends at an objective only 0.0002 m lower
-than the result's, below ``restart_margin``. 115, 176 and 203 are flagged (unstable, loss);
-133, 143 and 219 are not. Results:
+than the result's, below ``restart_margin``. All of them but 133 are flagged (unstable, loss,
+or ambiguous; the ambiguity flag, checked on 115, 133, 143, 219 and the passing seeds 100-108
+and 126 with its tolerances untuned, catches 3 of the 4 and adds flags to 2 of the 10 passes:
+``extrinsics_anchored_ambiguity_flag.jsonl``). Results:
 ``benchmarks/results/extrinsics_{rawsgbm,lkbox,subpixel,anchored}_seeds*.jsonl``. Cost on
 one thread (two cameras; 4 restarts, the depth-only guard, the outline term, the anchored
 polish, the stability check): median 66 s per episode, 59-87 s for 80 % of them (49 s before
@@ -563,7 +567,7 @@ def refine_extrinsics(
         if cfg.polish_edge_jump is not None:
             polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
                             for s_, d_ in depth.items()}  # fmt: skip
-        scene = None
+        scene, ambiguous = None, {}
         if cfg.scene_weight and len(initial) >= 2:
             from ._scene_term import static_depth
 
@@ -577,7 +581,7 @@ def refine_extrinsics(
                 polish_depth = depth
                 res2 = _refine(res.extrinsics, depth, K, q, pc, edges, scene)
             if cfg.anchored_polish and scene is not None:
-                res2 = _anchored_polish(res.extrinsics, res2, polish_depth, K, q, pc, edges, scene)
+                res2, ambiguous = _anchored_polish(res.extrinsics, res2, polish_depth, K, q, pc, edges, scene)
             res2.initial, res2.initial_loss = res.initial, res.initial_loss
             res2.outline_px = {
                 s: (res.outline_px[s][0], res2.outline_px[s][1]) for s in res2.outline_px
@@ -601,6 +605,8 @@ def refine_extrinsics(
             res.points, res.skipped = rF.points, rF.skipped
             res.accepted = bool(res.final_loss < cfg.reject_loss)
         res.flagged = _flags(res, polish_depth, K, q, cfg, edges, scene)
+        for s_, why in ambiguous.items():
+            res.flagged.setdefault(s_, []).append(why)
         return res
     finally:
         torch.set_num_threads(prev_threads)
@@ -953,26 +959,42 @@ def _polish_score(r: RefinementResult, cfg: RefineConfig) -> float:
     return float(np.mean(cams)) + (cfg.scene_weight or 0.0) * (r.scene_loss or 0.0)
 
 
-def _anchored_polish(stage1, plain, depth, K, q, pc: RefineConfig, edges, scene) -> RefinementResult:
+def _anchored_polish(stage1, plain, depth, K, q, pc: RefineConfig, edges, scene
+                     ) -> tuple[RefinementResult, dict[str, str]]:
     """``plain`` (the polish from the first stage's ``stage1`` extrinsics) or, when its objective
     is lower, a polish anchored on one camera: that camera held at its first-stage pose while
     the others are fitted to it (their robot terms and the scene term), then all together.
+    Also returns, per camera, why it is ambiguous: a run within ``restart_margin`` of the kept
+    one's objective ends more than ``stability_tolerance`` away from it (the objective cannot
+    tell the two apart).
 
     Why: the scene term ties the cameras to each other, so one camera left in a wrong basin
     by the first stage drags the others into it (tuning seed 126: one camera 1.1 degrees off,
     the other right; after the plain polish both 1.4 degrees off about the same axis). Anchored
     on the right camera, the wrong one is pulled out by the scene instead."""
-    best, best_score = plain, _polish_score(plain, pc)
+    runs = [(plain, _polish_score(plain, pc))]
     for anchor in stage1:
         try:
             fitted = _refine(stage1, depth, K, q, pc, edges, scene, fixed=frozenset({anchor}))
             r = _refine(fitted.extrinsics, depth, K, q, pc, edges, scene)
         except FormatError:
             continue
-        score = _polish_score(r, pc)
+        runs.append((r, _polish_score(r, pc)))
+    best, best_score = runs[0]
+    for r, score in runs[1:]:
         if score < best_score - pc.restart_margin:
             best, best_score = r, score
-    return best
+    tt, tr = pc.stability_tolerance
+    ambiguous = {}
+    for r, score in runs:
+        if r is best or score > best_score + pc.restart_margin:
+            continue
+        for s in best.extrinsics:
+            et, er = pose_error(r.extrinsics[s], best.extrinsics[s])
+            if (et > tt or er > tr) and s not in ambiguous:
+                ambiguous[s] = (f"ambiguous: an anchored polish ends {et * 100:.2f} cm / {er:.2f} deg away "
+                                f"at an objective within {pc.restart_margin * 1000:.0f} mm of this result's")
+    return best, ambiguous
 
 
 def _polish_config(cfg: RefineConfig) -> RefineConfig:

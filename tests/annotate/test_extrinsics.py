@@ -441,7 +441,8 @@ def test_fixed_camera_stays_and_anchored_polish_pulls_the_other_out(scene):
     assert after[0] < before[0] and after[1] < before[1] / 2, (before, after)
     # a plain result left at the wrong pose (no steps): the anchored polish must beat it
     plain = _refine(stage1, depth, Ks, q, dataclasses.replace(pc, iterations=0), None, st)
-    best = _anchored_polish(stage1, plain, depth, Ks, q, pc, None, st)
+    best, ambiguous = _anchored_polish(stage1, plain, depth, Ks, q, pc, None, st)
+    assert isinstance(ambiguous, dict)
     assert best is not plain and _polish_score(best, pc) < _polish_score(plain, pc) - pc.restart_margin
     for s in truth:
         t, r = pose_error(best.extrinsics[s], truth[s])
