@@ -78,7 +78,9 @@ flat: on tuning seed 115 the polish from the truth ends at an objective only 0.0
 than the result's, below ``restart_margin``. All of them but 133 are flagged (unstable, loss,
 or ambiguous; the ambiguity flag, checked on 115, 133, 143, 219 and the passing seeds 100-108
 and 126 with its tolerances untuned, catches 3 of the 4 and adds flags to 2 of the 10 passes:
-``extrinsics_anchored_ambiguity_flag.jsonl``). Results:
+``extrinsics_anchored_ambiguity_flag.jsonl``). With it, the fresh seeds 200-229 again pass 28
+of 30, both misses flagged, and 16 of the 30 carry some flag (``..._final_seeds200-229.jsonl``):
+a flag says "look at this camera", not "it is wrong". Results:
 ``benchmarks/results/extrinsics_{rawsgbm,lkbox,subpixel,anchored}_seeds*.jsonl``. Cost on
 one thread (two cameras; 4 restarts, the depth-only guard, the outline term, the anchored
 polish, the stability check): median 66 s per episode, 59-87 s for 80 % of them (49 s before
