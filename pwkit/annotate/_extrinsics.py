@@ -569,7 +569,8 @@ def refine_extrinsics(
         if cfg.polish_edge_jump is not None:
             polish_depth = {s_: edge_filtered(d_, jump=cfg.polish_edge_jump, window=cfg.polish_edge_window)
                             for s_, d_ in depth.items()}  # fmt: skip
-        scene, ambiguous = None, {}
+        scene = None
+        ambiguous: dict[str, str] = {}  # serial -> why the anchored polish finds it ambiguous
         if cfg.scene_weight and len(initial) >= 2:
             from ._scene_term import static_depth
 
@@ -924,13 +925,7 @@ def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementRes
     sc = _refine(cands, pick(depth, cands), pick(K, cands), q, ev, pick(edges, cands))
 
     def score(key):
-        loss = sc.per_camera_loss[key][1]
-        px = sc.outline_px.get(key, (0.0, 0.0))[1]
-        if not np.isfinite(loss):
-            return math.inf
-        return loss + (cfg.outline_weight or 0.0) * (
-            px if np.isfinite(px) else cfg.outline_truncation
-        )
+        return _camera_score(sc, key, cfg)
 
     best = {}
     for s in initial:
@@ -949,15 +944,20 @@ def _multistart(initial, depth, K, q, cfg: RefineConfig, edges) -> RefinementRes
     return res
 
 
+def _camera_score(r: RefinementResult, serial: str, cfg: RefineConfig) -> float:
+    """One camera's objective at a result, untruncated: its final depth L1 + weight x outline
+    distance (the outline truncation where it has none), m; inf without a finite depth loss."""
+    loss = r.per_camera_loss[serial][1]
+    if not np.isfinite(loss):
+        return math.inf
+    px = r.outline_px.get(serial, (0.0, 0.0))[1]
+    return loss + (cfg.outline_weight or 0.0) * (px if np.isfinite(px) else cfg.outline_truncation)
+
+
 def _polish_score(r: RefinementResult, cfg: RefineConfig) -> float:
-    """The polish's objective at a result, untruncated: mean over cameras of depth L1 + weight x
-    outline distance, plus weight x scene gap, m."""
-    cams = []
-    for s, (_, loss) in r.per_camera_loss.items():
-        px = r.outline_px.get(s, (0.0, 0.0))[1]
-        if not np.isfinite(loss):
-            return math.inf
-        cams.append(loss + (cfg.outline_weight or 0.0) * (px if np.isfinite(px) else cfg.outline_truncation))
+    """The polish's objective at a result: mean over cameras of :func:`_camera_score`, plus
+    weight x scene gap, m."""
+    cams = [_camera_score(r, s, cfg) for s in r.per_camera_loss]
     return float(np.mean(cams)) + (cfg.scene_weight or 0.0) * (r.scene_loss or 0.0)
 
 
