@@ -32,19 +32,20 @@ class Prediction:
 
     Attributes:
         flows: (B, T, Ns, 3) predicted scene point positions, m; ``flows[:, 0]`` = ``points``.
-        confidence: (B, T, Ns) in [0, 1] (t = 0 carries the model's value for log_var = 0, 0.99).
+        confidence: (B, T, Ns) in [0, 1] (t = 0 carries the model's value for log_var = 0, 0.99);
+            None from ``predict(..., with_confidence=False)``.
         points: (Ns, 3) the scene points used. colors / normals: (Ns, 3).
         robot_points: (B, T, Nr, 3) the robot surface points fed to the model.
-        log_var: (B, T, Ns) predicted log-variance (normalised units).
+        log_var: (B, T, Ns) predicted log-variance (normalised units); None as ``confidence``.
     """
 
     flows: torch.Tensor
-    confidence: torch.Tensor
+    confidence: torch.Tensor | None
     points: torch.Tensor
     colors: torch.Tensor
     normals: torch.Tensor
     robot_points: torch.Tensor
-    log_var: torch.Tensor
+    log_var: torch.Tensor | None
     extras: dict[str, Any] = field(default_factory=dict)
 
 
@@ -163,7 +164,7 @@ class WorldModel:
     def predict(self, observation: Any, joint_trajectory, *, max_batch: int = 16,
                 robot_points: tuple[torch.Tensor, torch.Tensor] | None = None,
                 gripper_open=None, workers: int | None = None,
-                generator: torch.Generator | None = None) -> Prediction:
+                generator: torch.Generator | None = None, with_confidence: bool = True) -> Prediction:
         """Predict how the scene moves under each candidate joint trajectory.
 
         Args:
@@ -188,6 +189,8 @@ class WorldModel:
             generator: draws the PTv3 serialization-order shuffle (default: torch's global
                 RNG). Every group of one chunk uses the same shuffle, so a candidate's
                 prediction does not depend on how the batch is split.
+            with_confidence: False skips the log-variance head (a planner reads the flows
+                only): ``confidence`` and ``log_var`` are None, the flows are unchanged.
 
         Returns:
             :class:`Prediction`.
@@ -233,10 +236,10 @@ class WorldModel:
         if workers < 1:
             raise ConfigError(f"workers: expected >= 1, got {workers!r}")
         return self._rollout(scene, rp, rn, go.expand(b, t_total, go.shape[-1]), max_batch=max_batch,
-                             workers=workers, generator=generator)
+                             workers=workers, generator=generator, with_confidence=with_confidence)
 
     def _rollout(self, scene: SceneSet, rp, rn, go, *, max_batch: int, workers: int = 1,
-                 generator: torch.Generator | None = None) -> Prediction:
+                 generator: torch.Generator | None = None, with_confidence: bool = True) -> Prediction:
         dev = self.device
         model = self.model
         b, t_total, nr, _ = rp.shape
@@ -263,10 +266,11 @@ class WorldModel:
             dino = model.scene_feature_encoder.camera_features(batch0).to(dev)
             self._camera_features = (scene, centre.clone(), dino)
         flows = torch.empty(b, t_total, ns, 3)
-        conf = torch.empty(b, t_total, ns)
-        logv = torch.empty(b, t_total, ns)
+        conf = torch.empty(b, t_total, ns) if with_confidence else None
+        logv = torch.empty(b, t_total, ns) if with_confidence else None
         flows[:, 0] = scene.points
-        logv[:, 0] = 0.0
+        if with_confidence:
+            logv[:, 0] = 0.0
         offset = centre.expand(b, 3).clone()  # centred -> world per candidate
         size = _group_size(b, max_batch, workers)
         groups = [(s, min(b, s + size)) for s in range(0, b, size)]
@@ -287,16 +291,17 @@ class WorldModel:
             seed = int(torch.randint(0, 2**62, (1,), generator=generator))
             parts = [centred(c0, s, e) for s, e in groups]
             frame = _grid_frame(parts, grid_size) if len(groups) > 1 else None
-            jobs = [(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], dino, seed, frame)
+            jobs = [(p0, colors, normals, rpc, rn[s:e, sl], go[s:e, sl], dino, seed, frame, with_confidence)
                     for (s, e), (p0, rpc, _) in zip(groups, parts, strict=True)]
             results = self._pools.run(predictor, workers, jobs)
             for (s, e), (_, _, cen), (sf, cf, lv) in zip(groups, parts, results, strict=True):
                 sf = sf + cen[:, None, None]
                 flows[s:e, sl] = sf
-                conf[s:e, c0 + 1: c0 + NUM_STEPS] = cf[:, 1:]
-                if c0 == 0:
-                    conf[s:e, 0] = cf[:, 0]
-                logv[s:e, c0 + 1: c0 + NUM_STEPS] = lv[:, 1:]
+                if with_confidence:
+                    conf[s:e, c0 + 1: c0 + NUM_STEPS] = cf[:, 1:]
+                    if c0 == 0:
+                        conf[s:e, 0] = cf[:, 0]
+                    logv[s:e, c0 + 1: c0 + NUM_STEPS] = lv[:, 1:]
                 cur[s:e] = sf[:, -1] - offset[s:e, None]
         return Prediction(flows, conf, scene.points, colors, normals, rp, logv,
                           {"centre": centre, "domain": self.domain})

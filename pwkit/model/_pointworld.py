@@ -27,6 +27,7 @@ from pwkit.data import CONTEXT_HORIZON, FEATURE_DIMS, NUM_STEPS, PRED_HORIZON  #
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.model._featurizer import SceneFeatureEncoder
+from pwkit.model._fused import fusable, linear_gelu
 from pwkit.model._ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
 
 VAR_FLOOR = 1e-6
@@ -82,9 +83,11 @@ class DynamicsPredictor(nn.Module):
 
     def forward(self, scene_coord0: torch.Tensor, scene_feat0: torch.Tensor, scene_exists0: torch.Tensor,
                 robot_coord: torch.Tensor, robot_feat: torch.Tensor, robot_exists: torch.Tensor,
-                *, generator: torch.Generator | None = None, grid_frame=None) -> dict[str, torch.Tensor]:
+                *, generator: torch.Generator | None = None, grid_frame=None,
+                with_log_var: bool = True) -> dict[str, torch.Tensor]:
         """``grid_frame``: optional ``(origin (3,), largest grid coordinate)`` of a larger batch
-        this one is a part of, so that its samples are voxelized and serialized as in that batch."""
+        this one is a part of, so that its samples are voxelized and serialized as in that batch.
+        ``with_log_var=False`` skips the log-variance head (the output has no ``log_var``)."""
         b, ns, _ = scene_coord0.shape
         t, nr = robot_coord.shape[1:3]
         dev = scene_coord0.device
@@ -104,24 +107,42 @@ class DynamicsPredictor(nn.Module):
             raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
         # the heads run in float32 even under autocast, as in the release
         with torch.autocast(dev.type, enabled=False):
-            return self._heads(point.feat.float(), scene_feat0.float(), scene_exists0, robot_exists,
-                               robot_mask, b, ns, t, nr)
+            return self._heads(point.feat.float(), scene_feat0.float(), ex, robot_mask, b, ns, t, nr,
+                               with_log_var)
 
-    def _heads(self, pf, scene_feat0, scene_exists0, robot_exists, robot_mask, b, ns, t, nr):
-        scene_out = pf.new_zeros(b, ns, self.in_c)
-        scene_out[scene_exists0.bool()] = pf[~robot_mask]
-        robot_out = pf.new_full((b, t * nr, self.in_c), float("-inf"))
-        rex = robot_exists.reshape(b, t * nr).bool()
-        robot_out[rex] = pf[robot_mask]
-        summary = robot_out.amax(1, keepdim=True)  # (B, 1, C)
-        summary = torch.where(rex.any(1).view(b, 1, 1), summary, torch.zeros_like(summary))
+    def _heads(self, pf, scene_feat0, exists, robot_mask, b, ns, t, nr, with_log_var=True):
+        """FiLM-modulated scene features and the robot summary -> the heads, from the backbone's
+        point features ``pf`` (rows of the existing points of ``exists`` (B * (Ns + T Nr),))."""
+        if pf.shape[0] == exists.numel():  # every point exists (planning): views, no masked copies
+            rows = pf.view(b, ns + t * nr, self.in_c)
+            scene_out = rows[:, :ns]
+            summary = rows[:, ns:].amax(1, keepdim=True)  # (B, 1, C)
+        else:
+            exists = exists.view(b, ns + t * nr)
+            scene_out = pf.new_zeros(b, ns, self.in_c)
+            scene_out[exists[:, :ns]] = pf[~robot_mask]
+            robot_out = pf.new_full((b, t * nr, self.in_c), float("-inf"))
+            rex = exists[:, ns:]
+            robot_out[rex] = pf[robot_mask]
+            summary = robot_out.amax(1, keepdim=True)
+            summary = torch.where(rex.any(1).view(b, 1, 1), summary, torch.zeros_like(summary))
         h = (scene_out + scene_feat0 * self.skip_film_gamma + self.skip_film_beta
              + summary.expand(-1, ns, -1) * self.robot_film_gamma + self.robot_film_beta)
-        dyn = self.dynamics_head(h).view(b, ns, self.T - 1, 3).permute(0, 2, 1, 3)
-        pred = torch.cat([dyn.new_zeros(b, 1, ns, 3), dyn], 1)
-        lv = self.log_var_head(h).view(b, ns, self.T - 1, self.u_dim).permute(0, 2, 1, 3)
-        log_var = torch.cat([lv.new_zeros(b, 1, ns, self.u_dim), lv], 1)
-        return {"pred": pred, "log_var": log_var}
+        dyn = _head(self.dynamics_head, h).view(b, ns, self.T - 1, 3).permute(0, 2, 1, 3)
+        out = {"pred": torch.cat([dyn.new_zeros(b, 1, ns, 3), dyn], 1)}
+        if with_log_var:
+            lv = _head(self.log_var_head, h).view(b, ns, self.T - 1, self.u_dim).permute(0, 2, 1, 3)
+            out["log_var"] = torch.cat([lv.new_zeros(b, 1, ns, self.u_dim), lv], 1)
+        return out
+
+
+def _head(head: nn.Sequential, h: torch.Tensor) -> torch.Tensor:
+    """``head(h)`` for an ``MLP -> Linear`` head; in CPU inference its fc1 + GELU is one fused call."""
+    mlp, last = head[0], head[1]
+    if head.training or not (fusable(h) and isinstance(mlp.act, nn.GELU) and mlp.act.approximate == "none"):
+        return head(h)
+    x = linear_gelu(h.reshape(-1, h.shape[-1]), mlp.fc1)
+    return last(mlp.fc2(x)).view(*h.shape[:-1], -1)
 
 
 def prepare_log_var_for_confidence(log_var: torch.Tensor, domains: Sequence[str]) -> torch.Tensor:
@@ -312,7 +333,10 @@ class PointWorldModel(nn.Module):
         return self.scene_feature_encoder(batch, raw, return_intermediates=return_intermediates)
 
     def forward(self, batch: Mapping[str, Any], training: bool = False, encoded_scene_feat0: torch.Tensor | None = None,
-                *, generator: torch.Generator | None = None, grid_frame=None) -> dict[str, torch.Tensor]:
+                *, generator: torch.Generator | None = None, grid_frame=None,
+                with_log_var: bool = True) -> dict[str, torch.Tensor]:
+        """The outputs listed in the module docstring; ``with_log_var=False`` (flows only, e.g.
+        for a planner) skips the log-variance head, so ``log_var`` and ``confidence`` are absent."""
         for key in (K.SCENE_FLOWS, K.SCENE_EXISTS, K.ROBOT_FLOWS, K.ROBOT_FEATURES, K.ROBOT_EXISTS):
             if key not in batch:
                 raise ShapeError(f"model input is missing {key!r}")
@@ -335,13 +359,14 @@ class PointWorldModel(nn.Module):
                           + self.robot_type_emb.view(1, 1, 1, -1))
         out = self.dynamics_predictor(scene_coord0, encoded_scene_feat0, scene_exists0, robot_coord,
                                       robot_feat, batch[K.ROBOT_EXISTS], generator=generator,
-                                      grid_frame=grid_frame)
+                                      grid_frame=grid_frame, with_log_var=with_log_var)
         pred = out["pred"]
         rel = self.unnormalize(pred, dom)
         out["scene_relative_norm"] = pred
         out["scene_relative"] = rel
         out[K.SCENE_FLOWS] = scene_coord0.unsqueeze(1) + rel
-        out["confidence"] = confidence_from_log_var(out["log_var"], domains)
+        if with_log_var:
+            out["confidence"] = confidence_from_log_var(out["log_var"], domains)
         return out
 
 

@@ -335,8 +335,9 @@ class Block(nn.Module):
         fused = self._compiled is None and self._fused_ok(feat)
         cpe_part, mlp_part = self._compiled or (self._cpe_part, self._mlp_part_fused if fused else self._mlp_part)
         conv = self.cpe[0](feat, stage.rulebook)
-        feat, x = _by_rows(cpe_part, feat, conv)
-        return _by_rows(mlp_part, feat, self.attn(x, stage, project=not fused))
+        width = self.mlp[0].fc1.out_features
+        feat, x = _by_rows(cpe_part, feat, conv, width=width)
+        return _by_rows(mlp_part, feat, self.attn(x, stage, project=not fused), width=width)
 
     def _fused_ok(self, feat: torch.Tensor) -> bool:
         """Inference with the default block layout: the fused CPU kernels give the same result."""
@@ -371,26 +372,31 @@ class Block(nn.Module):
 #: Largest (P, K, 3C) qkv of one SDPA call in inference (more patches go in groups).
 ATTN_CHUNK_ELEMENTS = 1 << 24
 
-#: Rows per chunk of the row-wise block parts in inference (keeps the 4C-wide MLP hidden
-#: activations cache-sized instead of materialising (N, 4C) at once).
-ROW_CHUNK = 2048
+#: Largest MLP hidden activation (rows x 4C elements) of one row chunk of the row-wise block
+#: parts in inference: wide models on large inputs go in row chunks instead of materialising
+#: (N, 4C) at once. Measured (tiny sample model, C = 32, a 32400-point planning group, one
+#: thread): chunks of 2048 rows made the group 7-10 % slower than none (176 small ops and an
+#: output copy per stage-0 block instead of 11), so chunks stay off below 16 MB of hidden.
+ROW_CHUNK_ELEMENTS = 1 << 22
 
 
-def _by_rows(fn, *args: torch.Tensor):
-    """``fn(*args)`` of row-wise ops, in row chunks of ``ROW_CHUNK`` when no gradient is needed."""
+def _by_rows(fn, *args: torch.Tensor, width: int):
+    """``fn(*args)`` of row-wise ops whose widest intermediate has ``width`` columns, in row
+    chunks of at most ``ROW_CHUNK_ELEMENTS`` elements of it when no gradient is needed."""
     n = args[0].shape[0]
-    if n <= ROW_CHUNK or (torch.is_grad_enabled() and any(a.requires_grad for a in args)):
+    rows = max(1, ROW_CHUNK_ELEMENTS // max(1, width))
+    if n <= rows or (torch.is_grad_enabled() and any(a.requires_grad for a in args)):
         return fn(*args)
     outs: list[torch.Tensor] = []
     single = False
-    for s in range(0, n, ROW_CHUNK):
-        r = fn(*(a[s : s + ROW_CHUNK] for a in args))
+    for s in range(0, n, rows):
+        r = fn(*(a[s : s + rows] for a in args))
         single = isinstance(r, torch.Tensor)
         r = (r,) if single else r
         if not outs:
             outs = [t.new_empty((n, *t.shape[1:])) for t in r]
         for o, t in zip(outs, r, strict=True):
-            o[s : s + ROW_CHUNK] = t
+            o[s : s + rows] = t
     return outs[0] if single else tuple(outs)
 
 

@@ -76,18 +76,23 @@ class GroupPredictor:
     device: torch.device
     dtype: torch.dtype | None = None
 
-    def __call__(self, p0, colors, normals, rp, rn, go, camera_features, seed: int, grid_frame):
+    def __call__(self, p0, colors, normals, rp, rn, go, camera_features, seed: int, grid_frame,
+                 with_confidence: bool = True):
         """Centred inputs of one group -> (scene flows (n, T, Ns, 3) centred, confidence (n, T, Ns),
-        log-variance (n, T, Ns)), float32 on the CPU. ``seed`` seeds the serialization shuffle."""
+        log-variance (n, T, Ns)), float32 on the CPU. ``seed`` seeds the serialization shuffle.
+        ``with_confidence=False`` skips the log-variance head: confidence and log-variance are None."""
         batch = collate_candidates(p0, colors, normals, rp, rn, go, None, domain=self.domain,
                                    num_grippers=self.num_grippers, device=self.device)
         gen = torch.Generator(device="cpu").manual_seed(int(seed))
         # grad mode is per thread: the caller's no_grad does not reach a pool's threads
         with torch.no_grad(), self._autocast():
             token = self.model.encode_scene(batch, camera_features=camera_features.to(self.device))
-            out = self.model(batch, encoded_scene_feat0=token, generator=gen, grid_frame=grid_frame)
-        return (out[K.SCENE_FLOWS].float().cpu(), out["confidence"].float().cpu(),
-                out["log_var"][..., 0].float().cpu())
+            out = self.model(batch, encoded_scene_feat0=token, generator=gen, grid_frame=grid_frame,
+                             with_log_var=with_confidence)
+        flows = out[K.SCENE_FLOWS].float().cpu()
+        if not with_confidence:
+            return flows, None, None
+        return flows, out["confidence"].float().cpu(), out["log_var"][..., 0].float().cpu()
 
     def _autocast(self):
         if self.dtype in (torch.bfloat16, torch.float16):

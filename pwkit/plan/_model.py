@@ -72,7 +72,7 @@ class WorldModelDynamics(Dynamics):
         self._check_points(points)
         scene = dataclasses.replace(self.scene, points=points[0].float())
         pred = self.model.predict(scene, joints, max_batch=self._max_batch(joints.shape[0]), workers=self.workers,
-                                  generator=self.generator)
+                                  generator=self.generator, with_confidence=False)
         return pred.flows, state
 
     def rollout(self, points, joints, *, state: Any = None) -> torch.Tensor:
@@ -82,7 +82,7 @@ class WorldModelDynamics(Dynamics):
         pts = torch.as_tensor(points, dtype=torch.float32)
         self._check_points(pts)
         pred = self.model.predict(self.scene, joints, max_batch=self._max_batch(joints.shape[0]),
-                                  workers=self.workers, generator=self.generator)
+                                  workers=self.workers, generator=self.generator, with_confidence=False)
         return pred.flows
 
 

@@ -215,6 +215,25 @@ def test_predict_worker_groups_match_sequential_groups(golden):
     model.close_workers()
 
 
+def test_predict_without_confidence_gives_the_same_flows(golden):
+    """``with_confidence=False`` (what the planner asks) skips the log-variance head only: the
+    flows are bit-identical, on one group and on two worker processes."""
+    import pwkit
+
+    model = pwkit.load_model("random-tiny")
+    scene = model.scene_from_observation(_golden_cameras(golden))
+    q0 = torch.tensor([0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785, 0.0])
+    q = q0 + 0.01 * torch.randn(6, 21, 8, generator=torch.Generator().manual_seed(1)).cumsum(1)
+    q[:, 0] = q0
+    for workers in (1, 2):
+        full, lean = (model.predict(scene, q, max_batch=3, workers=workers, with_confidence=c,
+                                    generator=torch.Generator().manual_seed(3)) for c in (True, False))
+        assert torch.equal(lean.flows, full.flows)
+        assert lean.confidence is None and lean.log_var is None
+        assert full.confidence.shape == full.log_var.shape == (6, 21, scene.points.shape[0])
+    model.close_workers()
+
+
 def test_predict_worker_processes_see_weight_updates_and_survive_a_dead_worker(golden):
     """A change to the weights in place (an optimizer step, ``load_state_dict``) reaches the
     worker processes (the pool restarts on the tensors' version counters), and a killed worker

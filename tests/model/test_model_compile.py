@@ -27,7 +27,7 @@ pytestmark = [
 def test_compiled_blocks_match_eager_and_golden(load_golden, monkeypatch):
     from pwkit.model import _ptv3 as ptv3
 
-    monkeypatch.setattr(ptv3, "ROW_CHUNK", 512)  # the 1800-point input goes through row chunks
+    monkeypatch.setattr(ptv3, "ROW_CHUNK_ELEMENTS", 512 * 128)  # the 1800-point input goes through row chunks
     tiny = load_golden("ptv3_tiny.pt")
     v = tiny["variants"]["observability_init"]
     model = PointTransformerV3(**tiny["config"]).eval()

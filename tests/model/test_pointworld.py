@@ -86,3 +86,37 @@ def test_manifest_matches_meta_build(golden_dir, name):
     assert sorted(n for n, _ in model.named_buffers() if n in sd) == sorted(man["buffer_keys_in_state_dict"])
     nonpersistent = [n for n, _ in model.named_buffers() if n not in sd]
     assert nonpersistent == man["non_persistent_buffers_not_in_state_dict"]
+
+
+def test_heads_without_missing_points_and_without_log_var(golden):
+    """With every point present the heads read the backbone rows as views (the planning path);
+    padding the same sample with absent points (the masked path) must not change its outputs,
+    and ``with_log_var=False`` leaves ``pred`` unchanged and drops log_var / confidence."""
+    pw, _ = golden
+    m = tiny_model(golden)
+    m.load_state_dict(pw["state_dict"], strict=True)
+    b = pw["batch"]
+    s_keep = b["scene_exists"][0, 0]
+    r_keep = b["robot_exists"][0].all(0)
+    full = {k: v[:1] if v.ndim else v for k, v in b.items() if isinstance(v, torch.Tensor)}
+    full["__domain__"] = b["__domain__"][:1]
+    for k in ("scene_flows", "scene_features", "scene_exists"):
+        full[k] = full[k][:, :, s_keep]
+    for k in ("robot_flows", "robot_features", "robot_exists"):
+        full[k] = full[k][:, :, r_keep]
+    full["scene_exists"] = torch.ones_like(full["scene_exists"])
+    full["robot_exists"] = torch.ones_like(full["robot_exists"])
+    padded = dict(full)
+    for k in ("scene_flows", "scene_features", "scene_exists", "robot_flows", "robot_features", "robot_exists"):
+        v = full[k]
+        pad = v[:, :, :3].clone() * 0 + (0.5 if v.dtype != torch.bool else 0)
+        padded[k] = torch.cat([v, pad.to(v.dtype)], 2)  # three absent points of each kind
+    ns = full["scene_flows"].shape[2]
+    with torch.no_grad():
+        a = m(full)
+        p = m(padded)
+        lean = m(full, with_log_var=False)
+    assert torch.equal(a["pred"], p["pred"][:, :, :ns])
+    assert torch.equal(a["log_var"], p["log_var"][:, :, :ns])
+    assert torch.equal(lean["pred"], a["pred"]) and torch.equal(lean["scene_flows"], a["scene_flows"])
+    assert "log_var" not in lean and "confidence" not in lean

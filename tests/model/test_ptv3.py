@@ -256,7 +256,7 @@ def test_inference_chunking_keeps_parity(tiny, monkeypatch):
     from pwkit.model import _ptv3 as ptv3
     from pwkit.model import _sparse_conv
 
-    monkeypatch.setattr(ptv3, "ROW_CHUNK", 7)
+    monkeypatch.setattr(ptv3, "ROW_CHUNK_ELEMENTS", 7 * 128)  # chunks of 7 rows at C = 32 (hidden 128)
     monkeypatch.setattr(ptv3, "ATTN_CHUNK_ELEMENTS", 1)  # one patch per SDPA call
     monkeypatch.setattr(_sparse_conv, "_PIECE_ELEMENTS", 4096)  # pieces of 32-128 pairs
     v = tiny["variants"]["observability_init"]

@@ -223,7 +223,8 @@ def test_world_model_adapter_groups_candidates_on_cpu():
         def scene_from_observation(self, obs, keep_near=None):
             return types.SimpleNamespace(points=torch.zeros(5, 3))
 
-        def predict(self, scene, joints, max_batch, workers=None, generator=None):
+        def predict(self, scene, joints, max_batch, workers=None, generator=None, with_confidence=True):
+            assert not with_confidence  # the planner reads flows only: no log-variance head
             seen.append(max_batch)
             return types.SimpleNamespace(flows=torch.zeros(joints.shape[0], joints.shape[1], 5, 3))
 
