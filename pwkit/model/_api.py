@@ -119,7 +119,9 @@ class WorldModel:
     def start_workers(self, workers: int | None = None) -> None:
         """Start the CPU worker processes of ``predict`` now rather than on its first call
         (``workers`` default: as ``predict``'s). Planning front-ends call this while the user
-        picks a goal."""
+        picks a goal. The robot's surface samples (the first prediction's ~1 s of mesh loading
+        and sampling) are made here too."""
+        self.surface_samples  # noqa: B018 (loads the embodiment and samples its surface, once)
         self._pools.start(self.predictor, self._default_workers() if workers is None else int(workers))
 
     def close_workers(self) -> None:

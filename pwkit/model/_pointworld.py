@@ -27,7 +27,7 @@ from pwkit.data import CONTEXT_HORIZON, FEATURE_DIMS, NUM_STEPS, PRED_HORIZON  #
 from pwkit.data import keys as K
 from pwkit.errors import ConfigError, ShapeError, UnknownNameError
 from pwkit.model._featurizer import SceneFeatureEncoder
-from pwkit.model._fused import fusable, linear_gelu
+from pwkit.model._fused import fusable, linear, linear_gelu
 from pwkit.model._ptv3 import MLP, PointTransformerV3, resolve_ptv3_config
 
 VAR_FLOOR = 1e-6
@@ -142,7 +142,7 @@ def _head(head: nn.Sequential, h: torch.Tensor) -> torch.Tensor:
     if head.training or not (fusable(h) and isinstance(mlp.act, nn.GELU) and mlp.act.approximate == "none"):
         return head(h)
     x = linear_gelu(h.reshape(-1, h.shape[-1]), mlp.fc1)
-    return last(mlp.fc2(x)).view(*h.shape[:-1], -1)
+    return linear(linear(x, mlp.fc2), last).view(*h.shape[:-1], -1)
 
 
 def prepare_log_var_for_confidence(log_var: torch.Tensor, domains: Sequence[str]) -> torch.Tensor:

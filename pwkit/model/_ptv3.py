@@ -28,7 +28,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pwkit.errors import ConfigError, ShapeError
-from pwkit.model._fused import fusable, linear_add, linear_gelu
+from pwkit.model._fused import fusable, linear, linear_add, linear_gelu
 from pwkit.model._options import runtime_options
 from pwkit.model._serialization import MAX_DEPTH, ORDERS, encode
 from pwkit.model._sparse_conv import Rulebook, SubMConv3d
@@ -251,7 +251,7 @@ class SerializedAttention(nn.Module):
             e = min(p, s + group)
             # gather the C-wide input into patch layout, then project (3x less gather traffic
             # than gathering the 3C-wide qkv; padded tail slots cost a few % of a GEMM)
-            qkv = self.qkv(feat[idx[s:e]]).view(e - s, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
+            qkv = linear(feat[idx[s:e]], self.qkv).view(e - s, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
             q, kk, v = qkv.unbind(0)  # (P, H, K, D) each
             o = F.scaled_dot_product_attention(
                 q, kk, v, attn_mask=None if key_mask is None else key_mask[s:e],
@@ -423,7 +423,7 @@ class GridPooling(nn.Module):
         grid = torch.stack([(ukey >> (2 * bits)) & mask, (ukey >> bits) & mask, ukey & mask], 1)
         batch = ukey >> (3 * bits)
         m = ukey.shape[0]
-        f = self.proj(feat)
+        f = linear(feat, self.proj)
         out = f.new_zeros(m, f.shape[1]).scatter_reduce_(
             0, inverse[:, None].expand_as(f), f, reduce="amax", include_self=False)
         csum = coord.new_zeros(m, 3).index_add_(0, inverse, coord)
