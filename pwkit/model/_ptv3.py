@@ -34,6 +34,12 @@ from pwkit.model._serialization import MAX_DEPTH, ORDERS, encode
 from pwkit.model._sparse_conv import Rulebook, SubMConv3d
 
 
+def _take(x: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+    """``x[index]`` for an integer ``index`` of any shape, through ``index_select`` (2-3.5x
+    faster than advanced indexing on the CPU for these row gathers; the same values)."""
+    return torch.index_select(x, 0, index.reshape(-1)).view(*index.shape, *x.shape[1:])
+
+
 class Point(dict):
     """A packed point batch: a dict with attribute access (``point.feat`` is ``point["feat"]``)."""
 
@@ -240,7 +246,7 @@ class SerializedAttention(nn.Module):
         seq, slot, key_mask = stage.patches(self.patch_size)
         order = stage.order[self.order_index]
         p, k = seq.shape
-        idx = order[seq]
+        idx = _take(order, seq)
         # all patches in one SDPA call; only in inference and when the (P, K, 3C) qkv would be
         # large (big batches), in groups of patches that keep it a few tens of MB
         group = p
@@ -251,7 +257,7 @@ class SerializedAttention(nn.Module):
             e = min(p, s + group)
             # gather the C-wide input into patch layout, then project (3x less gather traffic
             # than gathering the 3C-wide qkv; padded tail slots cost a few % of a GEMM)
-            qkv = linear(feat[idx[s:e]], self.qkv).view(e - s, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
+            qkv = linear(_take(feat, idx[s:e]), self.qkv).view(e - s, k, 3, h, c // h).permute(2, 0, 3, 1, 4)
             q, kk, v = qkv.unbind(0)  # (P, H, K, D) each
             o = F.scaled_dot_product_attention(
                 q, kk, v, attn_mask=None if key_mask is None else key_mask[s:e],
@@ -263,7 +269,7 @@ class SerializedAttention(nn.Module):
                 if out is None:
                     out = o.new_empty(p * k, c)
                 out[s * k : e * k] = o
-        return out[slot[stage.inverse[self.order_index]]]
+        return _take(out, _take(slot, stage.inverse[self.order_index]))
 
     def _forward_varlen(self, feat: torch.Tensor, stage: _Stage) -> torch.Tensor:
         """flash-attn varlen over the reference's padded sequence (half precision, CUDA)."""
@@ -441,7 +447,7 @@ class GridUnpooling(nn.Module):
         self.proj_skip = nn.Sequential(nn.Linear(skip_channels, out_channels), nn.LayerNorm(out_channels), nn.GELU())
 
     def forward(self, coarse: torch.Tensor, skip: torch.Tensor, inverse: torch.Tensor) -> torch.Tensor:
-        return self.proj_skip(skip) + self.proj(coarse)[inverse]
+        return self.proj_skip(skip) + _take(self.proj(coarse), inverse)
 
 
 class Embedding(nn.Module):

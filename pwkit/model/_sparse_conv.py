@@ -72,6 +72,7 @@ class Rulebook:
         consecutive keys: one binary search finds where the first lands, and the next key's
         position is one step on (past the run of equal keys, if it was found), which replaces
         8 of the 13 binary searches with two gathers each (the same pairs, in the same order).
+        The gathers are ``index_select`` (2-3.5x faster than ``tensor[index]`` on the CPU).
         """
         n, srt, perm = self.num_points, self._sorted, self._perm
         # one past the end: a position ``n`` gathers a key no query equals, and point ``n``
@@ -85,10 +86,10 @@ class Rulebook:
             found = None
             for k in run:
                 if found is not None:  # the key one z-step on starts where the previous one's run ends
-                    pos = torch.where(found, run_end_x[pos], pos)
-                found = srt_x[pos] == srt + self._deltas[k]
+                    pos = torch.where(found, run_end_x.index_select(0, pos), pos)
+                found = srt_x.index_select(0, pos) == srt + self._deltas[k]
                 ok = torch.nonzero(found).squeeze(1)
-                self.pairs[k] = (perm[ok], perm_x[pos[ok]])
+                self.pairs[k] = (perm.index_select(0, ok), perm_x.index_select(0, pos.index_select(0, ok)))
 
     def _lookup(self, q: torch.Tensor) -> torch.Tensor:
         n = self.num_points
