@@ -147,15 +147,17 @@ def robot_distances(points0, robot_points, robot_exists=None):
         import torch
 
         p_sq = points0.pow(2).sum(-1, keepdim=True)
-        p_ext = torch.cat([points0.mul(-2), p_sq, torch.ones_like(p_sq)], -1)  # (..., Ns, 5)
+        p_ext = torch.cat([points0.mul(-2), p_sq, torch.ones_like(p_sq)], -1).mT  # (..., 5, Ns)
         dist = points0.new_empty(*points0.shape[:-1], t)
-        for k in range(t):  # one step at a time bounds the (..., Ns, Nr) distance buffer
+        for k in range(t):  # one step at a time bounds the (..., Nr, Ns) distance buffer
             r = robot_points[..., k, :, :]
             r_sq = r.pow(2).sum(-1, keepdim=True)
-            d2 = p_ext.matmul(torch.cat([r, torch.ones_like(r_sq), r_sq], -1).mT)
+            # (..., Nr, Ns): the minimum over robot points then runs along rows, element-wise
+            # over contiguous points (1.5x faster than a reduction along each row of 91)
+            d2 = torch.cat([r, torch.ones_like(r_sq), r_sq], -1).matmul(p_ext)
             if robot_exists is not None:
-                d2 = d2.masked_fill(~robot_exists[..., k, :].unsqueeze(-2), float("inf"))
-            dist[..., k] = d2.amin(-1)
+                d2 = d2.masked_fill(~robot_exists[..., k, :].unsqueeze(-1), float("inf"))
+            dist[..., k] = d2.amin(-2)
         return dist.clamp_min_(1e-30).sqrt_()
     from ._transforms import nearest_distances
 

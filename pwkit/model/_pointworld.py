@@ -98,11 +98,14 @@ class DynamicsPredictor(nn.Module):
         is_robot[:, ns:] = True
         batch = torch.arange(b, device=dev).repeat_interleave(ns + t * nr)
         ex = exists.flatten()
-        data = {"coord": coord[exists], "feat": feat[exists], "batch": batch[ex], "grid_size": self._grid_size}
+        if bool(ex.all()):  # every point exists (planning): the packed batch is a reshape
+            coord, feat, robot_mask = coord.reshape(-1, 3), feat.reshape(-1, feat.shape[-1]), is_robot.flatten()
+        else:
+            coord, feat, batch, robot_mask = coord[exists], feat[exists], batch[ex], is_robot.flatten()[ex]
+        data = {"coord": coord, "feat": feat, "batch": batch, "grid_size": self._grid_size}
         if grid_frame is not None:
             data["grid_origin"], data["grid_max"] = grid_frame
         point = self.predictor_model(data, generator=generator)
-        robot_mask = is_robot.flatten()[ex]
         if not bool(robot_mask.any()):
             raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
         # the heads run in float32 even under autocast, as in the release
