@@ -311,7 +311,8 @@ class WorldModel:
 
 #: Default workers of a CPU prediction (see ``WorldModel.predict``). Measured, one reduced plan
 #: (32 candidates x 6 iterations) on 2 cores: one thread 27.1 s, two groups of 16 on two threads
-#: 17.1 s, on two worker processes 15.1 s (benchmarks/bench_plan_speed.py, 2026-12-17).
+#: 17.1 s, on two worker processes 15.1 s (benchmarks/bench_plan_speed.py, 2026-12-17); after
+#: the exact kernel changes of 2026-12-18: 23.7 s / 16.4 s / 13.8 s (README, Benchmarks).
 CPU_DEFAULT_WORKERS = 2
 
 #: Fewest candidates per group when a batch is split across workers: smaller groups
