@@ -17,6 +17,13 @@ tensors: no ``/dev/shm`` space is needed (Docker gives 64 MB by default). A fork
 inherits the model; the pool is keyed to the model's parameter tensors and their in-place
 version counters, so an optimizer step, a ``load_state_dict`` or new parameters start fresh
 workers at the next prediction.
+
+Known limitation of the forked workers: they inherit every file descriptor the process holds
+when they start, so they keep open the pipes of any subprocess started before them. A program
+whose subprocess exits on end-of-file of its stdin then hangs when it closes that subprocess:
+seen with Playwright (its driver never exits; the browser test of the goal picker pins one
+torch thread, hence one worker and no processes). Use ``PWKIT_WORKERS_BACKEND=thread`` (or
+``workers_backend="thread"``) in such programs.
 """
 
 from __future__ import annotations
