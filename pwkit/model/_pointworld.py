@@ -98,7 +98,8 @@ class DynamicsPredictor(nn.Module):
         is_robot[:, ns:] = True
         batch = torch.arange(b, device=dev).repeat_interleave(ns + t * nr)
         ex = exists.flatten()
-        if bool(ex.all()):  # every point exists (planning): the packed batch is a reshape
+        every = bool(ex.all())
+        if every:  # every point exists (planning): the packed batch is a reshape
             coord, feat, robot_mask = coord.reshape(-1, 3), feat.reshape(-1, feat.shape[-1]), is_robot.flatten()
         else:
             coord, feat, batch, robot_mask = coord[exists], feat[exists], batch[ex], is_robot.flatten()[ex]
@@ -110,13 +111,14 @@ class DynamicsPredictor(nn.Module):
             raise ShapeError("the dynamics predictor needs robot points (robot_exists is all False)")
         # the heads run in float32 even under autocast, as in the release
         with torch.autocast(dev.type, enabled=False):
-            return self._heads(point.feat.float(), scene_feat0.float(), ex, robot_mask, b, ns, t, nr,
-                               with_log_var)
+            return self._heads(point.feat.float(), scene_feat0.float(), None if every else ex, robot_mask,
+                               b, ns, t, nr, with_log_var)
 
     def _heads(self, pf, scene_feat0, exists, robot_mask, b, ns, t, nr, with_log_var=True):
         """FiLM-modulated scene features and the robot summary -> the heads, from the backbone's
-        point features ``pf`` (rows of the existing points of ``exists`` (B * (Ns + T Nr),))."""
-        if pf.shape[0] == exists.numel():  # every point exists (planning): views, no masked copies
+        point features ``pf``: the rows of the points ``exists`` (B * (Ns + T Nr),) marks, or of
+        every point when ``exists`` is None."""
+        if exists is None:  # every point exists (planning): views, no masked copies
             rows = pf.view(b, ns + t * nr, self.in_c)
             scene_out = rows[:, :ns]
             summary = rows[:, ns:].amax(1, keepdim=True)  # (B, 1, C)
